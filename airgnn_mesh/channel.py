@@ -1,0 +1,403 @@
+"""The one channel model: fading, path loss, noise at an SNR, truncated channel inversion.
+
+Every process that shifts a signal over the air -- the torch trainer (``filters``), the
+centralized reference and the mesh's channel emulator -- calls the functions of this module;
+no other module re-implements any of this math.
+
+Conventions (paper Sec. II eq. 2-5 and Sec. IV-A eq. 8-14; DESIGN.md "The channel, defined once")
+--------------------------------------------------------------------------------------------
+One channel use carries one real scalar over the directed edge ``e = (j -> i)``. Receiver ``i``
+gets the AirComp superposition and divides by the nominal amplitude, so that
+
+    y_i = sum_{e=(j->i)} w_e * g_e * x_j  +  noise_std_i * z_i,     z_i ~ N(0, 1)      (eq. 5)
+
+where ``w_e`` is the graph-shift weight ``[S]_ij`` (e.g. ``1/lambda_max``) and ``g_e`` the
+*effective gain* of the link in that channel use:
+
+* ``ideal``: ``g = 1``.
+* ``rayleigh(beta)``, no CSI (Alg. 3): ``g = h`` with pdf ``h/b^2 exp(-h^2/(2 b^2))``,
+  ``E[h^2] = 2 b^2`` (not normalized: ``beta`` is the paper's knob). With path loss the link's
+  scale is ``b_e = beta * dist_e^(-xi/2)`` (distance in the units of the node positions, km
+  for source localization).
+* ``gaussian(mu, delta)``: ``g = h ~ N(mu, delta^2)`` (stability experiment, Sec. VII-C).
+* truncated channel inversion, with CSI (Alg. 1/2): the link transmits only if
+  ``h^2 >= gamma`` and then cancels the fading, so ``g = 1{h^2 >= gamma}``: random edge
+  sampling RES(G, rho) with ``rho = exp(-gamma/(2 b^2))`` (eq. 14, Def. 1).
+
+Noise (``snr_db``): the received signal power at unit gain and full power budget over the
+noise power, where the signal power is measured on the values the transmitting nodes hold
+in that channel use: ``rms(x)`` over the nodes of the graph (per sample and per feature,
+before any edge weight; a silent node counts as 0). Hence
+
+    noise_std = noise_scale_i * rms(x),   noise_scale_i = 10^(-snr_db/20) * sqrt(P / P0_i)
+
+with ``P0_i = P`` (``sqrt(P/P0) = 1``) without CSI and, with truncated inversion,
+``P0 = P * 2 b^2 / E1(gamma / (2 b^2))`` (eq. 12-13). With per-link scales (path loss) a
+receiver can only normalize one common amplitude, so it uses ``P0_i = min_e P0_e`` over its
+incoming links: every transmitter then meets its long-term budget ``E[p^2] <= P`` (eq. 8).
+``snr_db = inf`` means no noise. ``rms(x)`` is a constant for gradients (detached).
+
+Draws
+-----
+Independent per link and per transmission (per sample, layer and shift). ``fading_block``
+says whether the F values of one frame share one coefficient (``"frame"``, the paper's slow
+fading "fixed during a single transmission") or each feature gets its own (``"feature"``).
+Noise is always independent per receiver, feature and sample. ``reciprocal=True`` draws
+``h_ij = h_ji`` (the symmetric fading of the paper's Appendix lemma). A realization is drawn
+by :func:`draw_realization` from a generator keyed by the round (:func:`round_rng`), in the
+canonical edge order of :class:`airgnn_mesh.graph.Graph`, so the emulator and the
+centralized reference draw the same numbers; :func:`draw_realization_torch` samples the same
+distribution from a ``torch.Generator`` for fast training.
+
+A realization is then applied by :func:`apply`, which accepts numpy arrays or torch tensors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+FADINGS = ("ideal", "rayleigh", "gaussian")
+FADING_BLOCKS = ("frame", "feature")
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ChannelConfig:
+    """What one AirGSO channel use does to a signal (see the module docstring)."""
+
+    fading: str = "rayleigh"  # "ideal" | "rayleigh" | "gaussian"
+    beta: float = 1.0  # Rayleigh scale (paper's beta); E[h^2] = 2 beta^2
+    mu: float = 0.9  # Gaussian-fading mean (Sec. VII-C default)
+    delta: float = 0.1  # Gaussian-fading standard deviation (Sec. VII-C default)
+    snr_db: float = 40.0  # received SNR at unit gain and full power; inf = noiseless
+    csi: bool = False  # True: truncated channel-inversion power control (Alg. 1/2)
+    gamma: float = 0.5  # power-cutoff threshold on h^2 (Sec. IV-A)
+    power: float = 1.0  # long-term power budget P (eq. 8)
+    path_loss: bool = False  # scale becomes beta * dist^(-xi/2) (Sec. VII-A)
+    path_loss_exponent: float = 2.0  # xi
+    fading_block: str = "frame"  # "frame": one h per frame; "feature": one h per value
+    reciprocal: bool = False  # h_ij = h_ji (symmetric fading)
+
+    def __post_init__(self) -> None:
+        if self.fading not in FADINGS:
+            raise ValueError(f"channel.fading must be one of {FADINGS}, got {self.fading!r}")
+        if self.fading_block not in FADING_BLOCKS:
+            raise ValueError(
+                f"channel.fading_block must be one of {FADING_BLOCKS}, got {self.fading_block!r}"
+            )
+        if not self.beta > 0:
+            raise ValueError(f"channel.beta must be > 0, got {self.beta!r}")
+        if not self.delta >= 0:
+            raise ValueError(f"channel.delta must be >= 0, got {self.delta!r}")
+        if not self.gamma >= 0:
+            raise ValueError(f"channel.gamma must be >= 0, got {self.gamma!r}")
+        if not self.power > 0:
+            raise ValueError(f"channel.power must be > 0, got {self.power!r}")
+        if math.isnan(self.snr_db):
+            raise ValueError(f"channel.snr_db must be a number or inf, got {self.snr_db!r}")
+        if self.csi and self.fading == "gaussian":
+            raise ValueError("channel.csi (truncated inversion) is defined for rayleigh or ideal fading, got fading='gaussian'")
+
+    @property
+    def is_ideal(self) -> bool:
+        """True when the channel is the identity (no fading, no noise, no truncation)."""
+        return self.fading == "ideal" and math.isinf(self.snr_db) and self.snr_db > 0
+
+    def describe(self) -> str:
+        """A short human label, e.g. ``rayleigh(beta=1) csi(gamma=0.5) snr=40dB``."""
+        parts = [self.fading]
+        if self.fading == "rayleigh":
+            parts[0] = f"rayleigh(beta={self.beta:g}{', path loss' if self.path_loss else ''})"
+        elif self.fading == "gaussian":
+            parts[0] = f"gaussian(mu={self.mu:g}, delta={self.delta:g})"
+        if self.csi:
+            parts.append(f"csi(gamma={self.gamma:g})")
+        parts.append("noiseless" if math.isinf(self.snr_db) else f"snr={self.snr_db:g}dB")
+        return " ".join(parts)
+
+
+IDEAL = ChannelConfig(fading="ideal", snr_db=math.inf)
+
+
+# --------------------------------------------------------------------------------------------
+# Truncated channel inversion (paper eq. 12-14)
+# --------------------------------------------------------------------------------------------
+def _check_gamma_beta(gamma: Any, beta: Any) -> tuple[np.ndarray, np.ndarray]:
+    gamma_arr = np.asarray(gamma, dtype=np.float64)
+    beta_arr = np.asarray(beta, dtype=np.float64)
+    if np.any(~(gamma_arr >= 0)):
+        raise ValueError(f"gamma must be >= 0, got {gamma!r}")
+    if np.any(~(beta_arr > 0)):
+        raise ValueError(f"beta must be > 0, got {beta!r}")
+    return gamma_arr, beta_arr
+
+
+def _like(value: np.ndarray, *inputs: Any) -> Any:
+    """Return a Python float when every input was a scalar, else the array."""
+    if all(np.ndim(x) == 0 for x in inputs):
+        return float(value)
+    return value
+
+
+def non_truncation_probability(gamma: Any, beta: Any) -> Any:
+    """rho = Pr(h^2 >= gamma) = exp(-gamma / (2 beta^2)) for Rayleigh(beta) fading (eq. 14).
+
+    Args:
+        gamma: power-cutoff threshold on the channel gain h^2, >= 0 (scalar or array).
+        beta: Rayleigh scale, > 0 (scalar or array of per-link scales with path loss).
+    Returns:
+        rho, broadcast over the inputs (a float for scalar inputs).
+    """
+    gamma_arr, beta_arr = _check_gamma_beta(gamma, beta)
+    return _like(np.exp(-gamma_arr / (2.0 * beta_arr**2)), gamma, beta)
+
+
+def power_scale(gamma: Any, beta: Any, power: float = 1.0) -> Any:
+    """P0 = P * 2 beta^2 / E1(gamma / (2 beta^2)) (eq. 12-13).
+
+    The scaling factor of the truncated inversion ``p(h) = sqrt(P0)/h`` for ``h^2 >= gamma``
+    that meets the long-term budget ``E[p(h)^2] = P`` (eq. 8). ``E1`` is the exponential
+    integral; ``gamma = 0`` gives ``P0 = 0`` (inverting deep fades needs unbounded power).
+
+    Args:
+        gamma: threshold >= 0; beta: Rayleigh scale > 0 (scalars or arrays); power: P > 0.
+    """
+    gamma_arr, beta_arr = _check_gamma_beta(gamma, beta)
+    if not power > 0:
+        raise ValueError(f"power must be > 0, got {power!r}")
+    from scipy.special import exp1
+
+    two_b2 = 2.0 * beta_arr**2
+    with np.errstate(divide="ignore"):
+        p0 = power * two_b2 / exp1(gamma_arr / two_b2)  # exp1(0) = inf -> P0 = 0
+    return _like(p0, gamma, beta)
+
+
+# --------------------------------------------------------------------------------------------
+# Per-link and per-receiver constants of a channel on a graph
+# --------------------------------------------------------------------------------------------
+def link_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
+    """Per-edge Rayleigh scale b_e, shape (E,): ``beta`` or ``beta * dist_e^(-xi/2)``."""
+    scale = np.full(graph.n_edges, cfg.beta, dtype=np.float64)
+    if cfg.path_loss and cfg.fading == "rayleigh":
+        if graph.positions is None:
+            raise ValueError("channel.path_loss=true needs node positions in the graph")
+        dist = graph.edge_lengths()
+        if np.any(dist <= 0):
+            raise ValueError("channel.path_loss=true needs distinct node positions (a link has length 0)")
+        scale = scale * dist ** (-cfg.path_loss_exponent / 2.0)
+    return scale
+
+
+def noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
+    """Per-receiver factor of rms(x) giving the normalized noise std, shape (N,).
+
+    ``10^(-snr_db/20)`` without CSI; ``10^(-snr_db/20) * sqrt(P / P0_i)`` with truncated
+    inversion, ``P0_i = min`` of :func:`power_scale` over receiver i's incoming links.
+    """
+    n = graph.n_nodes
+    if math.isinf(cfg.snr_db) and cfg.snr_db > 0:
+        return np.zeros(n)
+    base = 10.0 ** (-cfg.snr_db / 20.0)
+    if not cfg.csi or cfg.fading == "ideal":
+        return np.full(n, base)
+    p0_link = np.asarray(power_scale(cfg.gamma, link_scale(graph, cfg), cfg.power))
+    p0_recv = np.full(n, np.inf)
+    if graph.n_edges:
+        np.minimum.at(p0_recv, graph.receivers, p0_link)
+    p0_recv[np.isinf(p0_recv)] = float(power_scale(cfg.gamma, cfg.beta, cfg.power))  # no in-links
+    with np.errstate(divide="ignore"):
+        return base * np.sqrt(cfg.power / p0_recv)
+
+
+# --------------------------------------------------------------------------------------------
+# Realizations
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Realization:
+    """One channel use over every edge of a graph (one AirGSO shift).
+
+    Attributes:
+        edge_gain: effective gain g_e after power control, shape (D, E, Fg) with D = 1
+            (one draw shared by the batch) or D = B (per sample), Fg = 1 (``frame``) or F
+            (``feature``). numpy array or torch tensor.
+        noise: standard-normal draws z, shape (B, N, F), or None when noiseless.
+        noise_scale: per-receiver factor of rms(x), shape (N,) (see :func:`noise_scale`).
+    """
+
+    edge_gain: Any
+    noise: Any
+    noise_scale: Any = field(default=None)
+
+
+def round_rng(seed: int, inference: int, layer: int, shift: int) -> np.random.Generator:
+    """The keyed generator of one round: ``default_rng([seed, inference, layer, shift])``.
+
+    Any process can re-draw round (inference, layer, shift) of a run with this key.
+    """
+    for name, value in (("seed", seed), ("inference", inference), ("layer", layer), ("shift", shift)):
+        if int(value) < 0:
+            raise ValueError(f"round key {name} must be >= 0, got {value!r}")
+    return np.random.default_rng([int(seed), int(inference), int(layer), int(shift)])
+
+
+def _gain_shape(cfg: ChannelConfig, n_draws: int, n_edges: int, n_features: int) -> tuple[int, int, int]:
+    return (n_draws, n_edges, n_features if cfg.fading_block == "feature" else 1)
+
+
+def _effective_gain_np(h: np.ndarray, cfg: ChannelConfig) -> np.ndarray:
+    if cfg.csi:
+        return (h * h >= cfg.gamma).astype(h.dtype)
+    return h
+
+
+def draw_realization(
+    rng: np.random.Generator,
+    graph: Any,
+    cfg: ChannelConfig,
+    batch: int,
+    n_features: int,
+    per_sample: bool = True,
+    dtype: Any = np.float64,
+) -> Realization:
+    """Draw one shift's realization with numpy from ``rng`` (e.g. :func:`round_rng`).
+
+    Order of draws (canonical, so any process reproduces it): the fading of every edge in the
+    graph's canonical edge order, shape (D, E, Fg); then the noise, shape (B, N, F).
+
+    Args:
+        graph: :class:`airgnn_mesh.graph.Graph`.
+        batch: B samples; per_sample: D = B if True else 1.
+        n_features: F values per frame.
+    """
+    n_draws = batch if per_sample else 1
+    shape = _gain_shape(cfg, n_draws, graph.n_edges, n_features)
+    if cfg.fading == "ideal":
+        h = np.ones(shape)
+    elif cfg.fading == "rayleigh":
+        scale = link_scale(graph, cfg)[None, :, None]
+        h = rng.rayleigh(1.0, size=shape) * scale
+    else:
+        h = cfg.mu + cfg.delta * rng.standard_normal(size=shape)
+    if cfg.reciprocal:
+        h = h[:, graph.reciprocal_index(), :]
+    gain = _effective_gain_np(h, cfg).astype(dtype, copy=False)
+    scale_n = noise_scale(graph, cfg)
+    noise = None
+    if np.any(scale_n > 0):
+        noise = rng.standard_normal(size=(batch, graph.n_nodes, n_features)).astype(dtype, copy=False)
+    return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n.astype(dtype))
+
+
+def draw_realization_torch(
+    generator: Any,
+    graph: Any,
+    cfg: ChannelConfig,
+    batch: int,
+    n_features: int,
+    per_sample: bool,
+    device: Any = "cpu",
+    dtype: Any = None,
+) -> Realization:
+    """Draw one shift's realization with torch (same distribution as :func:`draw_realization`).
+
+    Used by training (speed, GPU). ``generator`` is a ``torch.Generator`` on ``device``.
+    """
+    import torch
+
+    dtype = dtype or torch.float32
+    n_draws = batch if per_sample else 1
+    shape = _gain_shape(cfg, n_draws, graph.n_edges, n_features)
+    kw = dict(generator=generator, device=device, dtype=dtype)
+    if cfg.fading == "ideal":
+        h = torch.ones(shape, device=device, dtype=dtype)
+    elif cfg.fading == "rayleigh":
+        scale = graph.torch_cache("link_scale", lambda: link_scale(graph, cfg), device, dtype, key=cfg)
+        u = torch.rand(shape, **kw)
+        h = torch.sqrt(-2.0 * torch.log1p(-u)) * scale[None, :, None]  # inverse CDF, u in [0, 1)
+    else:
+        h = cfg.mu + cfg.delta * torch.randn(shape, **kw)
+    if cfg.reciprocal:
+        h = h[:, graph.torch_cache("reciprocal", graph.reciprocal_index, device, None), :]
+    gain = (h * h >= cfg.gamma).to(dtype) if cfg.csi else h
+    scale_n = graph.torch_cache("noise_scale", lambda: noise_scale(graph, cfg), device, dtype, key=cfg)
+    noise = None
+    if bool(torch.any(scale_n > 0)):
+        noise = torch.randn((batch, graph.n_nodes, n_features), **kw)
+    return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n)
+
+
+# --------------------------------------------------------------------------------------------
+# Apply: the AirGSO of eq. 5 as a deterministic function of (signal, realization)
+# --------------------------------------------------------------------------------------------
+def _is_torch(x: Any) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def signal_rms(signal: Any, graph: Any, tx_mask: Any = None) -> Any:
+    """rms over the nodes of each group of the values being transmitted, shape (B, G, F).
+
+    ``graph.node_group`` (N,) splits a disjoint union of graphs (one per sample) into groups;
+    a single graph is one group. Silent nodes (``tx_mask`` False) count as 0.
+    """
+    x2 = signal * signal
+    if tx_mask is not None:
+        x2 = x2 * tx_mask[None, :, None]
+    if graph.n_groups == 1:
+        return (x2.mean(1, keepdims=True) if not _is_torch(x2) else x2.mean(1, keepdim=True)) ** 0.5
+    if _is_torch(x2):
+        import torch
+
+        group = graph.torch_cache("node_group", lambda: graph.node_group, x2.device, None)
+        sums = torch.zeros((x2.shape[0], graph.n_groups, x2.shape[2]), dtype=x2.dtype, device=x2.device)
+        sums.index_add_(1, group, x2)
+        counts = graph.torch_cache("group_size", graph.group_sizes, x2.device, x2.dtype)
+        return (sums / counts[None, :, None]) ** 0.5
+    sums = np.zeros((x2.shape[0], graph.n_groups, x2.shape[2]), dtype=x2.dtype)
+    np.add.at(sums, (slice(None), graph.node_group), x2)
+    return np.sqrt(sums / graph.group_sizes()[None, :, None])
+
+
+def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None) -> Any:
+    """Received normalized sums of one AirGSO shift (eq. 5): ``S_air x + n``.
+
+    Args:
+        signal: x, shape (B, N, F): every node's transmitted frame (numpy or torch).
+        realization: from :func:`draw_realization` / :func:`draw_realization_torch` (same
+            array type as ``signal``).
+        graph: :class:`airgnn_mesh.graph.Graph` (canonical edge order).
+        tx_mask: optional (N,) 0/1 array, 0 for a node that does not transmit (dead or late
+            in the mesh); its values then contribute nothing, including to rms(x).
+    Returns:
+        y, shape (B, N, F), same type, dtype and device as ``signal``.
+    """
+    torch_mode = _is_torch(signal)
+    x = signal if tx_mask is None else signal * tx_mask[None, :, None]
+    if torch_mode:
+        import torch
+
+        senders = graph.torch_cache("senders", lambda: graph.senders, x.device, None)
+        receivers = graph.torch_cache("receivers", lambda: graph.receivers, x.device, None)
+        weights = graph.torch_cache("weights", lambda: graph.weights, x.device, x.dtype)
+        msg = x[:, senders, :] * (realization.edge_gain * weights[None, :, None])  # (B, E, F)
+        out = torch.zeros_like(x)
+        out.index_add_(1, receivers, msg)
+    else:
+        msg = x[:, graph.senders, :] * (realization.edge_gain * graph.weights[None, :, None])
+        out = np.zeros_like(x, dtype=np.result_type(x, msg))
+        if graph.n_edges:
+            recv_nodes, recv_starts = graph.receiver_segments()
+            out[:, recv_nodes, :] = np.add.reduceat(msg, recv_starts, axis=1)
+    if realization.noise is not None:
+        rms = signal_rms(x.detach() if torch_mode else x, graph)  # constant for gradients
+        if graph.n_groups > 1:
+            group = graph.torch_cache("node_group", lambda: graph.node_group, x.device, None) if torch_mode else graph.node_group
+            rms = rms[:, group, :]
+        out = out + realization.noise_scale[None, :, None] * rms * realization.noise
+    return out

@@ -1,0 +1,277 @@
+"""Run configuration: dataclass sections, TOML presets that hold only overrides, ``--set``.
+
+A run's config has the sections ``model`` (:class:`airgnn_mesh.filters.ModelConfig`),
+``channel`` (:class:`airgnn_mesh.channel.ChannelConfig`), ``train`` (:class:`TrainConfig`) and
+``data`` (the task's data config), plus ``task``, ``mode`` and ``seed``. Presets
+(``airgnn_mesh/presets/<task>-<preset>.toml``) override defaults; ``--set section.key=value``
+overrides the preset. The fully resolved config is saved in every checkpoint and result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+from .channel import ChannelConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
+TASKS = ("source-localization", "flocking")
+PRESETS = ("quick", "paper")
+
+
+class ConfigError(ValueError):
+    """A bad config key or value; the message names it."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimization (Adam, paper Sec. VII: beta1 = 0.9, beta2 = 0.999)."""
+
+    epochs: int = 30  # passes over the training set
+    lr: float = 1e-3  # paper: 1e-3 (source localization), 5e-4 (flocking)
+    batch_size: int = 50  # paper: 50 (source localization), 20 (flocking)
+    weight_decay: float = 0.0
+    train_draws: str = "batch"  # "batch": one channel draw per minibatch (paper, Alg. 4); "sample"
+    eval_draws: str = "sample"  # evaluation draws the channel per sample
+    eval_batch_size: int = 500  # samples per evaluation forward (memory only)
+    val_every: int = 1  # validate (and keep the best model) every this many epochs
+    device: str = "cpu"  # "cpu" | "cuda"
+    progress: bool = True  # show a progress bar on stderr
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "eval_batch_size", "val_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not self.lr > 0:
+            raise ConfigError(f"train.lr must be > 0, got {self.lr!r}")
+        for name in ("train_draws", "eval_draws"):
+            if getattr(self, name) not in ("batch", "sample"):
+                raise ConfigError(f"train.{name} must be 'batch' or 'sample', got {getattr(self, name)!r}")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ConfigError(f"train.device must be 'cpu' or 'cuda', got {self.device!r}")
+
+
+def _section_types() -> dict[str, type]:
+    from .filters import ModelConfig
+
+    return {"model": ModelConfig, "channel": ChannelConfig, "train": TrainConfig}
+
+
+def data_config_type(task: str) -> type:
+    """The data-config dataclass of a task."""
+    if task == "source-localization":
+        from .tasks.source_localization import SourceLocalizationConfig
+
+        return SourceLocalizationConfig
+    if task == "flocking":
+        from .tasks.flocking import FlockingConfig  # type: ignore[attr-defined]
+
+        return FlockingConfig
+    raise ConfigError(f"task must be one of {TASKS}, got {task!r}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The full resolved config of one training run."""
+
+    task: str
+    mode: str
+    seed: int
+    model: Any
+    channel: ChannelConfig
+    train: TrainConfig
+    data: Any
+    preset: str = "quick"
+
+    def to_dict(self) -> dict:
+        return {
+            "task": self.task, "mode": self.mode, "seed": self.seed, "preset": self.preset,
+            "model": _to_plain(dataclasses.asdict(self.model)),
+            "channel": _to_plain(dataclasses.asdict(self.channel)),
+            "train": _to_plain(dataclasses.asdict(self.train)),
+            "data": _to_plain(dataclasses.asdict(self.data)),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        try:
+            types = _section_types()
+            task = d["task"]
+            return cls(
+                task=task, mode=d["mode"], seed=int(d["seed"]), preset=d.get("preset", "quick"),
+                model=_build(types["model"], d["model"], "model"),
+                channel=_build(ChannelConfig, d["channel"], "channel"),
+                train=_build(TrainConfig, d["train"], "train"),
+                data=_build(data_config_type(task), d["data"], "data"),
+            )
+        except KeyError as exc:
+            raise ConfigError(f"config lacks {exc.args[0]!r}") from None
+
+    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> "RunConfig":
+        """A copy with ``{section: {key: value}}`` applied (values already typed)."""
+        d = self.to_dict()
+        for section, kv in overrides.items():
+            if section in ("task", "mode", "seed", "preset"):
+                d[section] = kv
+                continue
+            if section not in d:
+                raise ConfigError(f"unknown config section {section!r} (have model, channel, train, data)")
+            d[section].update(kv)
+        return RunConfig.from_dict(d)
+
+
+def _to_plain(v: Any) -> Any:
+    """JSON-safe: tuples -> lists, inf -> 'inf'."""
+    if isinstance(v, dict):
+        return {k: _to_plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_to_plain(x) for x in v]
+    if isinstance(v, float) and math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return v
+
+
+def _build(cls: type, values: dict, section: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - names
+    if unknown:
+        raise ConfigError(f"unknown key {section}.{sorted(unknown)[0]} (known: {', '.join(sorted(names))})")
+    typed = {k: _coerce(v, hints[k], f"{section}.{k}") for k, v in values.items()}
+    try:
+        return cls(**typed)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _coerce(value: Any, hint: Any, name: str) -> Any:
+    """Convert a TOML/JSON/CLI value to the field's declared type, or raise ConfigError."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(value, inner[0], name)
+    if origin in (tuple, list):
+        if isinstance(value, str):
+            value = [v for v in value.strip("[]() ").split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{name} must be a list, got {value!r}")
+        return tuple(_coerce(v, args[0] if args else int, name) for v in value)
+    try:
+        if hint is bool:
+            if isinstance(value, bool):
+                return value
+            if isinstance(value, str) and value.lower() in ("true", "1", "yes", "on"):
+                return True
+            if isinstance(value, str) and value.lower() in ("false", "0", "no", "off"):
+                return False
+            raise ValueError
+        if hint is int:
+            if isinstance(value, bool):
+                raise ValueError
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if hint is float:
+            if isinstance(value, bool):
+                raise ValueError
+            out = float(value)
+            if math.isnan(out):
+                raise ValueError
+            return out
+        if hint is str:
+            return str(value)
+    except (ValueError, TypeError):
+        raise ConfigError(f"{name} must be {getattr(hint, '__name__', hint)}, got {value!r}") from None
+    return value
+
+
+def parse_set(items: list[str]) -> dict[str, dict[str, str]]:
+    """``["channel.beta=1.5", ...]`` -> ``{"channel": {"beta": "1.5"}}`` (untyped strings)."""
+    out: dict[str, dict[str, str]] = {}
+    for item in items:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise ConfigError(f"--set expects section.key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        section, name = key.split(".", 1)
+        if not section or not name:
+            raise ConfigError(f"--set expects section.key=value, got {item!r}")
+        out.setdefault(section.strip(), {})[name.strip()] = value.strip()
+    return out
+
+
+def load_preset(task: str, preset: str) -> dict[str, dict[str, Any]]:
+    """The override sections of a packaged preset (``presets/<task>-<preset>.toml``)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset must be one of {PRESETS}, got {preset!r}")
+    name = f"{task}-{preset}.toml"
+    try:
+        text = resources.files("airgnn_mesh.presets").joinpath(name).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"no preset {preset!r} for task {task!r}") from None
+    return tomllib.loads(text)
+
+
+def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
+            overrides: dict[str, dict[str, Any]] | None = None) -> RunConfig:
+    """Defaults <- preset <- overrides, validated. Raises ConfigError naming a bad value."""
+    if task not in TASKS:
+        raise ConfigError(f"task must be one of {TASKS}, got {task!r}")
+    if mode not in MODES:
+        raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
+    sections: dict[str, dict[str, Any]] = {"model": {}, "channel": {}, "train": {}, "data": {}}
+    for src in (load_preset(task, preset), overrides or {}):
+        for section, kv in src.items():
+            if section not in sections:
+                raise ConfigError(f"unknown config section {section!r} (have model, channel, train, data)")
+            if not isinstance(kv, dict):
+                raise ConfigError(f"config section {section!r} must be a table")
+            sections[section].update(kv)
+    types = _section_types()
+    return RunConfig(
+        task=task, mode=mode, seed=int(seed), preset=preset,
+        model=_build(types["model"], sections["model"], "model"),
+        channel=_build(ChannelConfig, sections["channel"], "channel"),
+        train=_build(TrainConfig, sections["train"], "train"),
+        data=_build(data_config_type(task), sections["data"], "data"),
+    )
+
+
+def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:
+    """(training channel, test channel) of a mode (paper Sec. VII-A's four methods).
+
+    * ``ideal``: a GNN trained and tested without fading or noise (reference upper bound).
+    * ``gnn-air``: trained ideal, tested over the channel without CSI (the practical baseline).
+    * ``airgnn-nocsi``: trained and tested over the channel without CSI (Alg. 3).
+    * ``airgnn-csi``: trained and tested with truncated channel inversion (Alg. 2).
+    """
+    from .channel import IDEAL
+
+    air = dataclasses.replace(cfg.channel, csi=False)
+    if cfg.mode == "ideal":
+        return IDEAL, IDEAL
+    if cfg.mode == "gnn-air":
+        return IDEAL, air
+    if cfg.mode == "airgnn-nocsi":
+        return air, air
+    return dataclasses.replace(cfg.channel, csi=True), dataclasses.replace(cfg.channel, csi=True)
+
+
+def channel_from_dict(d: dict) -> ChannelConfig:
+    """A ChannelConfig from a saved (JSON) config section."""
+    return _build(ChannelConfig, d, "channel")

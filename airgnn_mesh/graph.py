@@ -1,0 +1,273 @@
+"""Topologies as edge lists in one canonical order: SBM, radius graphs, normalization.
+
+A :class:`Graph` holds directed edges ``e = (senders[e] -> receivers[e])`` with shift weights
+``weights[e] = [S]_{receiver, sender}`` (paper Sec. II: ``[S]_ij != 0`` iff node j is
+connected to node i). The canonical order sorts edges by (receiver, sender); the channel's
+draws follow it (see ``airgnn_mesh.channel``), so every process that holds the same graph
+draws the same realization. A graph may be a disjoint union of per-sample graphs
+(``node_group``), which is how time-varying topologies are batched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Graph:
+    """Directed weighted graph in canonical edge order.
+
+    Attributes:
+        n_nodes: N.
+        senders, receivers: (E,) int64 node indices, sorted by (receiver, sender).
+        weights: (E,) float64 shift weights ``[S]_{receiver, sender}``.
+        positions: optional (N, 2) node positions (km for source localization, m for
+            flocking); used for path loss.
+        node_group: optional (N,) int64 group of each node (disjoint union of graphs).
+    """
+
+    n_nodes: int
+    senders: np.ndarray
+    receivers: np.ndarray
+    weights: np.ndarray
+    positions: np.ndarray | None = None
+    node_group: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    # ---- construction -------------------------------------------------------------------
+    @classmethod
+    def from_edges(
+        cls,
+        n_nodes: int,
+        senders: Any,
+        receivers: Any,
+        weights: Any = None,
+        positions: Any = None,
+        node_group: Any = None,
+    ) -> "Graph":
+        """Validate and sort edges into canonical order. Rejects self-loops and duplicates."""
+        n_nodes = int(n_nodes)
+        if n_nodes < 1:
+            raise ValueError(f"n_nodes must be >= 1, got {n_nodes}")
+        s = np.asarray(senders, dtype=np.int64).reshape(-1)
+        r = np.asarray(receivers, dtype=np.int64).reshape(-1)
+        if s.shape != r.shape:
+            raise ValueError(f"senders and receivers differ in length: {s.shape[0]} vs {r.shape[0]}")
+        w = np.ones(s.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+        if w.shape != s.shape:
+            raise ValueError(f"weights has {w.shape[0]} entries for {s.shape[0]} edges")
+        if s.size and (s.min() < 0 or r.min() < 0 or s.max() >= n_nodes or r.max() >= n_nodes):
+            raise ValueError(f"edge endpoint out of range [0, {n_nodes})")
+        if np.any(s == r):
+            raise ValueError(f"self-loop on node {int(s[s == r][0])}: the air carries no link to oneself")
+        if not np.all(np.isfinite(w)):
+            raise ValueError("edge weights must be finite")
+        order = np.lexsort((s, r))
+        s, r, w = s[order], r[order], w[order]
+        if s.size > 1:
+            dup = (s[1:] == s[:-1]) & (r[1:] == r[:-1])
+            if np.any(dup):
+                i = int(np.argmax(dup))
+                raise ValueError(f"duplicate edge {int(s[i])}->{int(r[i])}")
+        pos = None
+        if positions is not None:
+            pos = np.asarray(positions, dtype=np.float64)
+            if pos.shape != (n_nodes, 2) or not np.all(np.isfinite(pos)):
+                raise ValueError(f"positions must be finite with shape ({n_nodes}, 2), got {pos.shape}")
+        grp = None
+        if node_group is not None:
+            grp = np.asarray(node_group, dtype=np.int64).reshape(-1)
+            if grp.shape != (n_nodes,) or grp.min() < 0:
+                raise ValueError(f"node_group must have shape ({n_nodes},) with entries >= 0")
+            if np.unique(grp).size != grp.max() + 1:
+                raise ValueError("node_group ids must be 0..G-1 with none empty")
+        return cls(n_nodes, s, r, w, pos, grp)
+
+    @classmethod
+    def from_dense(cls, matrix: Any, positions: Any = None) -> "Graph":
+        """From a dense shift operator S (N, N): edge j->i for every ``S[i, j] != 0``, i != j."""
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.ndim != 2 or m.shape[0] != m.shape[1]:
+            raise ValueError(f"shift operator must be square, got shape {m.shape}")
+        off = m.copy()
+        np.fill_diagonal(off, 0.0)
+        r, s = np.nonzero(off)
+        return cls.from_edges(m.shape[0], s, r, off[r, s], positions)
+
+    @classmethod
+    def disjoint_union(cls, graphs: Sequence["Graph"]) -> "Graph":
+        """One graph holding ``graphs`` side by side; ``node_group[i]`` is the index of its part."""
+        offsets = np.cumsum([0] + [g.n_nodes for g in graphs])
+        s = np.concatenate([g.senders + o for g, o in zip(graphs, offsets)])
+        r = np.concatenate([g.receivers + o for g, o in zip(graphs, offsets)])
+        w = np.concatenate([g.weights for g in graphs])
+        pos = None
+        if all(g.positions is not None for g in graphs):
+            pos = np.concatenate([g.positions for g in graphs])
+        grp = np.concatenate([np.full(g.n_nodes, k) for k, g in enumerate(graphs)])
+        return cls.from_edges(int(offsets[-1]), s, r, w, pos, grp)
+
+    # ---- views ---------------------------------------------------------------------------
+    @property
+    def n_edges(self) -> int:
+        return int(self.senders.shape[0])
+
+    @property
+    def n_groups(self) -> int:
+        return 1 if self.node_group is None else int(self.node_group.max()) + 1
+
+    def group_sizes(self) -> np.ndarray:
+        if self.node_group is None:
+            return np.array([self.n_nodes], dtype=np.float64)
+        return np.bincount(self.node_group, minlength=self.n_groups).astype(np.float64)
+
+    def to_dense(self) -> np.ndarray:
+        """Dense S, shape (N, N): ``S[receiver, sender] = weight``."""
+        m = np.zeros((self.n_nodes, self.n_nodes))
+        m[self.receivers, self.senders] = self.weights
+        return m
+
+    def adjacency(self) -> np.ndarray:
+        """0/1 adjacency, shape (N, N)."""
+        m = np.zeros((self.n_nodes, self.n_nodes))
+        m[self.receivers, self.senders] = 1.0
+        return m
+
+    def in_degrees(self) -> np.ndarray:
+        return np.bincount(self.receivers, minlength=self.n_nodes)
+
+    def in_neighbors(self, node: int) -> np.ndarray:
+        """Senders whose frames node ``node`` receives, in canonical order."""
+        return self.senders[self.receivers == node]
+
+    def edge_lengths(self) -> np.ndarray:
+        """(E,) Euclidean length of every edge, in the units of ``positions``."""
+        if self.positions is None:
+            raise ValueError("graph has no node positions")
+        d = self.positions[self.receivers] - self.positions[self.senders]
+        return np.sqrt((d * d).sum(1))
+
+    def is_symmetric(self) -> bool:
+        return bool(np.array_equal(self.to_dense(), self.to_dense().T))
+
+    def reciprocal_index(self) -> np.ndarray:
+        """(E,) for each edge j->i, the index of min(e, index of i->j): the shared draw."""
+        key = self._cache.get("reciprocal_np")
+        if key is not None:
+            return key
+        fwd = {(int(s), int(r)): e for e, (s, r) in enumerate(zip(self.senders, self.receivers))}
+        out = np.empty(self.n_edges, dtype=np.int64)
+        for e, (s, r) in enumerate(zip(self.senders, self.receivers)):
+            rev = fwd.get((int(r), int(s)))
+            if rev is None:
+                raise ValueError(f"reciprocal fading needs a symmetric graph; edge {s}->{r} has no reverse")
+            out[e] = min(e, rev)
+        self._cache["reciprocal_np"] = out
+        return out
+
+    def receiver_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(receivers with in-edges, start index of each one's run) for ``np.add.reduceat``."""
+        seg = self._cache.get("segments")
+        if seg is None:
+            starts = np.flatnonzero(np.r_[True, self.receivers[1:] != self.receivers[:-1]])
+            seg = (self.receivers[starts], starts)
+            self._cache["segments"] = seg
+        return seg
+
+    def torch_cache(self, name: str, make: Callable[[], Any], device: Any, dtype: Any, key: Any = None) -> Any:
+        """A torch copy of a per-graph numpy array, made once per (name, device, dtype, key)."""
+        import torch
+
+        k = (name, str(device), dtype, key)
+        t = self._cache.get(k)
+        if t is None:
+            arr = np.asarray(make())
+            t = torch.as_tensor(arr, device=device, dtype=dtype if dtype is not None else torch.long)
+            self._cache[k] = t
+        return t
+
+    # ---- normalization -------------------------------------------------------------------
+    def lambda_max(self) -> float:
+        """Largest eigenvalue magnitude of S (symmetric: eigvalsh; else |eig|)."""
+        m = self.to_dense()
+        if np.allclose(m, m.T):
+            vals = np.linalg.eigvalsh(m)
+            return float(np.max(np.abs(vals)))
+        return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+    def normalized(self) -> "Graph":
+        """S / lambda_max(S) (paper Sec. VII-A: S = A / lambda_max(A))."""
+        lam = self.lambda_max()
+        if lam <= 0:
+            raise ValueError("graph has no edges: lambda_max is 0")
+        return Graph.from_edges(self.n_nodes, self.senders, self.receivers, self.weights / lam,
+                                self.positions, self.node_group)
+
+    # ---- (de)serialization ---------------------------------------------------------------
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays (for checkpoints and topology frames)."""
+        out = {
+            "n_nodes": np.array(self.n_nodes, dtype=np.int64),
+            "senders": self.senders,
+            "receivers": self.receivers,
+            "weights": self.weights,
+        }
+        if self.positions is not None:
+            out["positions"] = self.positions
+        if self.node_group is not None:
+            out["node_group"] = self.node_group
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, Any]) -> "Graph":
+        try:
+            return cls.from_edges(int(np.asarray(arrays["n_nodes"])), arrays["senders"], arrays["receivers"],
+                                  arrays["weights"], arrays.get("positions"), arrays.get("node_group"))
+        except KeyError as exc:
+            raise ValueError(f"graph arrays lack {exc.args[0]!r}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Generators
+# --------------------------------------------------------------------------------------------
+def is_connected(adjacency: np.ndarray) -> bool:
+    """Whether the undirected graph of ``adjacency`` (N, N) is connected."""
+    from scipy.sparse.csgraph import connected_components
+
+    n_comp, _ = connected_components(adjacency != 0, directed=False)
+    return n_comp == 1
+
+
+def sbm_adjacency(
+    rng: np.random.Generator, n_nodes: int, n_communities: int, p_in: float, p_out: float, max_tries: int = 100
+) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric 0/1 SBM adjacency, connected, no self-loops (Sec. VII-A).
+
+    Nodes are split into ``n_communities`` equal contiguous blocks. Redraws until connected.
+    Returns (adjacency (N, N), community (N,)).
+    """
+    if n_nodes % n_communities:
+        raise ValueError(f"n_nodes={n_nodes} is not a multiple of n_communities={n_communities}")
+    for name, p in (("p_in", p_in), ("p_out", p_out)):
+        if not 0 <= p <= 1:
+            raise ValueError(f"{name} must be in [0, 1], got {p!r}")
+    community = np.repeat(np.arange(n_communities), n_nodes // n_communities)
+    prob = np.where(community[:, None] == community[None, :], p_in, p_out)
+    for _ in range(max_tries):
+        upper = np.triu(rng.random((n_nodes, n_nodes)) < prob, k=1)
+        adj = (upper | upper.T).astype(np.float64)
+        if is_connected(adj):
+            return adj, community
+    raise ValueError(f"no connected SBM graph in {max_tries} draws (p_in={p_in}, p_out={p_out})")
+
+
+def radius_edges(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Directed edges (both directions) between nodes closer than ``radius`` (flocking)."""
+    d = positions[:, None, :] - positions[None, :, :]
+    close = (d * d).sum(-1) < radius * radius
+    np.fill_diagonal(close, False)
+    r, s = np.nonzero(close)
+    return s, r

@@ -1,0 +1,1 @@
+"""Packaged presets: TOML files holding only overrides of the config defaults."""

@@ -1,0 +1,1 @@
+"""The paper's tasks (Sec. VII): source localization and multi-robot flocking."""
