@@ -55,10 +55,13 @@ A realization is then applied by :func:`apply`, which accepts numpy arrays or to
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
 
 FADINGS = ("ideal", "rayleigh", "gaussian")
 FADING_BLOCKS = ("frame", "feature")
@@ -364,8 +367,41 @@ def signal_rms(signal: Any, graph: Any, tx_mask: Any = None) -> Any:
     return np.sqrt(sums / graph.group_sizes()[None, :, None])
 
 
+def _permute(x: Any, axes: tuple[int, ...]) -> Any:
+    return x.permute(*axes) if _is_torch(x) else x.transpose(axes)
+
+
+def _shift_operator(graph: Any, edge_gain: Any, like: Any) -> Any:
+    """The realized S_air of every draw block as one block-diagonal sparse CSR matrix.
+
+    ``edge_gain`` (D, E, Fg) gives G = D * Fg blocks; block g has entries
+    ``[S_air]_{r_e, s_e} = w_e * g_e`` in canonical (receiver, sender) order, which is CSR
+    order. Shape (G*N, G*N); scipy.sparse for numpy, torch sparse CSR for torch.
+    """
+    d, e, fg = edge_gain.shape
+    n_blocks, n = d * fg, graph.n_nodes
+    if _is_torch(like):
+        import torch
+
+        weights = graph.torch_cache("weights", lambda: graph.weights, like.device, like.dtype)
+        values = (_permute(edge_gain, (0, 2, 1)) * weights).reshape(-1)  # (G*E,) block-major
+        crow = graph.torch_cache("csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
+        cols = graph.torch_cache("csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
+        return torch.sparse_csr_tensor(crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n),
+                                       check_invariants=False)
+    from scipy.sparse import csr_matrix
+
+    values = (_permute(edge_gain, (0, 2, 1)) * graph.weights).reshape(-1)
+    crow, cols = graph.block_csr(n_blocks)
+    return csr_matrix((values.astype(like.dtype, copy=False), cols, crow), shape=(n_blocks * n, n_blocks * n))
+
+
 def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None) -> Any:
     """Received normalized sums of one AirGSO shift (eq. 5): ``S_air x + n``.
+
+    ``[S_air x]_i = sum_{e=(j->i)} w_e g_e x_j`` is one sparse (edge-list, O(|E| B F)) product
+    per draw block: the batch's frames are laid out so that each block of the realization
+    (one per sample and/or feature, see :class:`Realization`) multiplies its own columns.
 
     Args:
         signal: x, shape (B, N, F): every node's transmitted frame (numpy or torch).
@@ -379,23 +415,27 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
     """
     torch_mode = _is_torch(signal)
     x = signal if tx_mask is None else signal * tx_mask[None, :, None]
-    if torch_mode:
-        import torch
-
-        senders = graph.torch_cache("senders", lambda: graph.senders, x.device, None)
-        receivers = graph.torch_cache("receivers", lambda: graph.receivers, x.device, None)
-        weights = graph.torch_cache("weights", lambda: graph.weights, x.device, x.dtype)
-        msg = x[:, senders, :] * (realization.edge_gain * weights[None, :, None])  # (B, E, F)
-        out = torch.zeros_like(x)
-        out.index_add_(1, receivers, msg)
+    b, n, f = x.shape
+    d, _, fg = realization.edge_gain.shape
+    if d not in (1, b) or fg not in (1, f):
+        raise ValueError(f"realization gains of shape {tuple(realization.edge_gain.shape)} do not fit a signal of shape {(b, n, f)}")
+    s_air = _shift_operator(graph, realization.edge_gain, x)
+    # lay the frames out as (blocks * N, columns): block index = (sample if D = B) x (feature if Fg = F)
+    if d == 1 and fg == 1:
+        cols = _permute(x, (1, 0, 2)).reshape(n, b * f)  # (N, B F)
+        out = _permute((s_air @ cols).reshape(n, b, f), (1, 0, 2))
+    elif fg == 1:
+        out = (s_air @ x.reshape(b * n, f)).reshape(b, n, f)  # blocks over samples
+    elif d == 1:
+        cols = _permute(x, (2, 1, 0)).reshape(f * n, b)  # blocks over features
+        out = _permute((s_air @ cols).reshape(f, n, b), (2, 1, 0))
     else:
-        msg = x[:, graph.senders, :] * (realization.edge_gain * graph.weights[None, :, None])
-        out = np.zeros_like(x, dtype=np.result_type(x, msg))
-        if graph.n_edges:
-            recv_nodes, recv_starts = graph.receiver_segments()
-            out[:, recv_nodes, :] = np.add.reduceat(msg, recv_starts, axis=1)
+        cols = _permute(x, (0, 2, 1)).reshape(b * f * n, 1)  # blocks over (sample, feature)
+        out = _permute((s_air @ cols).reshape(b, f, n), (0, 2, 1))
+    if not torch_mode:
+        out = np.asarray(out)
     if realization.noise is not None:
-        rms = signal_rms(x.detach() if torch_mode else x, graph)  # constant for gradients
+        rms = signal_rms(x.detach() if torch_mode else x, graph)  # (B, G, F), constant for gradients
         if graph.n_groups > 1:
             group = graph.torch_cache("node_group", lambda: graph.node_group, x.device, None) if torch_mode else graph.node_group
             rms = rms[:, group, :]

@@ -177,6 +177,22 @@ class Graph:
             self._cache["segments"] = seg
         return seg
 
+    def block_csr(self, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+        """CSR (row pointers, column indices) of ``n_blocks`` copies of S on the diagonal.
+
+        Canonical edge order is CSR order (rows = receivers, columns = senders).
+        """
+        key = ("block_csr", n_blocks)
+        got = self._cache.get(key)
+        if got is None:
+            counts = np.bincount(self.receivers, minlength=self.n_nodes)
+            rows = np.tile(counts, n_blocks)
+            crow = np.r_[0, np.cumsum(rows)].astype(np.int64)
+            cols = (self.senders[None, :] + self.n_nodes * np.arange(n_blocks)[:, None]).reshape(-1)
+            got = (crow, cols.astype(np.int64))
+            self._cache[key] = got
+        return got
+
     def torch_cache(self, name: str, make: Callable[[], Any], device: Any, dtype: Any, key: Any = None) -> Any:
         """A torch copy of a per-graph numpy array, made once per (name, device, dtype, key)."""
         import torch

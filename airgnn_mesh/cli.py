@@ -1,0 +1,184 @@
+"""``airgnn-mesh``: the command line.
+
+Every command exits 0 on success, 2 with one line ``airgnn-mesh: error: ...`` on bad flags,
+values, files or checkpoints (no traceback), and 130 on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+PROG = "airgnn-mesh"
+
+
+class UsageError(Exception):
+    """Bad command-line usage; printed as one line, exit 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports errors as one line (no usage dump) and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default="source-localization", help="source-localization | flocking")
+    p.add_argument("--preset", default="quick", help="quick | paper (TOML overrides in airgnn_mesh/presets)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value, e.g. --set channel.beta=1.5 (repeatable)")
+    p.add_argument("--seed", type=int, default=0, help="run seed: graph, data, init, channel draws (default 0)")
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=2, sort_keys=True, default=str))
+
+
+# ---- train ------------------------------------------------------------------------------------
+def cmd_train(args: argparse.Namespace) -> int:
+    from . import config
+    from .train import train_run
+
+    cfg = config.resolve(args.task, args.mode, args.preset, args.seed, config.parse_set(args.overrides))
+    out = Path(args.out)
+    metrics = train_run(cfg, out, progress=not args.quiet)
+    summary = {k: metrics[k] for k in metrics if k not in ("history", "config")}
+    if args.json:
+        _print_json(summary)
+    else:
+        from .report import format_run
+
+        print(format_run(metrics, out))
+    return 0
+
+
+# ---- evaluate ---------------------------------------------------------------------------------
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from . import config
+    from .train import evaluate_run
+
+    result = evaluate_run(args.run, config.parse_set(args.overrides), args.test_channel, args.seed)
+    if args.out:
+        from .train import write_json
+
+        write_json(Path(args.out), result)
+    if args.json:
+        _print_json({k: v for k, v in result.items() if k != "config"})
+    else:
+        from .report import format_evaluation
+
+        print(format_evaluation(result))
+    return 0
+
+
+# ---- compare: the four methods over seeds -----------------------------------------------------
+def cmd_compare(args: argparse.Namespace) -> int:
+    from . import config
+    from .report import compare_modes, format_table
+
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    overrides = config.parse_set(args.overrides)
+    table = compare_modes(args.task, args.preset, list(range(args.seed, args.seed + args.seeds)), overrides,
+                          Path(args.out), progress=not args.quiet)
+    if args.json:
+        _print_json(table)
+    else:
+        print(format_table(table))
+    return 0
+
+
+# ---- bench ------------------------------------------------------------------------------------
+def cmd_bench_train(args: argparse.Namespace) -> int:
+    from .bench_train import format_bench, run_bench
+
+    result = run_bench(repeats=args.repeats, steps=args.steps, dense_sizes=tuple(args.sizes))
+    if args.json:
+        _print_json(result)
+    else:
+        print(format_bench(result))
+    return 0
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog=PROG, description="Graph neural networks over the air: train, evaluate, run as a Zenoh mesh.")
+    parser.add_argument("--version", action="version", version=f"{PROG} " + __import__("airgnn_mesh").__version__)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+
+    p = sub.add_parser("train", help="train one (task, mode, seed) run into a directory")
+    _add_config_flags(p)
+    p.add_argument("--mode", required=True, help="ideal | gnn-air | airgnn-nocsi | airgnn-csi")
+    p.add_argument("--out", required=True, help="run directory (model.npz, metrics.json)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="re-evaluate a trained run, e.g. under another channel")
+    p.add_argument("--run", required=True, help="run directory written by 'train'")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="channel.* or train.* override, e.g. --set channel.beta=1.5")
+    p.add_argument("--test-channel", default="mode", choices=None,
+                   help="mode (default: the mode's test channel) | ideal | nocsi | csi")
+    p.add_argument("--seed", type=int, default=None, help="seed of the evaluation's channel draws")
+    p.add_argument("--out", default=None, help="also write the result JSON here")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare", help="train and test the four methods over seeds; print the results table")
+    _add_config_flags(p)
+    p.add_argument("--seeds", type=int, default=3, help="number of seeds (default 3)")
+    p.add_argument("--out", default="runs/compare", help="directory of the runs (default runs/compare)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=cmd_compare)
+
+    bench = sub.add_parser("bench", help="benchmarks (figures and ratios measured in one run)")
+    bsub = bench.add_subparsers(dest="bench", metavar="WHAT", parser_class=Parser)
+    p = bsub.add_parser("train", help="seconds per training step by mode; edge list vs dense")
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats; the median is reported (default 5)")
+    p.add_argument("--steps", type=int, default=20, help="training steps per repeat (default 20)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[100, 2000], help="graph sizes for edge list vs dense")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench_train)
+
+    try:
+        from . import cli_mesh
+    except ImportError as exc:  # the mesh commands need zenoh; the core commands don't
+        if "zenoh" not in str(exc) and "cli_mesh" not in str(exc):
+            raise
+    else:
+        cli_mesh.register(sub, bsub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from .checkpoint import CheckpointError
+    from .config import ConfigError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            if args.command == "bench":
+                raise UsageError("bench needs a target, e.g. 'airgnn-mesh bench train' (see 'airgnn-mesh bench --help')")
+            parser.print_help()
+            return 2
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except (ConfigError, CheckpointError, ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"{PROG}: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,205 @@
+"""``airgnn-mesh bench mesh``: the mesh against raw Zenoh rounds and the centralized model.
+
+Measured in one run, medians (issue "Performance"):
+
+* ``raw_round_ms[N]``: one synchronized round of N client processes through one relay
+  (:mod:`airgnn_mesh.mesh.raw_round`), frames the size of the mesh's single-sample tx frame.
+* ``latency_ms[N]``: single-sample inference on an N-node mesh; ``latency_to_raw_ratio[N]`` =
+  latency / (L x K raw rounds).
+* ``samples_per_s`` / ``centralized_samples_per_s`` / ``throughput_ratio`` on the largest N, B
+  samples per frame, for ``fading_block`` frame (and ``samples_per_s_by_fading_block``),
+  the centralized figure being the float64 torch model in one process on the same keyed draws.
+* ``ready_seconds`` (spawn to ready, largest N), ``node_rss_mb`` (largest node agent RSS),
+  ``emulator_round_ms`` (``apply_round`` at ``emulator_nodes`` nodes, F = 32, B = 1 and 100).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import channel as ch
+from .. import wire
+
+
+def _sbm_graph(n: int, seed: int = 0, mean_degree: float | None = None):
+    from ..graph import Graph, sbm_adjacency
+
+    communities = 10 if n % 10 == 0 and n >= 20 else 2
+    p_in, p_out = 0.8, 0.2
+    if mean_degree is not None:  # scale both probabilities to a target mean degree
+        scale = mean_degree / (p_in * n / communities + p_out * n * (1 - 1 / communities))
+        p_in, p_out = min(1.0, p_in * scale), min(1.0, p_out * scale)
+    rng = np.random.default_rng([seed, n])
+    adj, _ = sbm_adjacency(rng, n, communities, p_in, p_out)
+    return Graph.from_dense(adj, positions=rng.uniform(-5, 5, (n, 2))).normalized()
+
+
+def _bench_run_dir(root: Path, n: int) -> Path:
+    """A checkpoint with the quick preset's architecture (untrained) on an n-node SBM graph."""
+    import torch
+
+    from ..checkpoint import save_checkpoint
+    from ..config import resolve
+    from ..filters import AirGNN
+
+    run = resolve("source-localization", "airgnn-nocsi", preset="quick",
+                  overrides={"model": {"dtype": "float64"}, "data": {"n_nodes": n, "n_communities": 10 if n % 10 == 0 else 2}})
+    torch.manual_seed(0)
+    weights = AirGNN(run.model, input_scale=50.0).export_weights()
+    d = root / f"n{n}"
+    save_checkpoint(d / "model.npz", run.to_dict(), _sbm_graph(n), weights)
+    return d
+
+
+def raw_round_ms(n: int, rounds: int, size: int) -> float:
+    from .procs import wait_listening
+    from .runinfo import free_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round"]
+    relay = subprocess.Popen(mod + ["relay", "--endpoint", ep, "--n", str(n), "--rounds", str(rounds)],
+                             stdout=subprocess.PIPE, text=True, process_group=0)
+    clients = []
+    try:
+        wait_listening(port, 30, relay)
+        clients = [subprocess.Popen(mod + ["client", "--endpoint", ep, "--id", str(i), "--rounds", str(rounds),
+                                           "--size", str(size)], process_group=relay.pid) for i in range(n)]
+        out, _ = relay.communicate(timeout=300)
+        times = np.array(__import__("json").loads(out.strip().splitlines()[-1]))
+        return float(np.median(times) * 1e3)
+    finally:
+        for p in [relay, *clients]:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+
+
+def emulator_round_ms(n: int, f: int = 32, batch: int = 1, repeats: int = 5) -> float:
+    from .emulation import Topology, apply_round
+
+    g = _sbm_graph(n, mean_degree=20)
+    topo = Topology(1, g, ch.ChannelConfig(snr_db=20.0), 0)
+    rng = np.random.default_rng(0)
+    values = {i: rng.normal(size=(batch, f)) for i in range(n)}
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        apply_round(topo, (r, 0, 0), values, (batch, f))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def _node_rss_mb(pids) -> float:
+    import psutil
+
+    rss = []
+    for pid in pids:
+        try:
+            rss.append(psutil.Process(pid).memory_info().rss / 2**20)
+        except psutil.NoSuchProcess:
+            pass
+    return float(max(rss, default=float("nan")))
+
+
+def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int = 500, emulator_nodes: int = 1000,
+              run_dir: str | None = None, throughput_inferences: int = 4) -> dict:
+    from ..checkpoint import load_checkpoint
+    from ..cli_mesh import _open_client, start_mesh
+    from .driver import ZenohDriver
+    from .reference import CentralizedReference
+    from .runinfo import channel_seed, run_test_channel
+
+    nodes = sorted(set(int(n) for n in nodes))
+    res: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.system()} {platform.release()}",
+                 "python": platform.python_version(), "raw_round_ms": {}, "latency_ms": {},
+                 "latency_to_raw_ratio": {}, "batch": batch}
+    with tempfile.TemporaryDirectory(prefix="airgnn-bench-") as tmp:
+        for n in nodes:
+            d = Path(run_dir) if run_dir and load_checkpoint(run_dir).graph.n_nodes == n else _bench_run_dir(Path(tmp), n)
+            ckpt = load_checkpoint(d)
+            w = ckpt.weights
+            f_max = max(l.in_features for l in w.layers)
+            size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
+            lk = sum(l.n_shifts for l in w.layers)
+            res["raw_round_ms"][n] = raw_round_ms(n, rounds, size)
+            mp, ready = start_mesh(d, None, f"bench{n}", ready_timeout_s=120)
+            with mp, _open_client(mp.spec.endpoint) as session:
+                drv = ZenohDriver(session, f"bench{n}", n, w.n_outputs)
+                drv.wait_ready(n, 60)
+                x1 = np.random.default_rng(0).normal(size=(1, n, 1)) * 0.02
+                lat = []
+                for r in range(repeats + 3):
+                    t0 = time.perf_counter()
+                    drv.infer(r, x1, timeout_s=60)
+                    if r >= 3:
+                        lat.append(time.perf_counter() - t0)
+                res["latency_ms"][n] = float(np.median(lat) * 1e3)
+                res["latency_to_raw_ratio"][n] = res["latency_ms"][n] / (lk * res["raw_round_ms"][n])
+                res.setdefault("rounds_per_inference", lk)
+                res.setdefault("tx_frame_bytes", {})[n] = size
+                if n == nodes[-1]:
+                    res["ready_seconds"] = ready
+                    res["nodes_throughput"] = n
+                    res["node_rss_mb"] = _node_rss_mb(p.pid for name, p in mp.procs.items() if name.startswith("node-"))
+                    xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
+                    base = repeats + 10
+                    sps, cen = {}, {}
+                    version = 2
+                    for block in ch.FADING_BLOCKS:
+                        chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
+                        drv.set_topology(wire.TopologyFrame(version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)))
+                        version += 1
+                        jobs = [(base + j, xb) for j in range(throughput_inferences)]
+                        base += throughput_inferences
+                        t0 = time.perf_counter()
+                        for _ in drv.run(jobs, window=2, timeout_s=120):
+                            pass
+                        sps[block] = batch * throughput_inferences / (time.perf_counter() - t0)
+                        ref = CentralizedReference(w, ckpt.graph, chan, channel_seed(ckpt))
+                        t0 = time.perf_counter()
+                        for inf, xx in jobs[:2]:
+                            ref.outputs(inf, xx)
+                        cen[block] = batch * 2 / (time.perf_counter() - t0)
+                    res["samples_per_s_by_fading_block"] = sps
+                    res["centralized_samples_per_s_by_fading_block"] = cen
+                    res["samples_per_s"] = sps["frame"]
+                    res["centralized_samples_per_s"] = cen["frame"]
+                    res["throughput_ratio"] = sps["frame"] / cen["frame"]
+                    res["throughput_ratio_by_fading_block"] = {b: sps[b] / cen[b] for b in sps}
+    res["emulator_nodes"] = emulator_nodes
+    res["emulator_round_ms"] = {"B=1": emulator_round_ms(emulator_nodes, 32, 1),
+                                "B=100": emulator_round_ms(emulator_nodes, 32, 100, repeats=3)}
+    return res
+
+
+def _chan_dict(c: ch.ChannelConfig) -> dict:
+    import dataclasses
+    import math
+
+    return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
+
+
+def format_bench(r: dict) -> str:
+    lines = [f"bench mesh on {r['machine']} (python {r['python']}); medians"]
+    for n in r["latency_ms"]:
+        lines.append(f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
+                     f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f})")
+    if "samples_per_s" in r:
+        for b, v in r["samples_per_s_by_fading_block"].items():
+            c = r["centralized_samples_per_s_by_fading_block"][b]
+            lines.append(f"  throughput N={r['nodes_throughput']}, B={r['batch']}, fading_block={b}: mesh {v:.0f} samples/s, "
+                         f"centralized {c:.0f} samples/s (ratio {v / c:.2f})")
+        lines.append(f"  ready {r['ready_seconds']:.1f} s for N={r['nodes_throughput']}; largest node agent RSS {r['node_rss_mb']:.1f} MB")
+    lines.append(f"  emulator compute per round at {r['emulator_nodes']} nodes, F=32: "
+                 + ", ".join(f"{k} {v:.1f} ms" for k, v in r["emulator_round_ms"].items()))
+    return "\n".join(lines)

@@ -1,0 +1,184 @@
+"""The driver: feeds inputs to the node agents and collects their outputs over Zenoh.
+
+Declares publishers ``in/<i>``, a subscriber ``out/*`` and a liveliness subscriber on
+``alive/**`` (history), so it knows which nodes, emulator and weights service are alive. Every
+wait has a timeout; an inference whose outputs do not all arrive in time raises
+:class:`MeshTimeoutError` naming what is missing (and whether the emulator is gone).
+Inferences can be pipelined (:meth:`ZenohDriver.run`): up to ``window`` in flight.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any, Iterable
+
+import msgpack
+import numpy as np
+import zenoh
+
+from .. import wire
+
+
+class MeshTimeoutError(TimeoutError):
+    """An inference (or readiness) did not complete in time."""
+
+
+class MeshNodeError(RuntimeError):
+    """A node reported an error for an inference."""
+
+
+class ZenohDriver:
+    """Inputs x (B, N, F0) in, outputs (B, N, C) out (NaN rows for nodes that gave none)."""
+
+    def __init__(self, session: Any, mesh: str, n_nodes: int, n_outputs: int) -> None:
+        self.session, self.mesh, self.n_nodes, self.n_outputs = session, mesh, n_nodes, n_outputs
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._cv = threading.Condition()
+        self.alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
+        self.decode_rejected = 0
+        prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
+        self._pubs = {i: session.declare_publisher(wire.key(mesh, "in", i), congestion_control=zenoh.CongestionControl.BLOCK,
+                                                   express=True) for i in range(n_nodes)}
+        self._out_sub = session.declare_subscriber(wire.key(mesh, "out", "*"), lambda s: self._q.put(("out", s.payload.to_bytes())))
+
+        def on_alive(sample: Any) -> None:
+            parts = str(sample.key_expr)[len(prefix) + 1:].split("/")
+            if len(parts) != 2 or parts[0] not in self.alive:
+                return
+            ident = int(parts[1]) if parts[1].isdigit() else parts[1]
+            with self._cv:
+                (self.alive[parts[0]].add if sample.kind == zenoh.SampleKind.PUT else self.alive[parts[0]].discard)(ident)
+                self._cv.notify_all()
+            self._q.put(("alive", None))
+
+        self._alive_sub = session.liveliness().declare_subscriber(prefix + "/**", on_alive, history=True)
+        self._buffer: dict[int, dict[int, wire.OutFrame]] = {}
+
+    # ---- readiness ------------------------------------------------------------------------
+    def wait_ready(self, n_nodes: int, timeout_s: float = 30.0) -> float:
+        """Wait until ``n_nodes`` nodes (holding weights), the emulator and the weights service
+        are alive and every input publisher matches its node. Returns seconds waited."""
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
+        with self._cv:
+            while not (len(self.alive["node"]) >= n_nodes and self.alive["emulator"] and self.alive["weights"]):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise MeshTimeoutError(
+                        f"mesh not ready after {timeout_s:g} s: {len(self.alive['node'])}/{n_nodes} nodes, "
+                        f"emulator {'up' if self.alive['emulator'] else 'missing'}, "
+                        f"weights service {'up' if self.alive['weights'] else 'missing'}")
+                self._cv.wait(left)
+            nodes = sorted(self.alive["node"])
+        for i in nodes:
+            if i in self._pubs:
+                while not self._pubs[i].matching_status.matching:
+                    if time.monotonic() > deadline:
+                        raise MeshTimeoutError(f"input publisher of node {i} matched no subscriber in {timeout_s:g} s")
+                    time.sleep(0.005)
+        return time.monotonic() - t0
+
+    # ---- inference ------------------------------------------------------------------------
+    def submit(self, inference: int, x: np.ndarray) -> set:
+        """Send inference ``inference``'s inputs x (B, N, F0) to every alive node; returns them."""
+        with self._cv:
+            targets = set(self.alive["node"]) & set(self._pubs)
+        for i in sorted(targets):
+            self._pubs[i].put(wire.encode(wire.InputFrame(inference, i, np.ascontiguousarray(x[:, i, :], dtype=np.float64))))
+        self._buffer.setdefault(inference, {})
+        return targets
+
+    def collect(self, inference: int, batch: int, targets: set, timeout_s: float) -> tuple[np.ndarray, set]:
+        """Wait for the outputs of ``inference`` from ``targets`` (minus nodes that died)."""
+        deadline = time.monotonic() + timeout_s
+        got = self._buffer.setdefault(inference, {})
+        while True:
+            with self._cv:
+                emulator_up = bool(self.alive["emulator"])
+                # a node that left counts as dead only while the emulator (the router) is up;
+                # without it every token vanishes and nothing can be concluded
+                waiting = ((targets & self.alive["node"]) if emulator_up else set(targets)) - set(got)
+            if not waiting:
+                break
+            left = deadline - time.monotonic()
+            if left <= 0:
+                why = "the channel emulator is gone" if not emulator_up else "the emulator is alive"
+                raise MeshTimeoutError(f"inference {inference} timed out after {timeout_s:g} s: "
+                                       f"{len(waiting)} of {len(targets)} nodes gave no output ({why})")
+            try:
+                kind, payload = self._q.get(timeout=left)
+            except queue.Empty:
+                continue
+            if kind != "out":
+                continue
+            try:
+                f = wire.decode(payload, expect="out")
+            except wire.FrameError:
+                self.decode_rejected += 1
+                continue
+            if f.error is not None:
+                raise MeshNodeError(f"node {f.node}, inference {f.inference}: {f.error}")
+            if f.inference in self._buffer:
+                self._buffer[f.inference][f.node] = f
+        del self._buffer[inference]
+        out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
+        missing: set = set()
+        for node, f in got.items():
+            if f.values.shape == (batch, self.n_outputs):
+                out[:, node, :] = f.values
+            missing.update(f.missing)
+        return out, missing
+
+    def infer(self, inference: int, x: np.ndarray, timeout_s: float = 10.0) -> tuple[np.ndarray, set]:
+        return self.collect(inference, x.shape[0], self.submit(inference, x), timeout_s)
+
+    def run(self, batches: Iterable[tuple[int, np.ndarray]], window: int = 1, timeout_s: float = 10.0):
+        """Pipelined inference: yields (inference, outputs, missing, latency_s) in order."""
+        inflight: list = []
+        it = iter(batches)
+        done = False
+        while True:
+            while not done and len(inflight) < window:
+                try:
+                    inf, x = next(it)
+                except StopIteration:
+                    done = True
+                    break
+                inflight.append((inf, x.shape[0], time.perf_counter(), self.submit(inf, x)))
+            if not inflight:
+                return
+            inf, b, t0, targets = inflight.pop(0)
+            out, missing = self.collect(inf, b, targets, timeout_s)
+            yield inf, out, missing, time.perf_counter() - t0
+
+    # ---- topology and stats ---------------------------------------------------------------
+    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0) -> None:
+        """Send a topology to the emulator and wait for its acknowledgement."""
+        for reply in self.session.get(wire.key(self.mesh, "topology"), payload=wire.encode(frame), timeout=timeout_s):
+            if reply.ok is not None:
+                ack = msgpack.unpackb(reply.ok.payload.to_bytes())
+                if not ack.get("ok"):
+                    raise ValueError(f"emulator rejected topology {frame.version}: {ack.get('error')}")
+                return
+        raise MeshTimeoutError(f"no acknowledgement of topology {frame.version} within {timeout_s:g} s")
+
+    def stats(self, timeout_s: float = 3.0) -> list[dict]:
+        """Counters of every process answering on ``stats/**``."""
+        out = []
+        for reply in self.session.get(wire.key(self.mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
+                except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
+                    pass
+        return out
+
+    def next_inference(self, timeout_s: float = 3.0) -> int:
+        """An inference id above every one the emulator has seen (ids must only grow)."""
+        seen = [int(s.get("max_inference", -1)) for s in self.stats(timeout_s) if s.get("role") == "emulator"]
+        return max(seen, default=-1) + 1
+
+    def frames_rejected(self, timeout_s: float = 3.0) -> int:
+        return self.decode_rejected + sum(int(s.get("rejected", 0)) for s in self.stats(timeout_s))

@@ -1,0 +1,168 @@
+"""The channel emulator's logic without I/O: collect a round's transmissions, apply the channel.
+
+A round (inference, layer, shift) opens with its first TxFrame and closes when every expected
+sender -- a node of the topology that is alive (liveliness) -- has transmitted, or at its
+deadline (``deadline_s`` after opening). Senders that sent nothing contribute nothing
+(``tx_mask``, also not to rms(x)) and are listed in every RxFrame's ``missing``. The round's
+realization is drawn from ``channel.round_rng(seed, inference, layer, shift)`` per sample
+and applied with ``channel.apply`` -- the very functions the centralized model uses
+(``filters.keyed_realizations``), so there is no second copy of the channel math
+(paper eq. 2-5; DESIGN.md "The channel, defined once").
+
+Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes
+y = S_air x + n (B, N, F) and sends receiver i its row y[:, i, :].
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import channel as ch
+from ..graph import Graph
+from ..wire import RxFrame, TopologyFrame, TxFrame
+
+MAX_OPEN_ROUNDS = 4096
+CLOSED_MEMORY = 65536
+
+
+@dataclass
+class Round:
+    """One open round: values received so far (node -> (B, F)) and its deadline."""
+
+    round_id: tuple[int, int, int]
+    deadline: float
+    shape: tuple[int, int]
+    values: dict = field(default_factory=dict)
+    topology: "Topology" = None
+    pending: set = field(default_factory=set)  # expected senders (alive, in the topology) not heard yet
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Graph + channel + seed of the rounds opened while it is current; ``version`` >= 1."""
+
+    version: int
+    graph: Graph
+    channel: ch.ChannelConfig
+    seed: int
+
+
+class EmulatorCore:
+    """Round collection and channel application (pure: time comes in as ``now``)."""
+
+    def __init__(self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None) -> None:
+        self.topology = topology
+        self.deadline_s = float(deadline_s)
+        self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
+        self.rounds: dict[tuple, Round] = {}
+        self.closed: OrderedDict = OrderedDict()
+        self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1}
+
+    # ---- events -----------------------------------------------------------------------
+    def set_topology(self, frame: TopologyFrame) -> None:
+        """Adopt a newer topology for rounds opened from now on (ValueError if invalid)."""
+        if frame.version <= self.topology.version:
+            raise ValueError(f"topology version {frame.version} is not newer than {self.topology.version}")
+        graph = Graph.from_arrays(frame.graph)
+        cfg = self.topology.channel if frame.channel is None else _channel_from_dict(frame.channel)
+        seed = self.topology.seed if frame.seed is None else int(frame.seed)
+        ch.link_scale(graph, cfg)  # fails early on path loss without positions
+        self.topology = Topology(frame.version, graph, cfg, seed)
+
+    def on_alive(self, node: int, alive: bool, now: float) -> list[RxFrame]:
+        """Liveliness change of a node; a death can complete rounds waiting for it."""
+        if alive:
+            self.alive.add(node)
+            return []
+        self.alive.discard(node)
+        for rnd in self.rounds.values():
+            rnd.pending.discard(node)
+        return self._close_complete()
+
+    def on_tx(self, frame: TxFrame, now: float) -> list[RxFrame]:
+        """One node's transmission. Returns the rx frames of the rounds it completed."""
+        rid = frame.round_id
+        rnd = self.rounds.get(rid)
+        if rnd is None:
+            if rid in self.closed:
+                self.counters["late"] += 1
+                return []
+            if len(self.rounds) >= MAX_OPEN_ROUNDS:
+                self.counters["rejected"] += 1
+                return []
+            n = self.topology.graph.n_nodes
+            rnd = Round(rid, now + self.deadline_s, tuple(frame.values.shape), topology=self.topology,
+                        pending={i for i in self.alive if i < n})
+            self.rounds[rid] = rnd
+        if frame.node >= rnd.topology.graph.n_nodes or frame.node in rnd.values or tuple(frame.values.shape) != rnd.shape:
+            self.counters["rejected"] += 1
+            return []
+        rnd.values[frame.node] = frame.values
+        rnd.pending.discard(frame.node)
+        self.counters["max_inference"] = max(self.counters["max_inference"], frame.inference)
+        if self._complete(rnd):
+            return self._close(rnd)
+        return []
+
+    def expire(self, now: float) -> list[RxFrame]:
+        """Close every round past its deadline (late senders count as missing)."""
+        out: list[RxFrame] = []
+        for rnd in [r for r in self.rounds.values() if r.deadline <= now]:
+            out.extend(self._close(rnd))
+        return out
+
+    def next_deadline(self) -> float | None:
+        return min((r.deadline for r in self.rounds.values()), default=None)
+
+    # ---- internals ------------------------------------------------------------------------
+    @staticmethod
+    def _complete(rnd: Round) -> bool:
+        return not rnd.pending
+
+    def _close_complete(self) -> list[RxFrame]:
+        out: list[RxFrame] = []
+        for rnd in [r for r in self.rounds.values() if self._complete(r)]:
+            out.extend(self._close(rnd))
+        return out
+
+    def _close(self, rnd: Round) -> list[RxFrame]:
+        del self.rounds[rnd.round_id]
+        self.closed[rnd.round_id] = True
+        while len(self.closed) > CLOSED_MEMORY:
+            self.closed.popitem(last=False)
+        y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape)
+        self.counters["rounds"] += 1
+        self.counters["missing"] += len(missing)
+        receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
+        inf, layer, shift = rnd.round_id
+        return [RxFrame(inf, layer, shift, i, rnd.topology.version, y[:, i, :], missing) for i in receivers]
+
+
+def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, shape: tuple[int, int]
+                ) -> tuple[np.ndarray, tuple[int, ...]]:
+    """y (B, N, F) of one round from the senders' frames ``values`` (node -> (B, F)).
+
+    Draws ``round_rng(seed, *round_id)`` per sample and calls ``channel.apply`` with the
+    senders that did not transmit silenced (tx_mask). Returns (y, missing senders).
+    """
+    graph = topo.graph
+    b, f = shape
+    x = np.zeros((b, graph.n_nodes, f))  # (B, N, F)
+    for i, v in values.items():
+        x[:, i, :] = v
+    missing = tuple(i for i in range(graph.n_nodes) if i not in values)
+    mask = None
+    if missing:
+        mask = np.ones(graph.n_nodes)
+        mask[list(missing)] = 0.0
+    real = ch.draw_realization(ch.round_rng(topo.seed, *round_id), graph, topo.channel, b, f, per_sample=True)
+    return ch.apply(x, real, graph, mask), missing
+
+
+def _channel_from_dict(d: dict) -> ch.ChannelConfig:
+    from ..config import channel_from_dict
+
+    return channel_from_dict(d)

@@ -1,0 +1,197 @@
+"""A node's round protocol as a pure state machine: ``step(state, event, now) -> (state, frames)``.
+
+No I/O, no clock, no threads: the node agent's Zenoh loop (``node_agent``) and the in-process
+transport (``airgnn_mesh.mesh.inprocess``) feed it decoded frames and ticks and send out the
+frames it returns. numpy only (never torch).
+
+Per inference (DESIGN.md "Round protocol"; paper Sec. II, "Decentralized implementation"):
+node i scales its input ``h = x * input_scale`` (B, F0); for each layer l it transmits
+``z^(0) = h`` in round (inference, l, 0), receives ``z^(1) = [S_air z^(0) + n]_i``, transmits
+it in round (inference, l, 1), ... until ``z^(K)`` (eq. 4); then it combines its taps
+``(B, K+1, F_in)`` locally with :func:`airgnn_mesh.local.finish_layer` (eq. 6-7) and goes on
+with layer l+1. After the last layer :func:`airgnn_mesh.local.finish_output` gives its output
+(B, C), sent as an :class:`OutFrame`. Inputs queue up; one inference runs at a time; a new
+weights version is adopted only between inferences. A round whose rx does not arrive within
+``rx_timeout_s`` aborts the inference with an error OutFrame (never a hang).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import local
+from ..local import ModelWeights
+from ..wire import InputFrame, OutFrame, RxFrame, TxFrame
+
+MAX_EARLY_RX = 4096  # rx frames buffered for rounds the node has not reached yet
+
+
+@dataclass(frozen=True)
+class Tick:
+    """Time passes (the loop's timer); lets a waiting round time out."""
+
+
+@dataclass(frozen=True)
+class NewWeights:
+    """A verified weights version (see :func:`airgnn_mesh.weights.verify_frame`)."""
+
+    weights: ModelWeights
+
+
+@dataclass
+class Running:
+    """The inference in progress: round (layer, shift) awaited, taps of the current layer."""
+
+    inference: int
+    weights: ModelWeights
+    layer: int
+    shift: int
+    taps: list  # z^(0..shift) of this layer, each (B, F_in)
+    deadline: float
+    missing: set = field(default_factory=set)
+
+
+@dataclass
+class NodeState:
+    """Everything a node knows. ``counters`` feed the stats every process reports."""
+
+    node: int
+    rx_timeout_s: float = 5.0
+    weights: ModelWeights | None = None
+    pending_weights: ModelWeights | None = None
+    inputs: deque = field(default_factory=deque)
+    running: Running | None = None
+    early: dict = field(default_factory=dict)  # round id -> RxFrame
+    last_done: int = -1
+    counters: dict = field(default_factory=lambda: {"rejected": 0, "stale": 0, "inferences": 0, "timeouts": 0})
+
+    @property
+    def weights_version(self) -> int:
+        return 0 if self.weights is None else int(self.weights.version)
+
+
+def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
+    """Advance the node by one event (InputFrame, RxFrame, NewWeights or Tick) at time ``now``.
+
+    Returns the state (updated in place) and the frames to send (TxFrame, OutFrame).
+    """
+    out: list = []
+    if isinstance(event, NewWeights):
+        if event.weights.version > max(state.weights_version, 0 if state.pending_weights is None else state.pending_weights.version):
+            if state.running is None:  # idle is "between inferences": adopt now
+                state.weights, state.pending_weights = event.weights, None
+            else:
+                state.pending_weights = event.weights
+    elif isinstance(event, InputFrame):
+        if event.node != state.node:
+            state.counters["rejected"] += 1
+        else:
+            state.inputs.append(event)
+    elif isinstance(event, RxFrame):
+        _on_rx(state, event, now, out)
+    elif isinstance(event, Tick):
+        run = state.running
+        if run is not None and now > run.deadline:
+            state.counters["timeouts"] += 1
+            out.append(OutFrame(run.inference, state.node, run.weights.version, None, tuple(sorted(run.missing)),
+                                f"timeout: node {state.node} got no rx for round (inference {run.inference}, "
+                                f"layer {run.layer}, shift {run.shift}) within {state.rx_timeout_s:g} s; "
+                                f"is the channel emulator alive?"))
+            _finish(state, run)
+    _maybe_start(state, now, out)
+    return state, out
+
+
+def _on_rx(state: NodeState, rx: RxFrame, now: float, out: list) -> None:
+    if rx.node != state.node:
+        state.counters["rejected"] += 1
+        return
+    run = state.running
+    if run is not None and rx.round_id == (run.inference, run.layer, run.shift):
+        _consume(state, run, rx, now, out)
+        return
+    if rx.inference <= state.last_done or (run is not None and rx.round_id < (run.inference, run.layer, run.shift)):
+        state.counters["stale"] += 1
+        return
+    if len(state.early) >= MAX_EARLY_RX:
+        state.counters["rejected"] += 1
+        return
+    state.early[rx.round_id] = rx
+
+
+def _consume(state: NodeState, run: Running, rx: RxFrame, now: float, out: list) -> None:
+    while True:
+        layer_w = run.weights.layers[run.layer]
+        if rx.values.shape != run.taps[0].shape:
+            state.counters["rejected"] += 1  # wrong batch or width for this round: wait for a good one
+            return
+        run.taps.append(np.asarray(rx.values, dtype=np.float64))
+        run.missing.update(rx.missing)
+        if run.shift + 1 < layer_w.n_shifts:
+            run.shift += 1
+            _transmit(state, run, run.taps[-1], now, out)
+        else:
+            taps = np.stack(run.taps, axis=-2)  # (B, K+1, F_in)
+            features = local.finish_layer(taps, layer_w)  # (B, F_out)
+            if not _next_layer(state, run, features, now, out):
+                return
+        nxt = state.early.pop((run.inference, run.layer, run.shift), None)
+        if nxt is None or state.running is not run:
+            return
+        rx = nxt
+
+
+def _transmit(state: NodeState, run: Running, values: np.ndarray, now: float, out: list) -> None:
+    run.deadline = now + state.rx_timeout_s
+    out.append(TxFrame(run.inference, run.layer, run.shift, state.node, run.weights.version, values))
+
+
+def _next_layer(state: NodeState, run: Running, features: np.ndarray, now: float, out: list) -> bool:
+    """Start layer ``run.layer + 1`` with ``features`` (B, F); False when the inference ended."""
+    while True:
+        run.layer += 1
+        if run.layer >= len(run.weights.layers):
+            values = np.asarray(local.finish_output(features, run.weights), dtype=np.float64)  # (B, C)
+            out.append(OutFrame(run.inference, state.node, run.weights.version, values, tuple(sorted(run.missing))))
+            state.counters["inferences"] += 1
+            _finish(state, run)
+            return False
+        layer_w = run.weights.layers[run.layer]
+        if layer_w.n_shifts == 0:  # K = 0: the layer is local
+            features = local.finish_layer(features[:, None, :], layer_w)
+            continue
+        run.shift = 0
+        run.taps = [features]
+        _transmit(state, run, features, now, out)
+        return True
+
+
+def _finish(state: NodeState, run: Running) -> None:
+    state.last_done = max(state.last_done, run.inference)
+    state.running = None
+    for rid in [r for r in state.early if r[0] <= run.inference]:
+        del state.early[rid]
+
+
+def _maybe_start(state: NodeState, now: float, out: list) -> None:
+    while state.running is None and state.inputs and state.weights is not None:
+        if state.pending_weights is not None:  # switch versions only between inferences
+            state.weights, state.pending_weights = state.pending_weights, None
+        frame: InputFrame = state.inputs.popleft()
+        w = state.weights
+        if frame.values.shape[1] != w.n_inputs or frame.inference <= state.last_done:
+            state.counters["rejected"] += 1
+            if frame.inference > state.last_done:
+                out.append(OutFrame(frame.inference, state.node, w.version, None, (),
+                                    f"input has {frame.values.shape[1]} features, the model takes {w.n_inputs}"))
+            continue
+        h = np.asarray(frame.values, dtype=np.float64) * w.input_scale  # (B, F0)
+        run = Running(frame.inference, w, -1, 0, [], now + state.rx_timeout_s)
+        state.running = run
+        if _next_layer(state, run, h, now, out):
+            nxt = state.early.pop((run.inference, run.layer, run.shift), None)
+            if nxt is not None:
+                _consume(state, run, nxt, now, out)

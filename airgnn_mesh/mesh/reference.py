@@ -1,0 +1,65 @@
+"""The centralized model on the mesh's keyed draws (torch, float64; driver side only).
+
+Re-draws round (layer l, shift k) of inference i with ``channel.round_rng(seed, i, l, k)``
+per sample (:func:`airgnn_mesh.filters.keyed_realizations`, exactly what the emulator draws)
+and runs the AirGNN (eq. 7) with the mesh's missing senders silenced (``tx_mask``).
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from .. import channel as ch
+from ..graph import Graph
+from ..local import ModelWeights
+
+
+def model_config_of(weights: ModelWeights, dtype: str = "float64"):
+    """The :class:`filters.ModelConfig` that ``weights`` fit (architecture read off shapes)."""
+    from ..filters import ModelConfig
+
+    ks = {layer.n_shifts for layer in weights.layers}
+    nl = {layer.nonlinearity for layer in weights.layers}
+    if len(ks) != 1 or len(nl) != 1:
+        raise ValueError("the centralized reference needs one K and one nonlinearity for all layers")
+    return ModelConfig(in_features=weights.n_inputs, hidden=tuple(l.out_features for l in weights.layers),
+                       n_shifts=ks.pop(), nonlinearity=nl.pop(),
+                       readout=None if weights.readout_weight is None else int(weights.readout_weight.shape[1]),
+                       output_nonlinearity=weights.output_nonlinearity, dtype=dtype)
+
+
+class CentralizedReference:
+    """``outputs(inference, x, silenced)`` -> (B, N, C) numpy float64."""
+
+    def __init__(self, weights: ModelWeights, graph: Graph, channel: ch.ChannelConfig, seed: int) -> None:
+        import torch
+
+        from ..filters import model_from_weights
+
+        self.cfg = model_config_of(weights)
+        self.model = model_from_weights(self.cfg, weights)
+        self.graph, self.channel, self.seed = graph, channel, int(seed)
+        self._torch = torch
+
+    def with_channel(self, channel: ch.ChannelConfig, seed: int | None = None) -> "CentralizedReference":
+        out = object.__new__(CentralizedReference)
+        out.__dict__.update(self.__dict__)
+        out.channel = channel
+        out.seed = self.seed if seed is None else int(seed)
+        return out
+
+    def outputs(self, inference: int, x: np.ndarray, silenced: Iterable[int] = ()) -> np.ndarray:
+        from ..filters import keyed_realizations
+
+        torch = self._torch
+        silenced = sorted(set(silenced))
+        mask = None
+        if silenced:
+            mask = torch.ones(self.graph.n_nodes, dtype=torch.float64)
+            mask[silenced] = 0.0
+        reals = keyed_realizations(self.cfg, self.graph, self.channel, self.seed, inference, x.shape[0])
+        with torch.no_grad():
+            y = self.model(torch.as_tensor(np.asarray(x, dtype=np.float64)), self.graph, realizations=reals, tx_mask=mask)
+        return y.numpy()

@@ -1,0 +1,474 @@
+"""Imitation learning of a decentralized flocking controller with an AirGNN (paper Sec. VII-B).
+
+Setup (data, model, loop), top to bottom:
+
+* Data: expert trajectories (:func:`airgnn_mesh.tasks.flocking.expert_accel`) from random
+  initial states; one *sample* is one state of one trajectory (its 6 local features per robot,
+  its own communication graph, the expert's acceleration). Splits are trajectories
+  (paper: 450 = 400 / 25 / 25), each from its own keyed generator ``default_rng([seed, 1, split])``.
+* A minibatch of B samples (paper: B = 20) is one forward over the disjoint union of their B
+  graphs (input (1, B*N, 6)); the channel is drawn once for the union (``train.train_draws =
+  "batch"``), which is independent per link of every time step's graph, and the noise's rms is
+  per sample (``channel.apply`` with ``node_group``).
+* Model: one AirGF layer, F = 32, K = 5, tanh, and a per-node linear readout to the 2
+  accelerations (``[model]`` of the presets). Loss: mean squared error between the output and
+  the expert's acceleration, both divided by ``a_max``.
+* Features are scaled per pair (sum v_ij, sum r/|r|^4, sum r/|r|^2) by 1 / rms over the
+  training states. Every AirGSO is linear and its noise std is proportional to rms(x) per
+  feature, so this scale is folded exactly into the layer-0 taps at export: the saved model
+  takes raw features and outputs m/s^2 (``output_scale = a_max``).
+* Optional DAgger (Ross et al. 2011): ``data.dagger_rounds`` rounds, each rolling out the
+  current learner over the training channel from ``data.dagger_trajectories`` fresh training
+  initial states, labelling the visited states with the expert and training
+  ``data.dagger_epochs`` more epochs on the aggregate.
+* Test: the exported model is rolled out from the first ``data.eval_trajectories`` test
+  initial states under the mode's test channel, drawn per time step; the expert is rolled out
+  from the same states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..checkpoint import save_checkpoint, load_checkpoint
+from ..config import RunConfig, channels_for_mode
+from ..filters import AirGNN, ChannelDraw, model_from_weights
+from ..graph import Graph
+from . import flocking as fl
+
+FEATURE_NAMES = ("sum_vx", "sum_vy", "sum_r4x", "sum_r4y", "sum_r2x", "sum_r2y")
+SPLIT_IDS = {"train": 0, "val": 1, "test": 2, "dagger": 3}
+
+
+# --------------------------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------------------------
+@dataclass
+class StateSet:
+    """S states with their graphs as one flat edge list.
+
+    Shapes: ``x`` (S, N, 6) raw features; ``y`` (S, N, 2) expert acceleration (m/s^2);
+    ``pos`` (S, N, 2) m; edges of state s are ``senders/receivers/weights[ptr[s]:ptr[s+1]]``
+    (node indices 0..N-1, canonical (receiver, sender) order).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    pos: np.ndarray
+    senders: np.ndarray
+    receivers: np.ndarray
+    weights: np.ndarray
+    ptr: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+    def union_graph(self, idx: np.ndarray) -> Graph:
+        """Disjoint union of the graphs of states ``idx`` (B,): B*N nodes, one group per state."""
+        n = self.x.shape[1]
+        sl = [slice(self.ptr[i], self.ptr[i + 1]) for i in idx]
+        s = np.concatenate([self.senders[q] + b * n for b, q in enumerate(sl)])
+        r = np.concatenate([self.receivers[q] + b * n for b, q in enumerate(sl)])
+        w = np.concatenate([self.weights[q] for q in sl])
+        return Graph.from_edges(len(idx) * n, s, r, w, self.pos[idx].reshape(-1, 2),
+                                np.repeat(np.arange(len(idx)), n))
+
+    @staticmethod
+    def concat(a: "StateSet", b: "StateSet") -> "StateSet":
+        return StateSet(np.concatenate([a.x, b.x]), np.concatenate([a.y, b.y]), np.concatenate([a.pos, b.pos]),
+                        np.concatenate([a.senders, b.senders]), np.concatenate([a.receivers, b.receivers]),
+                        np.concatenate([a.weights, b.weights]), np.concatenate([a.ptr[:-1], b.ptr + a.ptr[-1]]))
+
+
+def states_from(pos: np.ndarray, vel: np.ndarray, cfg: fl.FlockingConfig, chunk: int = 1000) -> StateSet:
+    """Features, expert labels and graphs of the states ``pos``, ``vel`` (S, N, 2)."""
+    n = pos.shape[1]
+    x = fl.local_features(pos, vel, cfg.comm_radius_m).astype(np.float32)
+    y = fl.expert_accel(pos, vel, cfg).astype(np.float32)
+    ss, rr, ww, counts = [], [], [], []
+    for c0 in range(0, pos.shape[0], chunk):
+        p = pos[c0:c0 + chunk]
+        d = p[:, :, None, :] - p[:, None, :, :]
+        adj = ((d * d).sum(-1) < cfg.comm_radius_m ** 2) & ~np.eye(n, dtype=bool)  # (C, N, N) [receiver, sender]
+        scale = fl.edge_weights(adj.astype(np.float64), cfg.graph_norm)  # (C,)
+        st, r, s = np.nonzero(adj)  # sorted by (state, receiver, sender): canonical per state
+        ss.append(s), rr.append(r), ww.append(scale[st])
+        counts.append(np.bincount(st, minlength=p.shape[0]))
+    ptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+    return StateSet(x, y, pos.astype(np.float64), np.concatenate(ss), np.concatenate(rr), np.concatenate(ww), ptr)
+
+
+def split_initial_states(cfg: fl.FlockingConfig, seed: int, split: str, count: int | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Initial states of a split, from ``default_rng([seed, 1, split_id])`` (deterministic)."""
+    sizes = {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test}
+    count = sizes[split] if count is None else count
+    return fl.initial_states(np.random.default_rng([int(seed), 1, SPLIT_IDS[split]]), cfg, count)
+
+
+def expert_states(cfg: fl.FlockingConfig, seed: int, split: str) -> StateSet:
+    """The states t = 0..T-1 of the expert trajectories of a split: S = M * T samples."""
+    pos0, vel0 = split_initial_states(cfg, seed, split)
+    traj = fl.rollout(fl.expert_controller(cfg), pos0, vel0, cfg)
+    n = cfg.n_robots
+    return states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), cfg)
+
+
+def feature_scale(x: np.ndarray) -> np.ndarray:
+    """(6,) per-pair scale ``1 / rms`` of each (x, y) feature pair over the states ``x`` (S, N, 6)."""
+    rms = np.sqrt((x.astype(np.float64) ** 2).reshape(-1, 3, 2).mean(axis=(0, 2)))  # (3,)
+    return np.repeat(1.0 / np.where(rms > 0, rms, 1.0), 2)
+
+
+# --------------------------------------------------------------------------------------------
+# Model helpers
+# --------------------------------------------------------------------------------------------
+def init_model(model: AirGNN, generator: torch.Generator) -> None:
+    """Re-draw every parameter from ``generator`` (same bounds as the constructor; no global RNG)."""
+    with torch.no_grad():
+        for layer in model.layers:
+            k1, f_in, _ = layer.taps.shape
+            bound = 1.0 / math.sqrt(f_in * k1)
+            layer.taps.uniform_(-bound, bound, generator=generator)
+            layer.bias.zero_()
+        if model.readout_weight is not None:
+            bound = 1.0 / math.sqrt(model.readout_weight.shape[0])
+            model.readout_weight.uniform_(-bound, bound, generator=generator)
+            model.readout_bias.zero_()
+
+
+def export_controller(model: AirGNN, scale: np.ndarray, accel_max: float, meta: dict) -> Any:
+    """Weights of the deployable model: raw features in, m/s^2 out (scale folded into layer 0)."""
+    weights = model.export_weights(meta=meta)
+    weights.layers[0].taps = weights.layers[0].taps * scale[None, :, None]  # (K+1, 6, F) * (1, 6, 1)
+    weights.output_scale = float(accel_max)
+    weights.validate()
+    return weights
+
+
+def batch_loss(model: AirGNN, data: StateSet, idx: np.ndarray, scale_t: torch.Tensor, accel_max: float,
+               draw: ChannelDraw | None) -> torch.Tensor:
+    """MSE of one minibatch of states ``idx`` over the union of their graphs."""
+    graph = data.union_graph(idx)
+    n = data.x.shape[1]
+    x = torch.as_tensor(data.x[idx].reshape(1, len(idx) * n, 6), dtype=model.dtype) * scale_t  # (1, B*N, 6)
+    y = torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype) / accel_max  # (1, B*N, 2)
+    out = model(x, graph, draw=draw)  # (1, B*N, 2)
+    return ((out - y) ** 2).mean()
+
+
+def mean_loss(model: AirGNN, data: StateSet, scale_t: torch.Tensor, accel_max: float, draw: ChannelDraw | None,
+              batch: int) -> float:
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for b0 in range(0, len(data), batch):
+            idx = np.arange(b0, min(b0 + batch, len(data)))
+            total += float(batch_loss(model, data, idx, scale_t, accel_max, draw)) * len(idx)
+            count += len(idx)
+    return total / count
+
+
+def rollout_metrics(weights: Any, run_cfg: RunConfig, channel: Any, n_traj: int, draw_seed: int,
+                    model_cfg: Any = None) -> tuple[dict, dict]:
+    """Roll the exported model and the expert out from the first ``n_traj`` test states.
+
+    Returns (model metrics, expert metrics), each with the mean ``velocity_variance_curve`` (T+1,).
+    """
+    dcfg = run_cfg.data
+    model = model_from_weights(model_cfg or run_cfg.model, weights)
+    pos0, vel0 = split_initial_states(dcfg, run_cfg.seed, "test")
+    pos0, vel0 = pos0[:n_traj], vel0[:n_traj]
+    gen = torch.Generator().manual_seed(int(draw_seed))
+    traj = fl.rollout(fl.model_controller(model, dcfg, channel, gen), pos0, vel0, dcfg)
+    expert = fl.rollout(fl.expert_controller(dcfg), pos0, vel0, dcfg)
+    out = []
+    for t in (traj, expert):
+        m = t.metrics()
+        m["velocity_variance_curve"] = [float(v) for v in t.velocity_variance_curve().mean(0)]
+        out.append(m)
+    return out[0], out[1]
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+def _bar(progress: bool, total: int, desc: str):
+    if not progress:
+        return None
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, file=sys.stderr, leave=False)
+    except ImportError:  # pragma: no cover
+        return None
+
+
+def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict:
+    """Train one flocking controller (``cfg.mode``), test it, write model.npz and metrics.json.
+
+    Returns the metrics dict (also written to ``out_dir/metrics.json``).
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    dcfg, tcfg, mcfg = cfg.data, cfg.train, cfg.model
+    if mcfg.in_features != 6 or mcfg.readout != 2:
+        raise ValueError(f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}")
+    train_ch, test_ch = channels_for_mode(cfg)
+    seed = int(cfg.seed)
+
+    # ---- data
+    train = expert_states(dcfg, seed, "train")
+    val = expert_states(dcfg, seed, "val")
+    scale = feature_scale(train.x) if dcfg.normalize_features else np.ones(6)
+    amax = float(dcfg.accel_max)
+
+    # ---- model
+    gen = torch.Generator().manual_seed(seed)
+    model = AirGNN(mcfg)
+    init_model(model, gen)
+    scale_t = torch.as_tensor(scale, dtype=model.dtype)
+    opt = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=(0.9, 0.999), weight_decay=tcfg.weight_decay)
+    per_sample = tcfg.train_draws == "sample"
+    train_draw = None if train_ch.is_ideal else ChannelDraw(train_ch, gen, per_sample)
+
+    def val_draw() -> ChannelDraw | None:  # the same draws at every validation
+        return None if train_ch.is_ideal else ChannelDraw(train_ch, torch.Generator().manual_seed(seed + 7919), True)
+
+    history: list[dict] = []
+    best = {"val_loss": math.inf, "state": None, "epoch": 0}
+    rng = np.random.default_rng([seed, 2])
+    epoch = 0
+
+    def run_epochs(n_epochs: int, data: StateSet) -> None:
+        nonlocal epoch
+        steps = math.ceil(len(data) / tcfg.batch_size)
+        for _ in range(n_epochs):
+            epoch += 1
+            bar = _bar(progress and tcfg.progress, steps, f"flocking {cfg.mode} epoch {epoch}")
+            order = rng.permutation(len(data))
+            losses = []
+            model.train()
+            for b0 in range(0, len(data), tcfg.batch_size):
+                loss = batch_loss(model, data, order[b0:b0 + tcfg.batch_size], scale_t, amax, train_draw)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                losses.append(float(loss.detach()))
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
+            if bar is not None:
+                bar.close()
+            row = {"epoch": epoch, "train_loss": float(np.mean(losses)), "n_samples": len(data)}
+            if epoch % tcfg.val_every == 0:
+                model.eval()
+                row["val_loss"] = mean_loss(model, val, scale_t, amax, val_draw(), tcfg.eval_batch_size // dcfg.n_robots + 1)
+                if row["val_loss"] < best["val_loss"]:
+                    best.update(val_loss=row["val_loss"], epoch=epoch,
+                                state={k: v.detach().clone() for k, v in model.state_dict().items()})
+            history.append(row)
+
+    run_epochs(tcfg.epochs, train)
+    for rnd in range(dcfg.dagger_rounds):
+        meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
+        w = export_controller(model, scale, amax, meta)
+        learner = model_from_weights(mcfg, w)
+        p0, v0 = fl.initial_states(np.random.default_rng([seed, 1, SPLIT_IDS["dagger"], rnd]), dcfg,
+                                   dcfg.dagger_trajectories)
+        traj = fl.rollout(fl.model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
+        n = dcfg.n_robots
+        train = StateSet.concat(train, states_from(traj.pos[:, :-1].reshape(-1, n, 2),
+                                                   traj.vel[:, :-1].reshape(-1, n, 2), dcfg))
+        run_epochs(dcfg.dagger_epochs, train)
+    if best["state"] is not None:
+        model.load_state_dict(best["state"])
+    train_seconds = time.perf_counter() - t_start
+
+    # ---- export, test, save
+    meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
+    weights = export_controller(model, scale, amax, meta)
+    learned, expert = rollout_metrics(weights, cfg, test_ch, dcfg.eval_trajectories, seed * 1000 + 3)
+    pos0, _ = split_initial_states(dcfg, seed, "test", 1)
+    graph0 = fl.comm_graph(pos0[0], dcfg)
+    extra = {
+        "task": "flocking",
+        "graph": "communication graph of test trajectory 0 at t = 0 (S = A / lambda_max); the flocking graph is "
+                 "time-varying: rebuild it every step with airgnn_mesh.tasks.flocking.comm_graph(pos, cfg.data)",
+        "inputs": list(FEATURE_NAMES), "outputs": ["accel_x_mps2", "accel_y_mps2"],
+        "feature_scale": [float(s) for s in scale], "feature_scale_folded_into_layer0": True,
+    }
+    save_checkpoint(out_dir / "model.npz", cfg.to_dict(), graph0, weights, extra)
+    metrics = {
+        "task": "flocking", "mode": cfg.mode, "seed": seed, "config": cfg.to_dict(),
+        "train_channel": train_ch.describe(), "test_channel": test_ch.describe(),
+        "train_seconds": train_seconds, "epochs": epoch, "best_epoch": best["epoch"],
+        "n_train_samples": len(train), "best_val_loss": best["val_loss"], "history": history,
+        "velocity_variance": learned["velocity_variance"],
+        "velocity_variance_std": learned["velocity_variance_std"],
+        "velocity_variance_final": learned["velocity_variance_final"],
+        "min_distance": learned["min_distance"], "min_distance_mean": learned["min_distance_mean"],
+        "velocity_variance_expert": expert["velocity_variance"],
+        "velocity_variance_final_expert": expert["velocity_variance_final"],
+        "min_distance_expert": expert["min_distance"],
+        "velocity_variance_curve": learned["velocity_variance_curve"],
+        "velocity_variance_curve_expert": expert["velocity_variance_curve"],
+        "eval_trajectories": dcfg.eval_trajectories,
+        "metric": "velocity variance = mean over t = 0..T and test trajectories of (1/N) sum_i |v_i - vbar|^2 (m^2/s^2)",
+    }
+    (out_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2))
+    return metrics
+
+
+def evaluate_flocking(run_dir: Path, overrides: dict | None = None, test_channel: str = "mode",
+                      seed: int | None = None) -> dict:
+    """Re-test a trained flocking run under another config, e.g. ``{"channel": {"beta": 1.5}}``
+    or ``{"mode": "gnn-air"}`` (an ideal-trained model over the channel).
+
+    Args:
+        overrides: ``{section: {key: value}}`` (values may be strings, as from ``--set``), or
+            ``{"mode": ...}``; applied to the saved config.
+        test_channel: "mode" (the (overridden) mode's test channel) or force "ideal", "nocsi", "csi".
+        seed: seed of the per-step channel draws (default: the run's, as in its metrics.json).
+    The test states are the run's. Returns the metrics (velocity variance, min distance,
+    curves) and the channel used.
+    """
+    from ..channel import IDEAL
+
+    ck = load_checkpoint(run_dir)
+    cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})
+    forced = {"ideal": IDEAL, "nocsi": dataclasses.replace(cfg.channel, csi=False),
+              "csi": dataclasses.replace(cfg.channel, csi=True)}
+    if test_channel != "mode" and test_channel not in forced:
+        raise ValueError(f"test_channel must be 'mode', 'ideal', 'nocsi' or 'csi', got {test_channel!r}")
+    test_ch = channels_for_mode(cfg)[1] if test_channel == "mode" else forced[test_channel]
+    draw_seed = (cfg.seed if seed is None else int(seed)) * 1000 + 3
+    learned, expert = rollout_metrics(ck.weights, cfg, test_ch, cfg.data.eval_trajectories, draw_seed)
+    out = {"task": "flocking", "mode": cfg.mode, "seed": cfg.seed, "run_dir": str(run_dir),
+           "overrides": overrides or {}, "test_channel": test_ch.describe(), "config": cfg.to_dict()}
+    out.update(learned)
+    out.update({f"{k}_expert" if not k.endswith("_curve") else k + "_expert": v for k, v in expert.items()})
+    return _json_safe(out)
+
+
+def _json_safe(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's comparison (Fig. 7 at two points): python -m airgnn_mesh.tasks.flocking_train
+# --------------------------------------------------------------------------------------------
+CONDITIONS = {
+    "beta=1.5, 40 dB": {"channel": {"beta": 1.5, "snr_db": 40.0}},
+    "beta=1, 10 dB": {"channel": {"beta": 1.0, "snr_db": 10.0}},
+    "beta=1, 0 dB": {"channel": {"beta": 1.0, "snr_db": 0.0}},
+}
+
+
+def _slug(label: str) -> str:
+    return "".join(c if c.isalnum() or c in ".-" else "_" for c in label).replace("__", "_")
+
+
+def compare_flocking(out_root: Path, seeds: list[int], preset: str = "quick", progress: bool = False) -> list[dict]:
+    """For each seed: train ``ideal`` once and, per channel condition, ``airgnn-nocsi`` and
+    ``airgnn-csi``; test the ideal model over each condition as ``gnn-air`` (trained ideal, tested
+    over the channel). Runs with a metrics.json are reused. Writes ``out_root/results.json``.
+    """
+    from ..config import resolve
+
+    out_root = Path(out_root)
+    rows: list[dict] = []
+
+    def trained(mode: str, seed: int, cond: str | None) -> tuple[Path, dict]:
+        run = out_root / f"seed{seed}" / (mode if cond is None else f"{mode}_{_slug(cond)}")
+        if not (run / "metrics.json").exists():
+            cfg = resolve("flocking", mode, preset, seed, CONDITIONS[cond] if cond else None)
+            train_flocking(cfg, run, progress)
+        return run, json.loads((run / "metrics.json").read_text())
+
+    for seed in seeds:
+        ideal_dir, ideal = trained("ideal", seed, None)
+        rows.append({"seed": seed, "condition": "ideal channel", "method": "ideal", "run": str(ideal_dir),
+                     "velocity_variance": ideal["velocity_variance"], "min_distance": ideal["min_distance"],
+                     "velocity_variance_expert": ideal["velocity_variance_expert"],
+                     "min_distance_expert": ideal["min_distance_expert"], "train_seconds": ideal["train_seconds"]})
+        for cond, ov in CONDITIONS.items():
+            ev = evaluate_flocking(ideal_dir, {"mode": "gnn-air", **ov})
+            rows.append({"seed": seed, "condition": cond, "method": "gnn-air", "run": str(ideal_dir),
+                         "velocity_variance": ev["velocity_variance"], "min_distance": ev["min_distance"]})
+            for mode in ("airgnn-nocsi", "airgnn-csi"):
+                run, m = trained(mode, seed, cond)
+                rows.append({"seed": seed, "condition": cond, "method": mode, "run": str(run),
+                             "velocity_variance": m["velocity_variance"], "min_distance": m["min_distance"],
+                             "train_seconds": m["train_seconds"]})
+    (out_root / "results.json").write_text(json.dumps(rows, indent=2))
+    return rows
+
+
+def summarize(rows: list[dict]) -> str:
+    """Markdown table: mean +- std over seeds of velocity variance and min distance."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["condition"], r["method"]), []).append(r)
+    lines = ["| test channel | method | velocity variance (m^2/s^2) | min distance (m) | seeds |",
+             "| --- | --- | --- | --- | --- |"]
+    exp = [r["velocity_variance_expert"] for r in rows if "velocity_variance_expert" in r]
+    dexp = [r["min_distance_expert"] for r in rows if "min_distance_expert" in r]
+    if exp:
+        lines.append(f"| (none) | expert | {np.mean(exp):.4f} ± {np.std(exp):.4f} | "
+                     f"{np.mean(dexp):.3f} ± {np.std(dexp):.3f} | {len(exp)} |")
+    for (cond, method), rs in groups.items():
+        v = [r["velocity_variance"] for r in rs]
+        d = [r["min_distance"] for r in rs]
+        lines.append(f"| {cond} | {method} | {np.mean(v):.4f} ± {np.std(v):.4f} | {np.mean(d):.3f} ± {np.std(d):.3f} "
+                     f"| {len(rs)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Flocking: train and compare the four modes over seeds.")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--figures", action="store_true", help="also write the PNG and GIF (first seed)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    rows = compare_flocking(args.out, args.seeds, args.preset)
+    print(summarize(rows))
+    if args.figures:
+        from .flocking_plots import write_flocking_figures
+
+        s = args.seeds[0]
+        cond = "beta=1.5, 40 dB"
+        ov = CONDITIONS[cond]
+        root = args.out / f"seed{s}"
+        figs = write_flocking_figures(args.out, {
+            "ideal (ideal channel)": (root / "ideal", {}),
+            f"gnn-air ({cond})": (root / "ideal", {"mode": "gnn-air", **ov}),
+            f"airgnn-nocsi ({cond})": (root / f"airgnn-nocsi_{_slug(cond)}", {}),
+            f"airgnn-csi ({cond})": (root / f"airgnn-csi_{_slug(cond)}", {}),
+        }, gif_label=f"airgnn-nocsi ({cond})")
+        print(json.dumps(figs, indent=2))
+
+
+if __name__ == "__main__":
+    main()

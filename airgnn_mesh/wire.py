@@ -1,0 +1,323 @@
+"""Wire frames of the mesh (DESIGN.md "The mesh runtime"): key expressions, encode, decode.
+
+Every message is a msgpack map ``{"v": WIRE_VERSION, "t": <type>, ...}``; arrays travel as
+``{"dt": "f8"|"f4", "sh": [d0, d1, ...], "b": <raw little-endian bytes>}``. :func:`decode`
+validates the frame type, its version, every field's type, array dtype, shape bounds and
+finite values, and raises :class:`FrameError` on anything else; processes catch it, count
+the frame as rejected and go on (a bad frame never crashes a process).
+
+Frames (shapes per node; B = samples in the frame, F = values per sample):
+
+* :class:`InputFrame` ``in/<node>``: driver -> node, input features x (B, F0).
+* :class:`TxFrame` ``tx/<node>``: node -> emulator, round (inference, layer, shift), the
+  frame z^(k)_i (B, F_in) the node transmits (paper eq. 4).
+* :class:`RxFrame` ``rx/<node>``: emulator -> node, the normalized superposed sum
+  [S_air z + n]_i (B, F_in) (eq. 5) and the senders missing from that round.
+* :class:`OutFrame` ``out/<node>``: node -> driver, the node's output (B, C) or an error.
+* :class:`WeightsFrame` ``weights``: versioned, checksummed model weights.
+* :class:`TopologyFrame` ``topology``: versioned graph (and optionally channel and seed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+WIRE_VERSION = 1
+MAX_BATCH = 1 << 16
+MAX_FEATURES = 4096
+MAX_NODES = 1 << 20
+MAX_ELEMENTS = 1 << 26  # any one array
+MAX_ID = (1 << 62)
+_DTYPES = {"f8": np.dtype("<f8"), "f4": np.dtype("<f4"), "i8": np.dtype("<i8")}
+
+
+class FrameError(ValueError):
+    """A frame that fails to decode or validate (it is dropped and counted)."""
+
+
+# ---- key expressions ---------------------------------------------------------------------
+def key(mesh: str, kind: str, ident: Any = None) -> str:
+    """``airgnn/<mesh>/<kind>[/<ident>]``, e.g. ``key("m", "tx", 3) == "airgnn/m/tx/3"``."""
+    return f"airgnn/{mesh}/{kind}" if ident is None else f"airgnn/{mesh}/{kind}/{ident}"
+
+
+def alive_key(mesh: str, role: str, ident: Any = "*") -> str:
+    """Liveliness token key ``airgnn/<mesh>/alive/<role>/<id>`` (role: node, emulator, weights)."""
+    return f"airgnn/{mesh}/alive/{role}/{ident}"
+
+
+def node_of_key(key_expr: str) -> int:
+    """The node id at the end of a per-node key; FrameError if it is not an integer."""
+    tail = str(key_expr).rsplit("/", 1)[-1]
+    try:
+        node = int(tail)
+    except ValueError:
+        raise FrameError(f"key {key_expr!r} does not end in a node id") from None
+    if not 0 <= node < MAX_NODES:
+        raise FrameError(f"node id {node} out of range")
+    return node
+
+
+# ---- arrays ------------------------------------------------------------------------------
+def pack_array(a: np.ndarray) -> dict:
+    """Array -> wire map (float64, float32 or int64 only)."""
+    arr = np.asarray(a)
+    if arr.dtype.kind == "f" and arr.dtype.itemsize == 4:
+        name = "f4"
+    elif arr.dtype.kind in "iub":
+        name = "i8"
+    else:
+        name = "f8"
+    return {"dt": name, "sh": list(arr.shape), "b": np.ascontiguousarray(arr, dtype=_DTYPES[name]).tobytes()}
+
+
+def unpack_array(obj: Any, what: str, ndim: int | None = None, float_only: bool = True) -> np.ndarray:
+    """Wire map -> read-only array, validated (dtype, shape bounds, byte count, finite)."""
+    if type(obj) is not dict or len(obj) != 3:
+        raise FrameError(f"{what}: not an array record")
+    name, shape, buf = obj.get("dt"), obj.get("sh"), obj.get("b")
+    dt = _DTYPES.get(name) if type(name) is str else None
+    if dt is None or (float_only and name == "i8"):
+        raise FrameError(f"{what}: dtype {name!r} not allowed")
+    if type(shape) is not list or len(shape) > 4 or (ndim is not None and len(shape) != ndim):
+        raise FrameError(f"{what}: bad shape {shape!r} (expected {ndim} dimensions)")
+    n = 1
+    for d in shape:
+        if type(d) is not int or d < 0:
+            raise FrameError(f"{what}: bad shape {shape!r}")
+        n *= d
+    if n > MAX_ELEMENTS:
+        raise FrameError(f"{what}: {n} elements exceed the bound {MAX_ELEMENTS}")
+    if type(buf) is not bytes or len(buf) != n * dt.itemsize:
+        raise FrameError(f"{what}: {len(buf) if isinstance(buf, bytes) else '?'} bytes for shape {shape} {name}")
+    arr = np.frombuffer(buf, dtype=dt).reshape(shape)
+    if dt.kind == "f" and not np.isfinite(arr).all():
+        raise FrameError(f"{what}: non-finite values")
+    return arr
+
+
+def _frame_values(obj: Any, what: str, max_features: int = MAX_FEATURES) -> np.ndarray:
+    arr = unpack_array(obj, what, ndim=2)
+    if not (1 <= arr.shape[0] <= MAX_BATCH and 1 <= arr.shape[1] <= max_features):
+        raise FrameError(f"{what}: shape {arr.shape} outside (1..{MAX_BATCH}, 1..{max_features})")
+    return arr
+
+
+def _int(d: dict, name: str, lo: int = 0, hi: int = MAX_ID) -> int:
+    v = d.get(name)
+    if type(v) is not int or not lo <= v <= hi:
+        raise FrameError(f"field {name!r} must be an int in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def _str(d: dict, name: str, max_len: int = 4096, optional: bool = False) -> str | None:
+    v = d.get(name)
+    if v is None and optional:
+        return None
+    if not isinstance(v, str) or len(v) > max_len:
+        raise FrameError(f"field {name!r} must be a string of at most {max_len} chars")
+    return v
+
+
+def _node_list(d: dict, name: str) -> tuple[int, ...]:
+    v = d.get(name, [])
+    if type(v) is not list or len(v) > MAX_NODES:
+        raise FrameError(f"field {name!r} must be a list of node ids")
+    for x in v:
+        if type(x) is not int or not 0 <= x < MAX_NODES:
+            raise FrameError(f"field {name!r} must be a list of node ids")
+    return tuple(v)
+
+
+# ---- frames ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class InputFrame:
+    """Driver -> node: inputs of one inference.
+
+    inference: inference id (keys the channel draws, DESIGN "Reproducible draws");
+    node: receiving node; values: raw input features (B, F0).
+    """
+
+    inference: int
+    node: int
+    values: np.ndarray
+    TYPE = "in"
+
+
+@dataclass(frozen=True)
+class TxFrame:
+    """Node -> emulator: the values node ``node`` transmits in round (inference, layer, shift).
+
+    weights_version: the weights the node runs this inference with; values (B, F_in).
+    """
+
+    inference: int
+    layer: int
+    shift: int
+    node: int
+    weights_version: int
+    values: np.ndarray
+    TYPE = "tx"
+
+    @property
+    def round_id(self) -> tuple[int, int, int]:
+        return (self.inference, self.layer, self.shift)
+
+
+@dataclass(frozen=True)
+class RxFrame:
+    """Emulator -> node: receiver ``node``'s normalized superposed sum of a round (eq. 5).
+
+    values (B, F_in); missing: senders of the round that contributed nothing (dead or late);
+    topology_version: the topology the round used.
+    """
+
+    inference: int
+    layer: int
+    shift: int
+    node: int
+    topology_version: int
+    values: np.ndarray
+    missing: tuple[int, ...] = ()
+    TYPE = "rx"
+
+    @property
+    def round_id(self) -> tuple[int, int, int]:
+        return (self.inference, self.layer, self.shift)
+
+
+@dataclass(frozen=True)
+class OutFrame:
+    """Node -> driver: the node's output of one inference (B, C), or ``error`` (then values None).
+
+    missing: union of the senders missing in any round of the inference.
+    """
+
+    inference: int
+    node: int
+    weights_version: int
+    values: np.ndarray | None
+    missing: tuple[int, ...] = ()
+    error: str | None = None
+    TYPE = "out"
+
+
+@dataclass(frozen=True)
+class WeightsFrame:
+    """Weights service -> nodes: model weights ``arrays`` + JSON-able ``header`` (see
+    :func:`airgnn_mesh.checkpoint.weights_to_arrays`), ``version`` and ``sha256`` =
+    :func:`airgnn_mesh.checkpoint.digest` (arrays, header). Checked by the receiver."""
+
+    version: int
+    sha256: str
+    header: dict
+    arrays: dict = field(default_factory=dict)
+    TYPE = "weights"
+
+
+@dataclass(frozen=True)
+class TopologyFrame:
+    """Driver/config -> emulator: versioned graph (:meth:`Graph.to_arrays`), optional channel
+    config dict (``ChannelConfig`` fields) and channel seed, applied to rounds opened later."""
+
+    version: int
+    graph: dict
+    channel: dict | None = None
+    seed: int | None = None
+    TYPE = "topology"
+
+
+FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame)}
+
+
+def encode(frame: Any) -> bytes:
+    """Frame -> msgpack bytes."""
+    d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
+    if isinstance(frame, InputFrame):
+        d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values))
+    elif isinstance(frame, TxFrame):
+        d.update(i=frame.inference, l=frame.layer, k=frame.shift, n=frame.node, w=frame.weights_version,
+                 x=pack_array(frame.values))
+    elif isinstance(frame, RxFrame):
+        d.update(i=frame.inference, l=frame.layer, k=frame.shift, n=frame.node, tv=frame.topology_version,
+                 x=pack_array(frame.values), miss=[int(m) for m in frame.missing])
+    elif isinstance(frame, OutFrame):
+        d.update(i=frame.inference, n=frame.node, w=frame.weights_version,
+                 x=None if frame.values is None else pack_array(frame.values),
+                 miss=[int(m) for m in frame.missing], err=frame.error)
+    elif isinstance(frame, WeightsFrame):
+        d.update(ver=frame.version, sha=frame.sha256, hdr=frame.header,
+                 a={k: pack_array(v) for k, v in frame.arrays.items()})
+    elif isinstance(frame, TopologyFrame):
+        d.update(ver=frame.version, g={k: pack_array(np.asarray(v)) for k, v in frame.graph.items()},
+                 ch=frame.channel, seed=frame.seed)
+    else:
+        raise TypeError(f"not a frame: {type(frame).__name__}")
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def decode(payload: bytes, expect: str | None = None) -> Any:
+    """msgpack bytes -> validated frame. Raises FrameError (never anything else)."""
+    try:
+        return _decode(payload, expect)
+    except FrameError:
+        raise
+    except Exception as exc:  # msgpack errors, odd types: all mean "bad frame"
+        raise FrameError(f"undecodable frame ({type(exc).__name__}: {exc})") from None
+
+
+def _decode(payload: bytes, expect: str | None) -> Any:
+    if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > (1 << 30):
+        raise FrameError("payload is not bytes")
+    d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, max_bin_len=1 << 30)
+    if not isinstance(d, dict):
+        raise FrameError("frame is not a map")
+    if d.get("v") != WIRE_VERSION:
+        raise FrameError(f"wire version {d.get('v')!r}, this code speaks {WIRE_VERSION}")
+    t = d.get("t")
+    if t not in FRAME_TYPES:
+        raise FrameError(f"unknown frame type {t!r}")
+    if expect is not None and t != expect:
+        raise FrameError(f"expected a {expect!r} frame, got {t!r}")
+    if t == "in":
+        return InputFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _frame_values(d.get("x"), "in.x"))
+    if t == "tx":
+        return TxFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "n", hi=MAX_NODES - 1),
+                       _int(d, "w"), _frame_values(d.get("x"), "tx.x"))
+    if t == "rx":
+        return RxFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "n", hi=MAX_NODES - 1),
+                       _int(d, "tv"), _frame_values(d.get("x"), "rx.x"), _node_list(d, "miss"))
+    if t == "out":
+        err = _str(d, "err", optional=True)
+        x = d.get("x")
+        values = None if x is None else _frame_values(x, "out.x")
+        if (values is None) == (err is None):
+            raise FrameError("out frame must carry exactly one of values and error")
+        return OutFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _int(d, "w"), values, _node_list(d, "miss"), err)
+    if t == "weights":
+        hdr = d.get("hdr")
+        arrays = d.get("a")
+        if not isinstance(hdr, dict) or not isinstance(arrays, dict) or len(arrays) > 1024:
+            raise FrameError("weights frame needs a header map and an arrays map")
+        sha = _str(d, "sha", max_len=64)
+        if len(sha) != 64:
+            raise FrameError("weights sha256 must be 64 hex chars")
+        return WeightsFrame(_int(d, "ver", lo=1), sha, hdr,
+                            {str(k): unpack_array(v, f"weights.{k}") for k, v in arrays.items()})
+    # topology
+    g = d.get("g")
+    if not isinstance(g, dict) or not {"n_nodes", "senders", "receivers", "weights"} <= set(g):
+        raise FrameError("topology frame needs graph arrays n_nodes, senders, receivers, weights")
+    graph = {str(k): unpack_array(v, f"topology.{k}", float_only=False) for k, v in g.items()}
+    ch = d.get("ch")
+    if ch is not None and not isinstance(ch, dict):
+        raise FrameError("topology channel must be a map")
+    seed = d.get("seed")
+    if seed is not None:
+        seed = _int(d, "seed")
+    return TopologyFrame(_int(d, "ver", lo=1), graph, ch, seed)

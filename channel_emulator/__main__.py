@@ -1,0 +1,45 @@
+"""``python -m channel_emulator --mesh M --run DIR --listen tcp/127.0.0.1:PORT``.
+
+Runs as the Zenoh router of the local mesh by default (every other process connects to it),
+so a round's tx and rx each take one hop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+
+def main(argv: list[str] | None = None) -> int:
+    from airgnn_mesh import zenoh_config
+    from airgnn_mesh.checkpoint import load_checkpoint
+    from airgnn_mesh.mesh import runinfo
+    from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
+
+    p = argparse.ArgumentParser(prog="channel_emulator", description="AirComp channel emulator of a Zenoh mesh")
+    p.add_argument("--mesh", required=True)
+    p.add_argument("--run", required=True, help="run directory (graph and test channel of its checkpoint)")
+    p.add_argument("--seed", type=int, default=None, help="channel seed (default: the run's seed)")
+    p.add_argument("--deadline-ms", type=float, default=1000.0, help="round deadline after its first tx")
+    zenoh_config.add_arguments(p)
+    args = p.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    ckpt = load_checkpoint(args.run)
+    seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
+    core = EmulatorCore(Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set())
+    import zenoh
+
+    from .service import run_emulator
+
+    conf = zenoh_config.build_config(args.mode or "router", args.listen, args.connect, args.zenoh_config,
+                                         shared_memory=args.shared_memory)
+    with zenoh.open(conf) as session:
+        return run_emulator(session, args.mesh, core, stop)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""``python -m node_agent --mesh M --node I --connect tcp/127.0.0.1:PORT``."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+
+def main(argv: list[str] | None = None) -> int:
+    from airgnn_mesh import zenoh_config
+
+    p = argparse.ArgumentParser(prog="node_agent", description="one AirGNN node of a Zenoh mesh")
+    p.add_argument("--mesh", required=True, help="mesh name (key prefix airgnn/<mesh>/...)")
+    p.add_argument("--node", required=True, type=int, help="node id 0..N-1")
+    p.add_argument("--rx-timeout", type=float, default=5.0, help="seconds to wait for one round's rx")
+    p.add_argument("--weights-timeout", type=float, default=30.0, help="seconds to wait for the weights")
+    zenoh_config.add_arguments(p)
+    args = p.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    import zenoh
+
+    from .agent import run_node
+
+    conf = zenoh_config.build_config(args.mode or "client", args.listen, args.connect, args.zenoh_config,
+                                         shared_memory=args.shared_memory)
+    with zenoh.open(conf) as session:
+        return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

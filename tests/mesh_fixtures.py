@@ -1,0 +1,120 @@
+"""Shared helpers of the mesh tests: a tiny float64 model on a 12-node graph, checkpointed.
+
+Imported by tests/test_mesh_*.py (not a conftest: the lead owns tests/conftest.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from airgnn_mesh import channel as ch
+from airgnn_mesh.graph import Graph, sbm_adjacency
+
+N_NODES = 12
+CHANNELS = {
+    "ideal": ch.IDEAL,
+    "nocsi": ch.ChannelConfig(fading="rayleigh", beta=1.0, snr_db=20.0, csi=False),
+    "csi": ch.ChannelConfig(fading="rayleigh", beta=1.0, snr_db=20.0, csi=True, gamma=0.5),
+}
+
+
+def tiny_graph(n_nodes: int = N_NODES, seed: int = 3) -> Graph:
+    rng = np.random.default_rng(seed)
+    adj, _ = sbm_adjacency(rng, n_nodes, 2, 0.6, 0.2)
+    pos = rng.uniform(-5, 5, size=(n_nodes, 2))
+    return Graph.from_dense(adj, positions=pos).normalized()
+
+
+def tiny_weights(seed: int = 0, hidden=(4, 3), n_shifts: int = 2, readout: int = 2, version: int = 1):
+    import torch
+
+    from airgnn_mesh.filters import AirGNN, ModelConfig
+
+    torch.manual_seed(seed)
+    cfg = ModelConfig(in_features=1, hidden=tuple(hidden), n_shifts=n_shifts, readout=readout, dtype="float64")
+    model = AirGNN(cfg, input_scale=3.0)
+    with torch.no_grad():
+        for layer in model.layers:
+            layer.bias.uniform_(-0.3, 0.3)
+    return cfg, model.export_weights(version=version)
+
+
+def make_run_dir(path: Path, channel: str = "nocsi", n_nodes: int = N_NODES, seed: int = 0,
+                 n_test: int = 8) -> Path:
+    """A checkpoint whose config is a resolved source-localization config adjusted to it."""
+    from airgnn_mesh.checkpoint import save_checkpoint
+    from airgnn_mesh.config import resolve
+
+    cfg, weights = tiny_weights()
+    c = CHANNELS[channel]
+    mode = {"ideal": "ideal", "nocsi": "airgnn-nocsi", "csi": "airgnn-csi"}[channel]
+    run = resolve("source-localization", mode, preset="quick", seed=seed, overrides={
+        "model": {"hidden": list(cfg.hidden), "n_shifts": cfg.n_shifts, "readout": cfg.readout, "dtype": "float64"},
+        "channel": {"snr_db": c.snr_db if not math.isinf(c.snr_db) else 20.0, "gamma": c.gamma},
+        "data": {"n_nodes": n_nodes, "n_communities": 2, "n_train": 16, "n_val": 8, "n_test": n_test},
+    })
+    save_checkpoint(Path(path) / "model.npz", run.to_dict(), tiny_graph(n_nodes), weights)
+    return Path(path)
+
+
+def inputs(batch: int, n_nodes: int = N_NODES, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(batch, n_nodes, 1)) * 0.1  # (B, N, 1)
+
+
+def with_graph(channel_name: str) -> ch.ChannelConfig:
+    return dataclasses.replace(CHANNELS[channel_name])
+
+
+def channel_dict(c: ch.ChannelConfig) -> dict:
+    """ChannelConfig as a JSON/msgpack-safe dict (inf as the string 'inf')."""
+    return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
+
+
+def assert_no_process_left(pids) -> None:
+    import psutil
+
+    alive = []
+    for pid in pids:
+        try:
+            p = psutil.Process(pid)
+            if p.status() != psutil.STATUS_ZOMBIE:
+                alive.append((pid, p.cmdline()[:4]))
+        except psutil.NoSuchProcess:
+            pass
+    assert not alive, f"processes left behind: {alive}"
+
+
+class ZenohMesh:
+    """A running local mesh (processes + a driver session) for tests; always stopped."""
+
+    def __init__(self, run_dir: Path, n_nodes: int, mesh: str, **spec_kw) -> None:
+        import zenoh
+
+        from airgnn_mesh import zenoh_config
+        from airgnn_mesh.checkpoint import load_checkpoint
+        from airgnn_mesh.mesh.driver import ZenohDriver
+        from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec
+
+        self.ckpt = load_checkpoint(run_dir)
+        self.procs = MeshProcesses(MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw))
+        self.session = None
+        try:
+            self.procs.start()
+            self.session = zenoh.open(zenoh_config.build_config("client", connect=[self.procs.spec.endpoint]))
+            self.driver = ZenohDriver(self.session, mesh, self.ckpt.graph.n_nodes, self.ckpt.weights.n_outputs)
+            self.driver.wait_ready(n_nodes, timeout_s=60)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> list[int]:
+        pids = list(self.procs.pids().values())
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self.procs.stop()
+        return pids

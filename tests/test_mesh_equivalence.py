@@ -1,0 +1,91 @@
+"""centralized == in-process mesh == Zenoh mesh, float64, 12 nodes, ideal / no-CSI / CSI.
+
+One test body, two runtimes (a fixture): the in-process transport (no network, fast) and real
+processes over Zenoh (``mesh`` marker). Both go through the same keyed draws
+(``round_rng(seed, inference, layer, shift)``) as the centralized reference.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from airgnn_mesh import wire
+from airgnn_mesh.mesh.inprocess import InProcessMesh
+from airgnn_mesh.mesh.reference import CentralizedReference
+from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left, channel_dict, inputs, make_run_dir
+
+SEED = 7
+
+
+class InProcessRuntime:
+    def __init__(self, ckpt):
+        self.ckpt = ckpt
+
+    def configure(self, channel):
+        self.mesh = InProcessMesh(self.ckpt.graph, self.ckpt.weights, channel, SEED)
+
+    def infer(self, inference, x):
+        return self.mesh.infer(inference, x)
+
+
+class ZenohRuntime:
+    def __init__(self, zmesh):
+        self.zmesh = zmesh
+        if not hasattr(zmesh, "versions"):  # topology versions only grow over the mesh's life
+            zmesh.versions = itertools.count(2)
+
+    def configure(self, channel):
+        g = self.zmesh.ckpt.graph
+        self.zmesh.driver.set_topology(wire.TopologyFrame(next(self.zmesh.versions), g.to_arrays(), channel_dict(channel), SEED))
+
+    def infer(self, inference, x):
+        return self.zmesh.driver.infer(inference, x, timeout_s=20)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    return make_run_dir(tmp_path_factory.mktemp("run"), "nocsi")
+
+
+@pytest.fixture(scope="module")
+def zenoh_mesh(run_dir):
+    zm = ZenohMesh(run_dir, 12, mesh="equiv")
+    try:
+        yield zm
+    finally:
+        assert_no_process_left(zm.close())
+
+
+_ids = itertools.count(0)
+
+
+@pytest.fixture(params=["inprocess", pytest.param("zenoh", marks=pytest.mark.mesh)])
+def runtime(request, run_dir):
+    from airgnn_mesh.checkpoint import load_checkpoint
+
+    if request.param == "inprocess":
+        return InProcessRuntime(load_checkpoint(run_dir))
+    return ZenohRuntime(request.getfixturevalue("zenoh_mesh"))
+
+
+@pytest.mark.parametrize("channel", list(CHANNELS))
+def test_mesh_equals_centralized(runtime, run_dir, channel):
+    from airgnn_mesh.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(run_dir)
+    cfg = CHANNELS[channel]
+    runtime.configure(cfg)
+    ref = CentralizedReference(ckpt.weights, ckpt.graph, cfg, SEED)
+    for batch in (1, 5):
+        inference = next(_ids)
+        x = inputs(batch, seed=inference)  # (B, 12, 1)
+        out, missing = runtime.infer(inference, x)
+        want = ref.outputs(inference, x)
+        assert out.shape == want.shape == (batch, 12, 2)
+        assert missing == set()
+        assert np.max(np.abs(out - want)) < 1e-9
+        assert np.max(np.abs(want)) > 1e-3  # not trivially zero
+    if not cfg.is_ideal:  # the draws matter: another seed gives other outputs
+        other = CentralizedReference(ckpt.weights, ckpt.graph, cfg, SEED + 1).outputs(inference, x)
+        assert np.max(np.abs(other - want)) > 1e-6

@@ -1,0 +1,150 @@
+"""Faults over real processes: kill -9 of a node, of the emulator; malformed frames; weights.
+
+All ``mesh`` (they spawn processes); the 200-inference kill run is also ``slow``.
+"""
+
+import dataclasses
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from airgnn_mesh import wire
+from airgnn_mesh.mesh.driver import MeshTimeoutError
+from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
+from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
+
+pytestmark = pytest.mark.mesh
+DEAD = 3
+
+
+@pytest.fixture()
+def zmesh_factory(tmp_path):
+    made = []
+
+    def make(name, **kw):
+        zm = ZenohMesh(make_run_dir(tmp_path / name, "nocsi"), 12, mesh=name, **kw)
+        made.append(zm)
+        return zm
+
+    yield make
+    for zm in made:
+        assert_no_process_left(zm.close())
+
+
+def wait_for(predicate, timeout_s=10.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("n_inferences,kill_at", [
+    (30, 10), pytest.param(200, 60, marks=pytest.mark.slow)])
+def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at):
+    deadline_ms = 1000.0
+    zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms)
+    ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
+    survivors = [i for i in range(12) if i != DEAD]
+    n_rounds = sum(l.n_shifts for l in zm.ckpt.weights.layers)
+    for inf in range(n_inferences):
+        if inf == kill_at:
+            os.kill(zm.procs.procs[f"node-{DEAD}"].pid, signal.SIGKILL)
+        x = inputs(2, seed=inf)
+        t0 = time.monotonic()
+        out, missing = zm.driver.infer(inf, x, timeout_s=20)
+        latency = time.monotonic() - t0
+        if inf < kill_at:
+            assert missing == set()
+            assert np.max(np.abs(out - ref.outputs(inf, x))) < 1e-9
+        else:
+            assert missing == {DEAD}, f"inference {inf}: missing {missing}"
+            assert latency < n_rounds * deadline_ms / 1000.0  # every round closed by its deadline
+            assert np.all(np.isnan(out[:, DEAD, :]))
+            want = ref.outputs(inf, x, silenced={DEAD})
+            assert np.max(np.abs(out[:, survivors, :] - want[:, survivors, :])) < 1e-9
+    emu = next(s for s in zm.driver.stats() if s["role"] == "emulator")
+    assert emu["rounds"] == n_inferences * n_rounds
+    assert emu["missing"] == (n_inferences - kill_at) * n_rounds
+
+
+def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
+    zm = zmesh_factory("emukill")
+    zm.driver.infer(0, inputs(1), timeout_s=20)
+    targets = zm.driver.submit(1, inputs(64))
+    os.kill(zm.procs.procs["emulator"].pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    with pytest.raises(MeshTimeoutError, match="emulator is gone"):
+        zm.driver.collect(1, 64, targets, timeout_s=2.0)
+    assert time.monotonic() - t0 < 4.0
+
+
+def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
+    import zenoh
+
+    zm = zmesh_factory("garbage")
+    s = zm.session
+    nan_in = wire.encode(wire.InputFrame(5, 0, np.ones((1, 1))))
+    nan_in = nan_in.replace(np.float64(1.0).tobytes(), np.float64(np.nan).tobytes())
+    bad = [b"\x00garbage", wire.encode(wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()))[:-3]]
+    pubs = []
+    for k in [wire.key("garbage", "in", 0), wire.key("garbage", "rx", 0), wire.key("garbage", "tx", 0),
+              wire.key("garbage", "out", 0), wire.key("garbage", "weights"), wire.key("garbage", "topology")]:
+        pub = s.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_for(lambda: pub.matching_status.matching, what=f"a subscriber on {k}")
+        for payload in bad:
+            pub.put(payload)
+        pubs.append(pub)
+    pubs[0].put(nan_in)
+    pubs[2].put(wire.encode(wire.TxFrame(0, 0, 0, 5, 1, np.ones((1, 1)))))  # node id differs from key
+    token = s.liveliness().declare_token(wire.alive_key("garbage", "node", "not-a-number"))
+
+    def counts():
+        st = {(d["role"], d.get("id")): d for d in zm.driver.stats()}
+        node0, emu = st.get(("node", 0)), st.get(("emulator", None))
+        if node0 and emu and node0["decode_rejected"] >= 5 and node0["weights_rejected"] >= 2 and emu["rejected"] >= 5:
+            return node0, emu
+        return None
+
+    node0, emu = wait_for(counts, what="rejection counters")
+    assert node0["decode_rejected"] == 5 and node0["weights_rejected"] == 2  # in x3, rx x2; weights x2
+    assert emu["rejected"] == 5  # tx x3 (2 bad + wrong node), topology x2
+    assert wait_for(lambda: zm.driver.decode_rejected >= 0 and zm.driver.frames_rejected() >= 12, what="total")
+    del token
+    # the mesh still computes the centralized model
+    ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
+    x = inputs(3)
+    out, _ = zm.driver.infer(10, x, timeout_s=20)
+    assert np.max(np.abs(out - ref.outputs(10, x))) < 1e-9
+
+
+def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
+    from airgnn_mesh.weights import fetch_weights, publish_weights, weights_frame
+
+    zm = zmesh_factory("weights")
+    w1 = zm.ckpt.weights
+    w2 = dataclasses.replace(w1, readout_bias=w1.readout_bias + 0.5)
+    assert publish_weights(zm.session, "weights", w2) == 2
+
+    def versions():
+        vs = [d["weights_version"] for d in zm.driver.stats() if d["role"] == "node"]
+        return len(vs) == 12 and set(vs) == {2}
+
+    wait_for(versions, what="all nodes on version 2")
+    good = weights_frame(w2, version=3)
+    tampered = wire.WeightsFrame(3, good.sha256, good.header, {**good.arrays, "readout/bias": good.arrays["readout/bias"] * 0})
+    zm.session.put(wire.key("weights", "weights"), wire.encode(tampered))
+    wait_for(lambda: all(d.get("weights_rejected", 0) >= 1 for d in zm.driver.stats() if d["role"] == "node"),
+             what="bad blob rejected by every node")
+    assert fetch_weights(zm.session, "weights")[0].version == 2  # late joiners get v2, not the bad v3
+    chan, seed = run_test_channel(zm.ckpt), channel_seed(zm.ckpt)
+    x = inputs(2)
+    out, _ = zm.driver.infer(0, x, timeout_s=20)
+    assert np.max(np.abs(out - CentralizedReference(w2, zm.ckpt.graph, chan, seed).outputs(0, x))) < 1e-9

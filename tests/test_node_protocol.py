@@ -1,0 +1,171 @@
+"""The node's round protocol and the emulator core as pure state machines (no network)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from airgnn_mesh import channel as ch
+from airgnn_mesh import local, wire
+from airgnn_mesh.mesh import node_protocol as proto
+from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
+from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
+
+
+@pytest.fixture()
+def weights():
+    return tiny_weights(hidden=(3, 2), n_shifts=2, readout=2)[1]
+
+
+def started(weights, node=0, timeout=5.0):
+    st = proto.NodeState(node, rx_timeout_s=timeout)
+    proto.step(st, proto.NewWeights(weights), 0.0)
+    return st
+
+
+def rx_for(tx, value):
+    return wire.RxFrame(tx.inference, tx.layer, tx.shift, tx.node, 1, value, ())
+
+
+def test_rounds_follow_layers_and_shifts_and_combine_locally(weights):
+    st = started(weights)
+    x = np.array([[0.2], [-0.1]])  # (B=2, F0=1)
+    _, sent = proto.step(st, wire.InputFrame(0, 0, x), 0.0)
+    (tx,) = sent
+    assert (tx.layer, tx.shift) == (0, 0) and np.allclose(tx.values, x * weights.input_scale)
+    rounds, taps, outs = [], [[tx.values]], []
+    rng = np.random.default_rng(0)
+    while not outs:
+        y = rng.normal(size=tx.values.shape)
+        rounds.append((tx.layer, tx.shift))
+        _, sent = proto.step(st, rx_for(tx, y), 0.1)
+        taps[-1].append(y)
+        assert len(sent) == 1
+        if isinstance(sent[0], wire.OutFrame):
+            outs = sent
+        else:
+            if sent[0].layer != tx.layer:
+                taps.append([sent[0].values])
+            tx = sent[0]
+    assert rounds == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    # expected: combine taps with local.finish_layer / finish_output by hand
+    h0 = local.finish_layer(np.stack(taps[0], axis=-2), weights.layers[0])
+    assert np.allclose(taps[1][0], h0)
+    want = local.finish_output(local.finish_layer(np.stack(taps[1], axis=-2), weights.layers[1]), weights)
+    assert np.array_equal(outs[0].values, want) and outs[0].error is None
+
+
+def test_early_rx_is_buffered_and_stale_rx_counted(weights):
+    st = started(weights)
+    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
+    ahead = wire.RxFrame(0, 0, 1, 0, 1, np.ones((1, 1)), ())
+    _, sent = proto.step(st, ahead, 0.0)
+    assert sent == [] and (0, 0, 1) in st.early
+    _, sent = proto.step(st, rx_for(tx, np.ones((1, 1))), 0.0)  # consumes (0,0,0) then the buffered (0,0,1)
+    assert [(f.layer, f.shift) for f in sent] == [(0, 1), (1, 0)]
+    _, sent = proto.step(st, wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()), 0.0)
+    assert sent == [] and st.counters["stale"] == 1
+
+
+def test_wrong_shape_or_node_rejected(weights):
+    st = started(weights)
+    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((2, 1))), 0.0)
+    _, sent = proto.step(st, rx_for(tx, np.ones((3, 1))), 0.0)
+    assert sent == [] and st.counters["rejected"] == 1
+    _, sent = proto.step(st, wire.RxFrame(0, 0, 0, 5, 1, np.ones((2, 1)), ()), 0.0)
+    assert sent == [] and st.counters["rejected"] == 2
+    _, sent = proto.step(st, wire.InputFrame(1, 9, np.ones((2, 1))), 0.0)
+    assert st.counters["rejected"] == 3 and len(st.inputs) == 0
+
+
+def test_timeout_fails_inference_with_clear_error_then_next_runs(weights):
+    st = started(weights, timeout=2.0)
+    proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
+    proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1))), 0.0)
+    _, sent = proto.step(st, proto.Tick(), 1.0)
+    assert sent == []
+    _, sent = proto.step(st, proto.Tick(), 2.5)
+    assert isinstance(sent[0], wire.OutFrame) and "timeout" in sent[0].error and "emulator" in sent[0].error
+    assert isinstance(sent[1], wire.TxFrame) and sent[1].inference == 1  # the queue goes on
+
+
+def test_weights_switch_only_between_inferences(weights):
+    st = started(weights)
+    w2 = dataclasses.replace(weights, version=2, input_scale=weights.input_scale * 2)
+    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
+    proto.step(st, proto.NewWeights(w2), 0.0)
+    proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1))), 0.0)
+    versions = set()
+    while st.running is not None and st.running.inference == 0:
+        _, sent = proto.step(st, rx_for(tx, tx.values), 0.0)
+        versions.update(f.weights_version for f in sent)
+        tx = next((f for f in sent if isinstance(f, wire.TxFrame) and f.inference == 0), tx)
+    assert versions == {1, 2}  # inference 0 finished on v1 (its out), inference 1 started on v2
+    assert st.weights.version == 2 and st.running.weights.version == 2
+    old = dataclasses.replace(weights, version=1)
+    proto.step(st, proto.NewWeights(old), 0.0)  # an older version is ignored
+    assert st.pending_weights is None and st.weights.version == 2
+
+
+# ---- emulator core ---------------------------------------------------------------------------
+def core(channel="nocsi", deadline=1.0):
+    g = tiny_graph()
+    return g, EmulatorCore(Topology(1, g, CHANNELS[channel], 5), deadline)
+
+
+def test_round_completes_when_all_alive_sent_and_matches_channel_apply():
+    g, emu = core()
+    x = np.random.default_rng(0).normal(size=(2, g.n_nodes, 3))
+    out = []
+    for i in range(g.n_nodes):
+        out += emu.on_tx(wire.TxFrame(3, 1, 0, i, 1, x[:, i, :]), 0.0)
+    assert len(out) == g.n_nodes and all(f.missing == () for f in out)
+    real = ch.draw_realization(ch.round_rng(5, 3, 1, 0), g, CHANNELS["nocsi"], 2, 3)
+    y = ch.apply(x, real, g)
+    for f in out:
+        assert np.array_equal(f.values, y[:, f.node, :])
+
+
+def test_dead_and_late_senders_are_missing_and_silenced():
+    g, emu = core(deadline=0.5)
+    emu.on_alive(4, False, 0.0)
+    x = np.random.default_rng(1).normal(size=(1, g.n_nodes, 1))
+    out = []
+    for i in range(g.n_nodes):
+        if i not in (4, 7):
+            out += emu.on_tx(wire.TxFrame(0, 0, 0, i, 1, x[:, i, :]), 0.1)
+    assert out == [] and emu.next_deadline() == pytest.approx(0.6)
+    out = emu.expire(0.7)
+    assert {f.missing for f in out} == {(4, 7)}
+    assert 4 not in {f.node for f in out} and 7 in {f.node for f in out}
+    mask = np.ones(g.n_nodes)
+    mask[[4, 7]] = 0
+    y = ch.apply(x, ch.draw_realization(ch.round_rng(5, 0, 0, 0), g, CHANNELS["nocsi"], 1, 1), g, mask)
+    assert all(np.array_equal(f.values, y[:, f.node, :]) for f in out)
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 7, 1, x[:, 7, :]), 0.8) == [] and emu.counters["late"] == 1
+
+
+def test_death_completes_waiting_round_and_bad_tx_rejected():
+    g, emu = core()
+    x = np.zeros((1, g.n_nodes, 2))
+    for i in range(1, g.n_nodes):
+        assert emu.on_tx(wire.TxFrame(0, 0, 0, i, 1, x[:, i, :]), 0.0) == []
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 1, 1, x[:, 1, :]), 0.0) == []  # duplicate
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 0, 1, np.zeros((1, 3))), 0.0) == []  # wrong width
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 99, 1, x[:, 0, :]), 0.0) == []  # not in topology
+    assert emu.counters["rejected"] == 3
+    out = emu.on_alive(0, False, 0.0)
+    assert len(out) == g.n_nodes - 1 and out[0].missing == (0,)
+
+
+def test_topology_versions():
+    g, emu = core()
+    small = tiny_graph(6, seed=1)
+    with pytest.raises(ValueError, match="newer"):
+        emu.set_topology(wire.TopologyFrame(1, small.to_arrays()))
+    emu.set_topology(wire.TopologyFrame(2, small.to_arrays(), {"fading": "ideal", "snr_db": "inf"}, 9))
+    assert emu.topology.graph.n_nodes == 6 and emu.topology.channel.is_ideal and emu.topology.seed == 9
+    out = []
+    for i in range(6):
+        out += emu.on_tx(wire.TxFrame(0, 0, 0, i, 1, np.ones((1, 1))), 0.0)
+    assert {f.topology_version for f in out} == {2} and len(out) == 6
