@@ -145,14 +145,26 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_train)
 
-    try:
-        from . import cli_mesh
-    except ImportError as exc:  # the mesh commands need zenoh; the core commands don't
-        if "zenoh" not in str(exc) and "cli_mesh" not in str(exc):
-            raise
-    else:
-        cli_mesh.register(sub, bsub)
+    _register_optional("airgnn_mesh.cli_mesh", sub, bsub)  # mesh, weights, demo, bench mesh
+    _register_optional("airgnn_mesh.experiments.cli", sub, bsub)  # reproduce
     return parser
+
+
+def _register_optional(module: str, sub: Any, bench_sub: Any) -> None:
+    """Add the subcommands of ``module.register(subparsers[, bench_subparsers])`` if it exists."""
+    import importlib
+    import inspect
+
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and (module.startswith(exc.name) or exc.name == "zenoh"):
+            return  # not installed / not built yet: the core commands still work
+        raise
+    if len(inspect.signature(mod.register).parameters) >= 2:
+        mod.register(sub, bench_sub)
+    else:
+        mod.register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

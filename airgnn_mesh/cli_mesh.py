@@ -200,15 +200,16 @@ def cmd_demo(args: Any) -> int:
     _check_positive("--samples", args.samples)
     _check_positive("--batch", args.batch)
     run_dir = Path(args.run)
+    log = sys.stderr if args.json else sys.stdout  # --json: stdout holds only the report
     if not (run_dir / CHECKPOINT_NAME).exists():
         from .config import resolve
         from .train import train_run
 
-        print(f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)", flush=True)
+        print(f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)", file=log, flush=True)
         train_run(resolve("source-localization", args.mode, preset="quick", seed=args.seed), run_dir,
                   progress=not args.quiet)
     else:
-        print(f"reusing the model in {run_dir}", flush=True)
+        print(f"reusing the model in {run_dir}", file=log, flush=True)
     ckpt = load_checkpoint(run_dir)
     x, y = test_set(ckpt, args.samples)
     with _stop_on_signals():
@@ -217,7 +218,7 @@ def cmd_demo(args: Any) -> int:
         except _mesh_errors() as exc:
             return _fail(str(exc))
         print(f"mesh up: {mp.spec.n_nodes} node agents + channel emulator + weights service in {ready:.1f} s "
-              f"({mp.spec.endpoint})", flush=True)
+              f"({mp.spec.endpoint})", file=log, flush=True)
         try:
             with mp, _open_client(mp.spec.endpoint) as session:
                 drv = ZenohDriver(session, args.mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
@@ -228,7 +229,7 @@ def cmd_demo(args: Any) -> int:
             return _fail(str(exc))
     report["ready_seconds"] = ready
     _print_json(report) if args.json else print(format_report(report))
-    print("mesh shut down", file=sys.stderr if args.json else sys.stdout)
+    print("mesh shut down", file=log)
     return 0
 
 

@@ -96,7 +96,8 @@ def unpack_array(obj: Any, what: str, ndim: int | None = None, float_only: bool 
     if type(buf) is not bytes or len(buf) != n * dt.itemsize:
         raise FrameError(f"{what}: {len(buf) if isinstance(buf, bytes) else '?'} bytes for shape {shape} {name}")
     arr = np.frombuffer(buf, dtype=dt).reshape(shape)
-    if dt.kind == "f" and not np.isfinite(arr).all():
+    # all finite <=> the sum is finite, except when the sum overflows: then check exactly
+    if dt.kind == "f" and not math.isfinite(float(arr.sum())) and not np.isfinite(arr).all():
         raise FrameError(f"{what}: non-finite values")
     return arr
 
@@ -135,7 +136,7 @@ def _node_list(d: dict, name: str) -> tuple[int, ...]:
 
 
 # ---- frames ------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class InputFrame:
     """Driver -> node: inputs of one inference.
 
@@ -149,7 +150,7 @@ class InputFrame:
     TYPE = "in"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TxFrame:
     """Node -> emulator: the values node ``node`` transmits in round (inference, layer, shift).
 
@@ -169,7 +170,7 @@ class TxFrame:
         return (self.inference, self.layer, self.shift)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class RxFrame:
     """Emulator -> node: receiver ``node``'s normalized superposed sum of a round (eq. 5).
 
@@ -191,7 +192,7 @@ class RxFrame:
         return (self.inference, self.layer, self.shift)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class OutFrame:
     """Node -> driver: the node's output of one inference (B, C), or ``error`` (then values None).
 
@@ -207,7 +208,7 @@ class OutFrame:
     TYPE = "out"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WeightsFrame:
     """Weights service -> nodes: model weights ``arrays`` + JSON-able ``header`` (see
     :func:`airgnn_mesh.checkpoint.weights_to_arrays`), ``version`` and ``sha256`` =
@@ -220,7 +221,7 @@ class WeightsFrame:
     TYPE = "weights"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TopologyFrame:
     """Driver/config -> emulator: versioned graph (:meth:`Graph.to_arrays`), optional channel
     config dict (``ChannelConfig`` fields) and channel seed, applied to rounds opened later."""

@@ -23,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run", required=True, help="run directory (graph and test channel of its checkpoint)")
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the run's seed)")
     p.add_argument("--deadline-ms", type=float, default=1000.0, help="round deadline after its first tx")
+    p.add_argument("--parent-pid", type=int, default=None, help="exit when this parent process is gone")
     zenoh_config.add_arguments(p)
     args = p.parse_args(argv)
     stop = threading.Event()
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     conf = zenoh_config.build_config(args.mode or "router", args.listen, args.connect, args.zenoh_config,
                                          shared_memory=args.shared_memory)
     with zenoh.open(conf) as session:
-        return run_emulator(session, args.mesh, core, stop)
+        return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 
 
 if __name__ == "__main__":

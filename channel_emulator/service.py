@@ -9,6 +9,7 @@ acknowledgement); publishers ``rx/<i>``; queryable ``stats/emulator/0``; livelin
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -21,7 +22,9 @@ from airgnn_mesh import wire
 from airgnn_mesh.mesh.emulation import EmulatorCore
 
 
-def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Event) -> int:
+def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Event,
+                 parent_pid: int | None = None) -> int:
+    """Serve until ``stop`` is set or the ``parent_pid`` process is gone."""
     q: queue.SimpleQueue = queue.SimpleQueue()
     counters = {"decode_rejected": 0, "topology_rejected": 0}
     alive_prefix = wire.alive_key(mesh, "node", "")
@@ -63,6 +66,8 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
     token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
     try:
         while not stop.is_set():
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break
             nd = core.next_deadline()
             wait = 0.2 if nd is None else max(0.0, min(0.2, nd - time.monotonic()))
             try:

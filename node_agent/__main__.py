@@ -16,6 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--node", required=True, type=int, help="node id 0..N-1")
     p.add_argument("--rx-timeout", type=float, default=5.0, help="seconds to wait for one round's rx")
     p.add_argument("--weights-timeout", type=float, default=30.0, help="seconds to wait for the weights")
+    p.add_argument("--parent-pid", type=int, default=None, help="exit when this parent process is gone")
     zenoh_config.add_arguments(p)
     args = p.parse_args(argv)
     stop = threading.Event()
@@ -28,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     conf = zenoh_config.build_config(args.mode or "client", args.listen, args.connect, args.zenoh_config,
                                          shared_memory=args.shared_memory)
     with zenoh.open(conf) as session:
-        return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout)
+        return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout, args.parent_pid)
 
 
 if __name__ == "__main__":

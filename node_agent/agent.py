@@ -9,6 +9,7 @@ drain promptly, never block in callbacks). A frame that fails to decode is count
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -23,8 +24,9 @@ from airgnn_mesh.weights import decode_weights, fetch_weights
 
 
 def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeout_s: float = 5.0,
-             weights_timeout_s: float = 30.0) -> int:
-    """Serve as node ``node`` until ``stop`` is set. Returns an exit code."""
+             weights_timeout_s: float = 30.0, parent_pid: int | None = None) -> int:
+    """Serve as node ``node`` until ``stop`` is set (or, with ``parent_pid``, until that
+    parent is gone: a supervisor killed with -9 leaves no orphan). Returns an exit code."""
     state = proto.NodeState(node, rx_timeout_s=rx_timeout_s)
     counters = {"decode_rejected": 0, "weights_rejected": 0}
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -55,6 +57,8 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     token = session.liveliness().declare_token(wire.alive_key(mesh, "node", node))
     try:
         while not stop.is_set():
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break
             run = state.running
             wait = 0.2 if run is None else max(0.0, min(0.2, run.deadline - time.monotonic()))
             try:

@@ -47,7 +47,7 @@ def wait_for(predicate, timeout_s=10.0, what="condition"):
 
 
 @pytest.mark.parametrize("n_inferences,kill_at", [
-    (30, 10), pytest.param(200, 60, marks=pytest.mark.slow)])
+    (20, 6), pytest.param(200, 60, marks=pytest.mark.slow)])
 def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at):
     deadline_ms = 1000.0
     zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms)

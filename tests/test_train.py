@@ -88,3 +88,22 @@ def test_accuracy_metrics():
     labels = np.array([1, 1])
     assert sl.per_node_accuracy(logits, labels) == pytest.approx(0.5)
     assert sl.majority_accuracy(logits, labels) == pytest.approx(0.5)
+
+
+def test_compare_table_over_two_seeds_reuses_runs(tmp_path):
+    from airgnn_mesh.report import compare_modes, format_table
+
+    ov = {k: dict(v) for k, v in TINY.items()}
+    ov["train"]["epochs"] = 2
+    table = compare_modes("source-localization", "quick", [0, 1], ov, tmp_path, progress=False)
+    assert [r["mode"] for r in table["rows"]] == ["ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi"]
+    for row in table["rows"]:
+        accs = [s["accuracy"] for s in row["per_seed"]]
+        assert row["accuracy_mean"] == pytest.approx(np.mean(accs))
+        assert row["accuracy_std"] == pytest.approx(np.std(accs, ddof=1))
+    gnn_air = table["rows"][1]["per_seed"][0]
+    assert gnn_air["run"].endswith("ideal/seed-0") and "rayleigh" in gnn_air["channel"]
+    stamp = (tmp_path / "ideal" / "seed-0" / "metrics.json").stat().st_mtime_ns
+    compare_modes("source-localization", "quick", [0], ov, tmp_path, progress=False)
+    assert (tmp_path / "ideal" / "seed-0" / "metrics.json").stat().st_mtime_ns == stamp  # cache hit
+    assert "AirGNN with CSI" in format_table(table) and (tmp_path / "table.md").exists()

@@ -1,5 +1,7 @@
 """Wire frames: round trips, and every kind of bad frame is a FrameError (never a crash)."""
 
+import dataclasses
+
 import msgpack
 import numpy as np
 import pytest
@@ -25,8 +27,8 @@ def frames():
 def test_round_trip(frame):
     got = wire.decode(wire.encode(frame), expect=frame.TYPE)
     assert type(got) is type(frame)
-    for name, want in vars(frame).items():
-        have = getattr(got, name)
+    for fld in dataclasses.fields(frame):
+        want, have = getattr(frame, fld.name), getattr(got, fld.name)
         if isinstance(want, np.ndarray):
             assert have.dtype == want.dtype and np.array_equal(have, want)
         elif isinstance(want, dict):

@@ -138,7 +138,8 @@ class EmulatorCore:
         self.counters["missing"] += len(missing)
         receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
         inf, layer, shift = rnd.round_id
-        return [RxFrame(inf, layer, shift, i, rnd.topology.version, y[:, i, :], missing) for i in receivers]
+        rows = np.ascontiguousarray(y.transpose(1, 0, 2))  # (N, B, F): each receiver's frame contiguous
+        return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
 
 def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, shape: tuple[int, int]

@@ -55,6 +55,7 @@ class MeshProcesses:
         log = open(log_dir / f"{name}.log", "ab")
         kw = {"process_group": 0 if self.pgid is None else self.pgid}
         env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        args = [*args, "--parent-pid", str(os.getpid())]  # children exit if the supervisor dies
         p = subprocess.Popen([sys.executable, "-m", *args], stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                              env=env, close_fds=True, **kw)
         log.close()
@@ -69,6 +70,14 @@ class MeshProcesses:
                 "--rx-timeout", str(s.rx_timeout_s)] + ([] if s.shared_memory else ["--no-shm"])
 
     def start(self, timeout_s: float = 30.0) -> "MeshProcesses":
+        """Spawn everything; on any failure stop what was already spawned, then re-raise."""
+        try:
+            return self._start(timeout_s)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, timeout_s: float) -> "MeshProcesses":
         s = self.spec
         if not s.port:
             s.port = free_port()

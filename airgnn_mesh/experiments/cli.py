@@ -1,0 +1,119 @@
+"""``airgnn-mesh reproduce [FIGURE ...|all] [--scale quick|paper] [--seeds N] [--jobs J] [--device D] --out DIR``.
+
+Registered by ``airgnn_mesh.cli`` when this module exists. Writes per figure
+``DIR/<slug>.csv`` (per seed, mean, std), ``DIR/<slug>.png`` and ``DIR/<slug>.json``, then
+``DIR/REPORT.md`` over every figure in DIR; the unit cache is ``DIR/units/``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..config import ConfigError
+from . import figures as F
+from .report_md import SKIPPED_NAME, write_report
+from .runner import run_sweep
+from .tables import collect, summarize, write_csv, write_summary_json
+
+FLOCKING_FIGURES = ("fig7", "fig8", "fig9")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("reproduce", help="run the paper's experiments (Sec. VII): sweeps, figures, REPORT.md",
+                       description="Reproduce the figures of Sec. VII as cached units; writes CSV + PNG per figure "
+                                   "and DIR/REPORT.md. A rerun skips done units; an interrupted run resumes.")
+    p.add_argument("figures", nargs="*", default=["all"], metavar="FIGURE",
+                   help=f"figures to reproduce: {', '.join(F.FIGURE_NAMES)} (or 1..11), or all (default)")
+    p.add_argument("--scale", default="quick", choices=tuple(F.SCALES),
+                   help="quick (minutes on a CPU; default), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
+    p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
+    p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
+    p.set_defaults(func=handler)
+
+
+def handler(args: Any) -> int:
+    figures = F.resolve_figures(list(args.figures))
+    scale = F.SCALES[args.scale]
+    n_seeds = scale.seeds if args.seeds is None else args.seeds
+    if n_seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {n_seeds}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.device not in ("cpu", "cuda") and not str(args.device).startswith("cuda:"):
+        raise ConfigError(f"--device must be cpu or cuda, got {args.device!r}")
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"--device {args.device} but no CUDA device is available")
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    skipped_path = out / SKIPPED_NAME
+    skipped = json.loads(skipped_path.read_text()) if skipped_path.is_file() else {}
+    if not F.flocking_available():
+        for fig in FLOCKING_FIGURES:
+            if fig in figures:
+                figures.remove(fig)
+                skipped[fig] = "skipped: airgnn_mesh.tasks.flocking_train is not installed"
+                print(f"reproduce: {fig} skipped (flocking module missing)", file=sys.stderr)
+    for fig in figures:
+        skipped.pop(fig, None)
+    skipped_path.write_text(json.dumps(skipped, indent=1))
+
+    seeds = list(range(n_seeds))
+    b = F.build(figures, scale, seeds, args.device)
+    if args.dry_run:
+        from .units import is_done
+
+        kinds: dict[str, list[int]] = {}
+        for k, u in b.units.items():
+            c = kinds.setdefault(f"{u.kind} {u.spec.get('task', '')}".strip(), [0, 0])
+            c[0 if is_done(out, k) else 1] += 1
+        print(f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {n_seeds} seeds:")
+        for k, (done, todo) in sorted(kinds.items()):
+            print(f"  {k}: {done} cached, {todo} to run")
+        return 0
+    if args.jobs == 1:
+        import torch
+
+        torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
+    t0 = time.perf_counter()
+    res = run_sweep(b.units, out, jobs=args.jobs)
+    wall = time.perf_counter() - t0
+    for fig in figures:
+        spec = F.FIGURES[fig]
+        pts = [p for p in b.points if p.figure == fig]
+        keys = {p.key for p in pts}
+        keys |= {d for k in list(keys) for d in b.units[k].deps}
+        rows = collect(pts, out)
+        if not rows:
+            print(f"reproduce: {fig} has no finished units; no CSV/PNG", file=sys.stderr)
+            continue
+        summary = summarize(rows)
+        from .units import is_done, read_result
+
+        compute = sum(read_result(out, k).get("seconds", 0.0) for k in keys if is_done(out, k))
+        meta = {"scale": scale.name, "n_seeds": n_seeds, "units": len(keys), "compute_seconds": compute,
+                "units_done": sum(is_done(out, k) for k in keys), "device": args.device}
+        write_csv(out / f"{spec.slug}.csv", fig, summary)
+        write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
+        from .plots import plot_figure
+
+        plot_figure(out / f"{spec.slug}.png", spec, summary,
+                    subtitle=f"scale {scale.name}, {n_seeds} seed(s), mean ± std (shaded)")
+    report = write_report(out)
+    print(f"reproduce: {len(figures)} figure(s), {res.computed} units computed, {res.cached} cached, "
+          f"{len(res.failed)} failed, {len(res.blocked)} blocked, wall {wall:.0f} s; wrote {report}")
+    if res.failed or res.blocked:
+        for k, err in res.failed.items():
+            print(f"  failed {b.units[k].label or k}: {err}", file=sys.stderr)
+        print("reproduce: rerun the same command to resume (done units are skipped)", file=sys.stderr)
+        return 1
+    return 0

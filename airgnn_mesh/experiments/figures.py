@@ -1,0 +1,294 @@
+"""The 11 figures of Sec. VII: sweep grids per scale, and the units and points they need.
+
+A figure is built into ``units`` (trainings, re-evaluations, theory sweeps; deduplicated by
+key across figures, so e.g. the ideal GNN of a seed trains once) and ``points``: one
+(figure, panel, x, method, seed) value, read from a unit's ``result.json``.
+
+Methods (Sec. VII-A's four): ``ideal`` (GNN trained and tested ideal), ``gnn-air`` (the ideal
+GNN re-evaluated over the channel without CSI: it trains exactly like ``ideal``), ``airgnn-nocsi``
+(Alg. 3) and ``airgnn-csi`` (Alg. 2). The ideal GNN's training ignores the channel section.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .units import Unit
+
+SL = "source-localization"
+FL = "flocking"
+METHOD_LABELS = {
+    "ideal": "GNN, ideal channel",
+    "gnn-air": "GNN over the channel",
+    "airgnn-nocsi": "AirGNN without CSI",
+    "airgnn-csi": "AirGNN with CSI",
+}
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Sizes and sweep grids of one reproduction scale (``tiny`` is for the tests only)."""
+
+    name: str
+    preset: str  # the config preset every training starts from ("quick" | "paper")
+    seeds: int  # default number of seeds (paper: 10 random simulations)
+    sl: dict  # overrides of source-localization trainings (on top of the preset)
+    fl: dict  # overrides of flocking trainings
+    betas: tuple  # Rayleigh scales (Figs. 2, 7)
+    snrs_db: tuple  # SNRs (Figs. 3, 8)
+    gammas: tuple  # cut-off thresholds (Figs. 4, 9; paper: [0.3, 0.7])
+    gamma_betas: tuple  # betas of the threshold figures (paper: 0.5, 1, 1.5)
+    filters: tuple  # F of both layers (Fig. 5)
+    nodes: tuple  # n (Fig. 6)
+    fl_betas: tuple
+    fl_snrs_db: tuple
+    fl_gammas: tuple
+    stab_mu: tuple  # Fig. 10 (defaults mu = 0.9, delta = 0.1, SNR 50 dB, Sec. VII-C)
+    stab_delta: tuple
+    stab_snrs_db: tuple
+    theory_values: tuple  # Fig. 11: 1 - mu, delta and eps grids (log-spaced)
+    theory_draws: int  # Monte-Carlo channel draws per theory point
+    stab_nodes: int = 50  # Sec. VII-C: n = 50
+
+
+def _logspace(a: float, b: float, n: int) -> tuple:
+    return tuple(float(f"{v:.4g}") for v in np.logspace(a, b, n))
+
+
+SCALES = {
+    # Tests: seconds per training; the numbers mean nothing.
+    "tiny": Scale(
+        name="tiny", preset="quick", seeds=2,
+        sl={"data": {"n_train": 100, "n_val": 50, "n_test": 50}, "train": {"epochs": 1, "lr": 5e-3},
+            "model": {"hidden": [8, 8], "n_shifts": 2}},
+        fl={"data": {"n_train": 2, "n_val": 1, "n_test": 1, "eval_trajectories": 1, "n_steps": 10},
+            "train": {"epochs": 1}},
+        betas=(0.5, 1.5), snrs_db=(10.0, 40.0), gammas=(0.3, 0.7), gamma_betas=(0.5, 1.5), filters=(4, 8),
+        nodes=(20, 40), fl_betas=(0.5, 1.5), fl_snrs_db=(10.0, 40.0), fl_gammas=(0.3, 0.7),
+        stab_mu=(0.7, 1.0), stab_delta=(0.0, 0.3), stab_snrs_db=(10.0, 50.0),
+        theory_values=_logspace(-3, -1, 3), theory_draws=50, stab_nodes=20),
+    # Quick: the paper's task and model; fewer samples, epochs, grid points and seeds, and a
+    # larger learning rate (5e-3) so that ~320 steps train (docs/reproduce.md).
+    "quick": Scale(
+        name="quick", preset="quick", seeds=2,
+        sl={"data": {"n_train": 2000, "n_val": 250, "n_test": 500}, "train": {"epochs": 8, "lr": 5e-3}},
+        fl={"data": {"n_train": 20, "n_val": 5, "n_test": 5, "eval_trajectories": 5}, "train": {"epochs": 3}},
+        betas=(0.5, 1.0, 1.5, 2.0), snrs_db=(10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.5, 0.7),
+        gamma_betas=(0.5, 1.0, 1.5), filters=(8, 32, 64), nodes=(50, 100, 150),
+        fl_betas=(0.5, 1.0, 1.5), fl_snrs_db=(10.0, 20.0, 40.0), fl_gammas=(0.3, 0.5, 0.7),
+        stab_mu=(0.6, 0.7, 0.8, 0.9, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
+        stab_snrs_db=(10.0, 20.0, 30.0, 40.0, 50.0),
+        theory_values=_logspace(-3, -1, 5), theory_draws=500),
+    # Paper: Sec. VII sizes (the paper presets), 10 seeds; grids where the paper gives none.
+    "paper": Scale(
+        name="paper", preset="paper", seeds=10, sl={}, fl={},
+        betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0), snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
+        gammas=(0.3, 0.4, 0.5, 0.6, 0.7), gamma_betas=(0.5, 1.0, 1.5), filters=(4, 8, 16, 32, 64, 128),
+        nodes=(50, 100, 150, 200, 300), fl_betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
+        fl_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0), fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
+        stab_mu=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0), stab_delta=(0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5),
+        stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0),
+        theory_values=_logspace(-3, -0.5, 8), theory_draws=5000),
+}
+
+
+@dataclass(frozen=True)
+class Point:
+    """One value of a figure: read ``metric`` from the result of unit ``key``.
+
+    ``metric`` is ``"value"`` (a scalar at ``x``) or ``"series:NAME"`` (a curve: the result's
+    ``series[NAME]`` x and y lists, e.g. a convergence history).
+    """
+
+    figure: str
+    panel: str
+    x: float
+    method: str
+    seed: int
+    key: str
+    metric: str = "value"
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """What a figure shows. ``panels``: (panel name, x label); ``higher_is_better`` for claims."""
+
+    name: str
+    slug: str
+    title: str
+    task: str
+    panels: tuple
+    ylabel: str
+    loglog: bool = False
+    xlog: tuple = ()  # panels with a log x axis
+
+
+FIGURES = {
+    "fig1": FigureSpec("fig1", "fig1_convergence", "Convergence of AirGNN training (beta = 1)", SL,
+                       (("train cost", "iteration t"), ("validation cost", "iteration t")), "cross-entropy cost"),
+    "fig2": FigureSpec("fig2", "fig2_accuracy_vs_beta", "Source localization vs Rayleigh scale", SL,
+                       (("beta", "Rayleigh scale beta"),), "accuracy"),
+    "fig3": FigureSpec("fig3", "fig3_accuracy_vs_snr", "Source localization vs SNR", SL,
+                       (("snr_db", "SNR (dB)"),), "accuracy"),
+    "fig4": FigureSpec("fig4", "fig4_accuracy_vs_gamma", "AirGNN with CSI vs threshold gamma", SL,
+                       (("gamma", "cut-off threshold gamma"),), "accuracy"),
+    "fig5": FigureSpec("fig5", "fig5_accuracy_vs_filters", "AirGNN vs number of filters F", SL,
+                       (("F", "filters per layer F"),), "accuracy", xlog=("F",)),
+    "fig6": FigureSpec("fig6", "fig6_accuracy_vs_nodes", "AirGNN vs number of nodes n", SL,
+                       (("n", "nodes n"),), "accuracy"),
+    "fig7": FigureSpec("fig7", "fig7_flocking_vs_beta", "Flocking vs Rayleigh scale", FL,
+                       (("beta", "Rayleigh scale beta"),), "velocity variance (m^2/s^2)"),
+    "fig8": FigureSpec("fig8", "fig8_flocking_vs_snr", "Flocking vs SNR", FL,
+                       (("snr_db", "SNR (dB)"),), "velocity variance (m^2/s^2)"),
+    "fig9": FigureSpec("fig9", "fig9_flocking_vs_gamma", "Flocking, AirGNN with CSI vs gamma", FL,
+                       (("gamma", "cut-off threshold gamma"),), "velocity variance (m^2/s^2)"),
+    "fig10": FigureSpec("fig10", "fig10_stability", "GNN trained ideal (n = 50) over a Gaussian channel", SL,
+                        (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
+                        "accuracy"),
+    "fig11": FigureSpec("fig11", "fig11_theory_check", "Theorem 1: E||H_air x - H x||^2 (||x|| = 1)", "theory",
+                        (("mu", "1 - mu"), ("delta", "delta"), ("noise", "noise std eps (relative)")),
+                        "output deviation", loglog=True),
+}
+FIGURE_NAMES = tuple(FIGURES)
+
+
+def flocking_available() -> bool:
+    """True when the flocking training module (Figs. 7-9) is installed."""
+    try:
+        return importlib.util.find_spec("airgnn_mesh.tasks.flocking_train") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def resolve_figures(names: list[str]) -> list[str]:
+    """``["all"]`` or figure names (``fig2`` or ``2``) -> ordered unique names; ValueError otherwise."""
+    if not names or "all" in names:
+        return list(FIGURE_NAMES)
+    out = []
+    for n in names:
+        name = n if n.startswith("fig") else f"fig{n}"
+        if name not in FIGURES:
+            raise ValueError(f"unknown figure {n!r} (have {', '.join(FIGURE_NAMES)} or all)")
+        if name not in out:
+            out.append(name)
+    return sorted(out, key=FIGURE_NAMES.index)
+
+
+# --------------------------------------------------------------------------------------------
+# building the units and points of a figure
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Builder:
+    """Collects the units (by key) and points of the requested figures."""
+
+    scale: Scale
+    seeds: list[int]
+    device: str = "cpu"
+    units: dict = field(default_factory=dict)
+    points: list = field(default_factory=list)
+
+    def _add(self, unit: Unit) -> str:
+        self.units.setdefault(unit.key, unit)
+        return unit.key
+
+    def train(self, task: str, mode: str, seed: int, channel: dict | None = None, model: dict | None = None,
+              data: dict | None = None) -> str:
+        """The key of a training unit (the ideal GNN ignores ``channel``)."""
+        ov: dict[str, dict[str, Any]] = copy.deepcopy(self.scale.sl if task == SL else self.scale.fl)
+        for section, extra in (("model", model), ("data", data), ("channel", None if mode == "ideal" else channel)):
+            if extra:
+                ov.setdefault(section, {}).update(extra)
+        ov.setdefault("train", {}).update({"device": self.device, "progress": False})
+        spec = {"task": task, "mode": mode, "preset": self.scale.preset, "seed": int(seed), "overrides": ov}
+        label = f"train {task} {mode} seed={seed} " + " ".join(
+            f"{k}={v}" for s in ("channel", "model", "data") for k, v in (ov.get(s) or {}).items()
+            if s != "data" or k == "n_nodes")
+        return self._add(Unit("train", spec, label=label.strip()))
+
+    def evaluate(self, task: str, train_key: str, channel: dict, test_channel: str = "nocsi") -> str:
+        spec = {"task": task, "train": train_key, "channel": dict(channel), "test_channel": test_channel}
+        label = f"eval {task} {train_key[:6]} {test_channel} " + " ".join(f"{k}={v}" for k, v in channel.items())
+        return self._add(Unit("eval", spec, deps=(train_key,), label=label))
+
+    def point(self, figure: str, panel: str, x: float, method: str, seed: int, key: str, metric: str = "value"):
+        self.points.append(Point(figure, panel, float(x), method, int(seed), key, metric))
+
+    # ---- figures ---------------------------------------------------------------------------
+    def four_methods(self, fig: str, task: str, panel: str, param: str, grid: tuple) -> None:
+        """Figs. 2, 3, 7, 8: the four methods over one channel parameter."""
+        for s in self.seeds:
+            ideal = self.train(task, "ideal", s)
+            for v in grid:
+                ch = {param: v}
+                self.point(fig, panel, v, "ideal", s, ideal)
+                self.point(fig, panel, v, "gnn-air", s, self.evaluate(task, ideal, ch))
+                self.point(fig, panel, v, "airgnn-nocsi", s, self.train(task, "airgnn-nocsi", s, ch))
+                self.point(fig, panel, v, "airgnn-csi", s, self.train(task, "airgnn-csi", s, ch))
+
+    def thresholds(self, fig: str, task: str, gammas: tuple) -> None:
+        """Figs. 4, 9: AirGNN with CSI vs gamma for each beta; the no-CSI line for reference."""
+        for s in self.seeds:
+            for b in self.scale.gamma_betas:
+                nocsi = self.train(task, "airgnn-nocsi", s, {"beta": b})
+                for g in gammas:
+                    self.point(fig, "gamma", g, f"airgnn-csi beta={b:g}", s,
+                               self.train(task, "airgnn-csi", s, {"beta": b, "gamma": g}))
+                    self.point(fig, "gamma", g, f"airgnn-nocsi beta={b:g}", s, nocsi)
+
+    def build(self, fig: str) -> None:
+        sc = self.scale
+        if fig == "fig1":
+            for s in self.seeds:
+                for mode in ("airgnn-nocsi", "airgnn-csi"):
+                    key = self.train(SL, mode, s, {"beta": 1.0})
+                    self.point(fig, "train cost", 0, mode, s, key, "series:train_cost")
+                    self.point(fig, "validation cost", 0, mode, s, key, "series:val_cost")
+        elif fig == "fig2":
+            self.four_methods(fig, SL, "beta", "beta", sc.betas)
+        elif fig == "fig3":
+            self.four_methods(fig, SL, "snr_db", "snr_db", sc.snrs_db)
+        elif fig == "fig4":
+            self.thresholds(fig, SL, sc.gammas)
+        elif fig in ("fig5", "fig6"):
+            panel, grid = ("F", sc.filters) if fig == "fig5" else ("n", sc.nodes)
+            for s in self.seeds:
+                for v in grid:
+                    kw = {"model": {"hidden": [int(v), int(v)]}} if fig == "fig5" else {"data": {"n_nodes": int(v)}}
+                    for mode in ("airgnn-nocsi", "airgnn-csi"):
+                        self.point(fig, panel, v, mode, s, self.train(SL, mode, s, {"beta": 1.0}, **kw))
+        elif fig == "fig7":
+            self.four_methods(fig, FL, "beta", "beta", sc.fl_betas)
+        elif fig == "fig8":
+            self.four_methods(fig, FL, "snr_db", "snr_db", sc.fl_snrs_db)
+        elif fig == "fig9":
+            self.thresholds(fig, FL, sc.fl_gammas)
+        elif fig == "fig10":
+            base = {"fading": "gaussian", "mu": 0.9, "delta": 0.1, "snr_db": 50.0}
+            for s in self.seeds:
+                ideal = self.train(SL, "ideal", s, data={"n_nodes": sc.stab_nodes})
+                for panel, grid in (("mu", sc.stab_mu), ("delta", sc.stab_delta), ("snr_db", sc.stab_snrs_db)):
+                    for v in grid:
+                        self.point(fig, panel, v, "gnn-air", s, self.evaluate(SL, ideal, {**base, panel: v}))
+                        self.point(fig, panel, v, "ideal", s, ideal)
+        elif fig == "fig11":
+            for s in self.seeds:
+                for panel in ("mu", "delta", "noise"):
+                    spec = {"sweep": panel, "values": list(sc.theory_values), "seed": int(s),
+                            "n_nodes": sc.stab_nodes, "n_shifts": 5, "n_draws": sc.theory_draws}
+                    key = self._add(Unit("theory", spec, label=f"theory {panel} seed={s}"))
+                    self.point(fig, panel, 0, "measured", s, key, "series:deviation")
+        else:
+            raise ValueError(f"unknown figure {fig!r}")
+
+
+def build(figures: list[str], scale: Scale, seeds: list[int], device: str = "cpu") -> Builder:
+    """Units and points of ``figures`` (names from :func:`resolve_figures`)."""
+    b = Builder(scale, list(seeds), device)
+    for fig in figures:
+        b.build(fig)
+    return b

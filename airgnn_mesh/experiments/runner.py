@@ -1,0 +1,149 @@
+"""Run the units of a sweep: skip done ones, order by dependencies, ``--jobs`` processes, ETA.
+
+Units whose ``result.json`` exists are skipped. The rest run in waves (a unit runs once all
+its ``deps`` are done): inline for ``jobs = 1``, else in a ``ProcessPoolExecutor`` with the
+*spawn* context (workers start clean, one torch thread each). A failing unit is reported and
+the sweep goes on with every unit that does not depend on it; the failures are returned, and
+a rerun computes exactly the units that are not done (resume).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable, TextIO
+
+from .units import Unit, is_done, run_unit
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did. ``failed``: key -> one-line error; ``blocked``: keys whose deps failed."""
+
+    total: int
+    cached: int
+    computed: int = 0
+    seconds: float = 0.0
+    unit_seconds: dict = field(default_factory=dict)  # key -> seconds of the units computed now
+    failed: dict = field(default_factory=dict)
+    blocked: list = field(default_factory=list)
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+class Progress:
+    """One line per finished unit: done / left, elapsed, ETA from the mean time per unit kind."""
+
+    def __init__(self, units: dict[str, Unit], todo: list[str], cached: int, stream: TextIO | None, jobs: int):
+        self.units, self.stream, self.jobs = units, stream, jobs
+        self.left = {k: units[k].kind for k in todo}
+        self.total, self.done, self.t0 = len(units), cached, time.perf_counter()
+        self.per_kind: dict[str, list[float]] = {}
+
+    def eta_seconds(self) -> float | None:
+        known = {k: sum(v) / len(v) for k, v in self.per_kind.items() if v}
+        if not known:
+            return None
+        fallback = max(known.values())
+        return sum(known.get(kind, fallback) for kind in self.left.values()) / self.jobs
+
+    def finish(self, key: str, seconds: float | None, error: str | None = None) -> None:
+        kind = self.left.pop(key, self.units[key].kind)
+        self.done += 1
+        if seconds is not None:
+            self.per_kind.setdefault(kind, []).append(seconds)
+        if self.stream is None:
+            return
+        eta = self.eta_seconds()
+        status = f"FAILED: {error}" if error else f"{seconds:.1f} s"
+        self.stream.write(f"[reproduce] {self.done}/{self.total} units done, {len(self.left)} left, "
+                          f"elapsed {_fmt(time.perf_counter() - self.t0)}, ETA {_fmt(eta) if eta is not None else '?'}"
+                          f" | {self.units[key].label or key} ({status})\n")
+        self.stream.flush()
+
+
+def _fmt(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m}m{s:02d}s" if m else f"{s}s"
+
+
+def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO | None = sys.stderr,
+              submit: Callable = run_unit) -> SweepResult:
+    """Compute every unit of ``units`` (key -> Unit) that is not done under ``root``."""
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    root = Path(root)
+    t0 = time.perf_counter()
+    todo = sorted((k for k in units if not is_done(root, k)), key=lambda k: units[k].kind == "eval")  # deps first
+    res = SweepResult(total=len(units), cached=len(units) - len(todo))
+    prog = Progress(units, todo, res.cached, stream, jobs)
+    if stream is not None:
+        stream.write(f"[reproduce] {len(units)} units: {res.cached} cached, {len(todo)} to run, jobs={jobs}\n")
+    pending = list(todo)
+    failed_or_blocked: set[str] = set()
+
+    def ready(k: str) -> bool:
+        return all(d not in pending and d not in running.values() for d in units[k].deps)
+
+    def blocked(k: str) -> bool:
+        return any(d in failed_or_blocked for d in units[k].deps)
+
+    def record(key: str, outcome: dict | None, error: str | None) -> None:
+        if error is None:
+            res.computed += 0 if outcome["cached"] else 1
+            res.unit_seconds[key] = outcome["seconds"]
+            prog.finish(key, outcome["seconds"])
+        else:
+            res.failed[key] = error
+            failed_or_blocked.add(key)
+            prog.finish(key, None, error)
+
+    running: dict[Future, str] = {}
+    if jobs == 1:
+        while pending:
+            k = pending.pop(0)
+            if blocked(k):
+                res.blocked.append(k)
+                failed_or_blocked.add(k)
+                continue
+            u = units[k]
+            try:
+                record(k, submit(str(root), u.kind, u.spec), None)
+            except Exception as exc:  # noqa: BLE001 - a failed unit must not stop the sweep
+                record(k, None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+            while pending or running:
+                for k in list(pending):
+                    if blocked(k):
+                        pending.remove(k)
+                        res.blocked.append(k)
+                        failed_or_blocked.add(k)
+                    elif len(running) < jobs and ready(k):
+                        pending.remove(k)
+                        running[pool.submit(submit, str(root), units[k].kind, units[k].spec)] = k
+                if not running:
+                    if pending:  # deps outside this sweep and not done: cannot run
+                        res.blocked.extend(pending)
+                        pending.clear()
+                    continue
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    k = running.pop(fut)
+                    try:
+                        record(k, fut.result(), None)
+                    except Exception as exc:  # noqa: BLE001
+                        record(k, None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    res.seconds = time.perf_counter() - t0
+    if stream is not None:
+        stream.write(f"[reproduce] sweep finished in {_fmt(res.seconds)}: {res.computed} computed, {res.cached} cached, "
+                     f"{len(res.failed)} failed, {len(res.blocked)} blocked\n")
+    return res

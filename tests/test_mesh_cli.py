@@ -1,0 +1,137 @@
+"""The mesh commands: flag validation, and `mesh up` / `mesh infer` / SIGTERM as real processes."""
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from airgnn_mesh.cli import main
+from mesh_fixtures import assert_no_process_left, make_run_dir
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["mesh", "infer", "--run", "RUN", "--batch", "0"], "--batch must be >= 1"),
+    (["mesh", "up", "--run", "RUN", "--nodes", "0"], "--nodes must be >= 1"),
+    (["mesh", "up", "--run", "RUN", "--nodes", "99"], "--nodes must be in 1..12"),
+    (["mesh", "infer", "--run", "RUN"], "no running mesh"),
+    (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
+    (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
+    (["mesh"], "mesh needs an action"),
+])
+def test_bad_flags_exit_2_with_one_line(tmp_path, capsys, argv, msg):
+    run = make_run_dir(tmp_path / "run")
+    code = main([str(run) if a == "RUN" else a for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("airgnn-mesh: error:") and msg in err and err.count("\n") == 1
+
+
+def _lines(proc):
+    q = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            q.put(line)
+        q.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def _wait_line(q, needle, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    seen = []
+    while time.monotonic() < deadline:
+        try:
+            line = q.get(timeout=max(0.01, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        seen.append(line)
+        if needle in line:
+            return line
+    raise AssertionError(f"no line with {needle!r} within {timeout_s} s; got {seen}")
+
+
+@pytest.mark.mesh
+def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
+    run = make_run_dir(tmp_path / "run", n_test=8)
+    up = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "cli",
+                           "--restart-crashed"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          process_group=0)
+    pids = []
+    try:
+        lines = _lines(up)
+        ready = _wait_line(lines, "ready in", 60)
+        assert "12 node agents" in ready and "tcp/127.0.0.1:" in ready
+        state = json.loads((run / "mesh" / "state.json").read_text())
+        pids = list(state["pids"].values())
+        assert main(["mesh", "infer", "--run", str(run), "--samples", "8", "--batch", "4", "--json"]) == 0
+        report = json.loads(capsys.readouterr().out)
+        for k in ("nodes", "samples", "accuracy_mesh", "accuracy_centralized", "max_abs_diff", "latency_ms_p50",
+                  "latency_ms_p99", "samples_per_s", "missing_senders", "frames_rejected"):
+            assert k in report
+        assert report["nodes"] == 12 and report["samples"] == 8 and report["max_abs_diff"] < 1e-9
+        assert report["accuracy_mesh"] == report["accuracy_centralized"] and report["missing_senders"] == []
+        assert main(["weights", "publish", "--run", str(run)]) == 0
+        assert "published weights version 2" in capsys.readouterr().out
+        os.kill(state["pids"]["node-5"], signal.SIGKILL)
+        _wait_line(lines, "restarted node-5", 30)
+        import psutil
+
+        pids += [c.pid for c in psutil.Process(up.pid).children(recursive=True)]  # incl. the restarted node
+        assert len(set(pids)) >= 15
+        up.send_signal(signal.SIGTERM)
+        assert up.wait(timeout=30) == 0
+        assert not (run / "mesh" / "state.json").exists()
+        assert_no_process_left(pids)
+    finally:
+        if up.poll() is None:
+            up.kill()
+        up.wait(timeout=10)
+        for pid in pids:  # whatever happened above, nothing survives the test
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def test_node_agent_and_emulator_never_import_torch():
+    code = ("import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
+            "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy')]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+@pytest.mark.mesh
+def test_supervisor_killed_with_9_leaves_no_orphans(tmp_path):
+    import psutil
+
+    run = make_run_dir(tmp_path / "run")
+    up = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "orphan",
+                           "--nodes", "4"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, process_group=0)
+    children = []
+    try:
+        _wait_line(_lines(up), "ready in", 60)
+        children = psutil.Process(up.pid).children(recursive=True)
+        assert len(children) == 6  # emulator, weights service, 4 nodes
+        up.kill()
+        up.wait(timeout=10)
+        gone, alive = psutil.wait_procs(children, timeout=15)
+        assert not alive, f"orphans: {[p.pid for p in alive]}"
+    finally:
+        for c in children:
+            try:
+                c.kill()
+            except psutil.NoSuchProcess:
+                pass
+        if up.poll() is None:
+            up.kill()
+            up.wait(timeout=10)
