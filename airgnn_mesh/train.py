@@ -240,7 +240,7 @@ def evaluate_run(run_dir: Path | str, overrides: dict[str, dict[str, Any]] | Non
     if run_cfg.task == "flocking":
         from .tasks.flocking_train import evaluate_flocking
 
-        return evaluate_flocking(Path(run_dir), overrides or {})
+        return evaluate_flocking(Path(run_dir), overrides or {}, test_channel, seed)
     bad = set(overrides or {}) - {"channel", "train"}
     if bad:
         raise ConfigError(f"evaluate can change only channel.* and train.* (got {sorted(bad)[0]}.*)")

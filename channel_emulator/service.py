@@ -63,6 +63,31 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             counters["topology_rejected"] += 1
             return str(exc)
 
+    def handle(kind: str, k: Any, item: Any, now: float) -> None:
+        if kind == "tx":
+            try:
+                frame = wire.decode(item, expect="tx")
+                if frame.node != wire.node_of_key(k):
+                    raise wire.FrameError("tx frame node differs from its key")
+            except wire.FrameError:
+                counters["decode_rejected"] += 1
+            else:
+                publish(core.on_tx(frame, now))
+        elif kind == "alive":
+            try:
+                node = int(k[len(alive_prefix):])
+            except ValueError:
+                return
+            publish(core.on_alive(node, item, now))
+        elif kind == "topology":
+            topology(item)
+        elif kind == "topology-query":
+            query = item
+            err = topology(query.payload.to_bytes()) if query.payload is not None else "no payload"
+            with query:
+                query.reply(wire.key(mesh, "topology"), msgpack.packb(
+                    {"ok": err is None, "error": err, "version": core.topology.version}))
+
     token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
     try:
         while not stop.is_set():
@@ -74,31 +99,17 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
                 kind, k, item = q.get(timeout=wait)
             except queue.Empty:
                 kind = None
+            # handle everything already queued before expiring rounds: a busy emulator must not
+            # declare senders late whose frames are waiting in its own queue
+            for _ in range(100_000):
+                if kind is None:
+                    break
+                handle(kind, k, item, time.monotonic())
+                try:
+                    kind, k, item = q.get_nowait()
+                except queue.Empty:
+                    kind = None
             now = time.monotonic()
-            if kind == "tx":
-                try:
-                    frame = wire.decode(item, expect="tx")
-                    if frame.node != wire.node_of_key(k):
-                        raise wire.FrameError("tx frame node differs from its key")
-                except wire.FrameError:
-                    counters["decode_rejected"] += 1
-                else:
-                    publish(core.on_tx(frame, now))
-            elif kind == "alive":
-                try:
-                    node = int(k[len(alive_prefix):])
-                except ValueError:
-                    node = None
-                if node is not None:
-                    publish(core.on_alive(node, item, now))
-            elif kind == "topology":
-                topology(item)
-            elif kind == "topology-query":
-                query = item
-                err = topology(query.payload.to_bytes()) if query.payload is not None else "no payload"
-                with query:
-                    query.reply(wire.key(mesh, "topology"), msgpack.packb(
-                        {"ok": err is None, "error": err, "version": core.topology.version}))
             publish(core.expire(now))
     finally:
         del token, subs, topo_q, stats_q

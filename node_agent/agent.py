@@ -45,12 +45,20 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
 
     stats_q = session.declare_queryable(wire.key(mesh, "stats/node", node), on_stats, complete=True)
     deadline = time.monotonic() + weights_timeout_s
+    service_up = threading.Event()  # wait for the weights service's token, then query it
+    service_sub = session.liveliness().declare_subscriber(
+        wire.alive_key(mesh, "weights", "*"), lambda s: service_up.set() if s.kind == zenoh.SampleKind.PUT else None,
+        history=True)
     got = None
     while got is None and not stop.is_set():
-        got = fetch_weights(session, mesh, timeout_s=min(1.0, max(0.1, deadline - time.monotonic())))
+        if service_up.wait(min(0.5, max(0.0, deadline - time.monotonic()))):
+            got = fetch_weights(session, mesh, timeout_s=min(2.0, max(0.1, deadline - time.monotonic())))
+            if got is None:
+                stop.wait(0.05)  # the service is going away or sent a bad blob: back off, don't spin
         if got is None and time.monotonic() > deadline:
             print(f"node {node}: no weights from the weights service within {weights_timeout_s:g} s", flush=True)
             return 3
+    del service_sub
     if got is None:
         return 0
     proto.step(state, proto.NewWeights(got[1]), time.monotonic())

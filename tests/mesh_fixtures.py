@@ -19,6 +19,7 @@ CHANNELS = {
     "ideal": ch.IDEAL,
     "nocsi": ch.ChannelConfig(fading="rayleigh", beta=1.0, snr_db=20.0, csi=False),
     "csi": ch.ChannelConfig(fading="rayleigh", beta=1.0, snr_db=20.0, csi=True, gamma=0.5),
+    "csi-pathloss": ch.ChannelConfig(fading="rayleigh", beta=1.0, snr_db=20.0, csi=True, gamma=0.5, path_loss=True),
 }
 
 

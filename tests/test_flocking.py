@@ -231,3 +231,15 @@ def test_quick_preset_ideal_close_to_expert(tmp_path):
     initial = m["velocity_variance_curve_expert"][0]
     assert m["velocity_variance"] < 0.15 * initial
     assert m["velocity_variance"] < 3 * m["velocity_variance_expert"]
+
+
+def test_plots_write_png_and_gif(tmp_path):
+    pytest.importorskip("matplotlib")
+    from airgnn_mesh.tasks import flocking_plots as fp
+
+    pos0, vel0 = fl.initial_states(np.random.default_rng(2), SMALL, 1)
+    traj = fl.rollout(fl.expert_controller(SMALL), pos0, vel0, SMALL, n_steps=4)
+    png = fp.plot_variance_curves({"expert": traj.velocity_variance_curve()[0]}, SMALL.sampling_time_s,
+                                  tmp_path / "v.png")
+    gif = fp.animate_swarm(traj.pos[0], traj.vel[0], SMALL.comm_radius_m, SMALL.sampling_time_s, tmp_path / "s.gif")
+    assert png.read_bytes()[:4] == b"\x89PNG" and gif.read_bytes()[:3] == b"GIF"

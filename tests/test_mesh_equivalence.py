@@ -22,8 +22,8 @@ class InProcessRuntime:
     def __init__(self, ckpt):
         self.ckpt = ckpt
 
-    def configure(self, channel):
-        self.mesh = InProcessMesh(self.ckpt.graph, self.ckpt.weights, channel, SEED)
+    def configure(self, channel, graph=None):
+        self.mesh = InProcessMesh(graph or self.ckpt.graph, self.ckpt.weights, channel, SEED)
 
     def infer(self, inference, x):
         return self.mesh.infer(inference, x)
@@ -35,8 +35,8 @@ class ZenohRuntime:
         if not hasattr(zmesh, "versions"):  # topology versions only grow over the mesh's life
             zmesh.versions = itertools.count(2)
 
-    def configure(self, channel):
-        g = self.zmesh.ckpt.graph
+    def configure(self, channel, graph=None):
+        g = graph or self.zmesh.ckpt.graph
         self.zmesh.driver.set_topology(wire.TopologyFrame(next(self.zmesh.versions), g.to_arrays(), channel_dict(channel), SEED))
 
     def infer(self, inference, x):
@@ -89,3 +89,20 @@ def test_mesh_equals_centralized(runtime, run_dir, channel):
     if not cfg.is_ideal:  # the draws matter: another seed gives other outputs
         other = CentralizedReference(ckpt.weights, ckpt.graph, cfg, SEED + 1).outputs(inference, x)
         assert np.max(np.abs(other - want)) > 1e-6
+
+
+def test_topology_change_between_inferences(runtime, run_dir):
+    """A new graph (same nodes, other edges) applies from the next inference on."""
+    from airgnn_mesh.checkpoint import load_checkpoint
+    from mesh_fixtures import tiny_graph
+
+    ckpt = load_checkpoint(run_dir)
+    other = tiny_graph(seed=11)
+    assert other.n_edges != ckpt.graph.n_edges or not (other.senders == ckpt.graph.senders).all()
+    cfg = CHANNELS["nocsi"]
+    for graph in (other, ckpt.graph):
+        runtime.configure(cfg, graph)
+        inference = next(_ids)
+        x = inputs(2, seed=inference)
+        out, _ = runtime.infer(inference, x)
+        assert np.max(np.abs(out - CentralizedReference(ckpt.weights, graph, cfg, SEED).outputs(inference, x))) < 1e-9

@@ -17,7 +17,7 @@ from airgnn_mesh.mesh.reference import CentralizedReference
 from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
 from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
 
-pytestmark = pytest.mark.mesh
+pytestmark = [pytest.mark.mesh, pytest.mark.faults]
 DEAD = 3
 
 

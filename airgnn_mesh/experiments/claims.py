@@ -23,6 +23,9 @@ import numpy as np
 from .tables import series
 
 Z = 2.0
+CHANCE = 0.1  # source localization: 10 communities
+GOOD_MARGIN = 0.1  # "maintains a good performance": worst point at least this far above chance
+NEAR_CHANCE = 0.05  # "close to a random classifier": within this of chance
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
 
 
@@ -126,6 +129,19 @@ def peak(summary: list[dict], panel: str, method: str, higher: bool = True) -> V
                            f"[{_mark(s_left)}], vs last [{_mark(s_right)}]")
 
 
+def worst_vs(summary: list[dict], panel: str, method: str, level: float, above: bool) -> Verdict:
+    """The worst grid point of ``method`` (per seed, the minimum over x) above / below ``level``."""
+    x, y, seeds = series(summary, panel, method)
+    if x.size == 0 or not seeds:
+        return Verdict(NOT_RUN, f"no points of {method} in panel {panel}")
+    worst = y.min(axis=0)  # (S,)
+    m, se, sign = paired((worst - level) if above else (level - worst))
+    i = int(np.argmin(y.mean(axis=1)))
+    return Verdict({1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
+                   f"{method}: worst point {_ms(worst)} (seed-mean worst at {panel}={x[i]:g}); "
+                   f"{'above' if above else 'below'} {level:g} by {_diff(m, se)} [{_mark(sign)}]")
+
+
 def degrades_more(summary: list[dict], panel: str, a: str, b: str, higher: bool = True) -> Verdict:
     """``a`` loses more than ``b`` over the grid: per seed, (best - worst) of a minus that of b."""
     xs, ya, yb = _aligned(summary, panel, a, b)
@@ -183,19 +199,31 @@ class Claim:
     check: Callable[[list[dict]], Verdict]
 
 
+STATIONARY = 0.2  # "approaches a stationary solution": the last third of the curve moves < 20% of the total drop
+
+
 def _cost_decreases(summary: list[dict]) -> Verdict:
-    parts, signs = [], []
+    parts, signs, stationary = [], [], []
     for method in ("airgnn-nocsi", "airgnn-csi"):
         x, y, seeds = series(summary, "validation cost", method)
-        if x.size < 2:
+        if x.size < 3:
             return Verdict(NOT_RUN, "no validation history")
         m, se, sign = paired(y[0] - y[-1])
-        tail = y[-max(2, x.size // 4):]  # last quarter: stationary = small change relative to the drop
-        spread = float(np.abs(np.diff(tail.mean(axis=1))).max())
+        mean = y.mean(axis=1)
+        k = max(2, math.ceil(x.size / 3) + 1)  # points of the last third, both ends included
+        late = abs(mean[-1] - mean[-k]) / max(mean[0] - mean[-1], 1e-12)
         signs.append(sign)
+        stationary.append(late < STATIONARY)
         parts.append(f"{method}: validation cost {_ms(y[0])} at t={x[0]:g} -> {_ms(y[-1])} at t={x[-1]:g} "
-                     f"(drop {_diff(m, se)} [{_mark(sign)}]; largest step over the last quarter {spread:.3g})")
-    status = HOLDS if all(s == 1 for s in signs) else FAILS if -1 in signs else INCONCLUSIVE
+                     f"(drop {_diff(m, se)} [{_mark(sign)}]); over the last third (t={x[-k]:g}..{x[-1]:g}) it moves "
+                     f"{late:.0%} of the drop ({'stationary' if late < STATIONARY else 'still moving'}: "
+                     f"threshold {STATIONARY:.0%})")
+    if -1 in signs:
+        status = FAILS
+    elif all(s == 1 for s in signs) and all(stationary):
+        status = HOLDS
+    else:
+        status = INCONCLUSIVE
     return Verdict(status, "; ".join(parts))
 
 
@@ -237,10 +265,13 @@ def claims() -> list[Claim]:
                   lambda s, p=panel: better(s, p, "airgnn-csi", "airgnn-nocsi", quantifier="most")),
         ]
     out += [
-        Claim("fig2", "The GNN over the channel suffers more degradation across beta than the AirGNN (which "
-                      "'maintains a good performance').",
-              lambda s: _all_of(degrades_more(s, "beta", "gnn-air", "airgnn-nocsi"),
-                                degrades_more(s, "beta", "gnn-air", "airgnn-csi"))),
+        Claim("fig2", f"The AirGNN (with and without CSI) maintains a good performance over all beta: its worst "
+                      f"grid point stays above chance ({CHANCE:g}) + {GOOD_MARGIN:g}.",
+              lambda s: _all_of(worst_vs(s, "beta", "airgnn-nocsi", CHANCE + GOOD_MARGIN, above=True),
+                                worst_vs(s, "beta", "airgnn-csi", CHANCE + GOOD_MARGIN, above=True))),
+        Claim("fig2", f"The GNN over the channel yields a performance close to a random classifier in severe channels: "
+                      f"its worst grid point is below chance + {NEAR_CHANCE:g}.",
+              lambda s: worst_vs(s, "beta", "gnn-air", CHANCE + NEAR_CHANCE, above=False)),
         Claim("fig3", "The GNN over the channel degrades as the SNR decreases.",
               lambda s: trend(s, "snr_db", "gnn-air", +1)),
         Claim("fig4", "For beta = 0.5 the accuracy with CSI decreases as gamma grows.",
@@ -285,6 +316,16 @@ def claims() -> list[Claim]:
         Claim("fig10", "Stability: the accuracy degrades as mu decreases, as delta increases and as the SNR decreases.",
               lambda s: _all_of(trend(s, "mu", "gnn-air", +1), trend(s, "delta", "gnn-air", -1),
                                 trend(s, "snr_db", "gnn-air", +1))),
+        Claim("fig10", "Stability, each sweep with the other fading parameter ideal (delta = 0 for the mu sweep, mu = 1 "
+                       "for the delta and SNR sweeps; not in the paper, added to separate the effects): comparable to "
+                       "ideal at the mildest point (within 0.02).",
+              lambda s: _all_of(close_at(s, "mu", _end(s, "mu", max), "gnn-air delta=0", "ideal", 0.02),
+                                close_at(s, "delta", _end(s, "delta", min), "gnn-air mu=1", "ideal", 0.02),
+                                close_at(s, "snr_db", _end(s, "snr_db", max), "gnn-air mu=1,delta=0", "ideal", 0.02))),
+        Claim("fig10", "Stability, the same sweeps: the accuracy degrades as mu decreases, as delta increases and as the "
+                       "SNR decreases.",
+              lambda s: _all_of(trend(s, "mu", "gnn-air delta=0", +1), trend(s, "delta", "gnn-air mu=1", -1),
+                                trend(s, "snr_db", "gnn-air mu=1,delta=0", +1))),
     ]
     for panel, what in (("mu", "1 - mu"), ("delta", "delta"), ("noise", "noise std")):
         out.append(Claim("fig11", f"Theorem 1: the output deviation grows quadratically in {what} (log-log slope 2 "

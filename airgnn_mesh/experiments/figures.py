@@ -12,12 +12,14 @@ GNN re-evaluated over the channel without CSI: it trains exactly like ``ideal``)
 from __future__ import annotations
 
 import copy
+import json
 import importlib.util
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from ..config import resolve
 from .units import Unit
 
 SL = "source-localization"
@@ -73,11 +75,11 @@ SCALES = {
         stab_mu=(0.7, 1.0), stab_delta=(0.0, 0.3), stab_snrs_db=(10.0, 50.0),
         theory_values=_logspace(-3, -1, 3), theory_draws=50, stab_nodes=20),
     # Quick: the paper's task and model; fewer samples, epochs, grid points and seeds, and a
-    # larger learning rate (5e-3) so that ~320 steps train (docs/reproduce.md).
+    # larger learning rate (5e-3) so that 240 steps train (docs/reproduce.md).
     "quick": Scale(
         name="quick", preset="quick", seeds=2,
-        sl={"data": {"n_train": 2000, "n_val": 250, "n_test": 500}, "train": {"epochs": 8, "lr": 5e-3}},
-        fl={"data": {"n_train": 20, "n_val": 5, "n_test": 5, "eval_trajectories": 5}, "train": {"epochs": 3}},
+        sl={"data": {"n_train": 2000, "n_val": 250, "n_test": 500}, "train": {"epochs": 6, "lr": 5e-3}},
+        fl={"data": {"n_train": 15, "n_val": 5, "n_test": 5, "eval_trajectories": 5}, "train": {"epochs": 2}},
         betas=(0.5, 1.0, 1.5, 2.0), snrs_db=(10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.5, 0.7),
         gamma_betas=(0.5, 1.0, 1.5), filters=(8, 32, 64), nodes=(50, 100, 150),
         fl_betas=(0.5, 1.0, 1.5), fl_snrs_db=(10.0, 20.0, 40.0), fl_gammas=(0.3, 0.5, 0.7),
@@ -147,7 +149,7 @@ FIGURES = {
                        (("snr_db", "SNR (dB)"),), "velocity variance (m^2/s^2)"),
     "fig9": FigureSpec("fig9", "fig9_flocking_vs_gamma", "Flocking, AirGNN with CSI vs gamma", FL,
                        (("gamma", "cut-off threshold gamma"),), "velocity variance (m^2/s^2)"),
-    "fig10": FigureSpec("fig10", "fig10_stability", "GNN trained ideal (n = 50) over a Gaussian channel", SL,
+    "fig10": FigureSpec("fig10", "fig10_stability", "GNN trained ideal over a Gaussian channel (Sec. VII-C, n = 50)", SL,
                         (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
                         "accuracy"),
     "fig11": FigureSpec("fig11", "fig11_theory_check", "Theorem 1: E||H_air x - H x||^2 (||x|| = 1)", "theory",
@@ -191,6 +193,7 @@ class Builder:
     device: str = "cpu"
     units: dict = field(default_factory=dict)
     points: list = field(default_factory=list)
+    _resolved: dict = field(default_factory=dict, repr=False)
 
     def _add(self, unit: Unit) -> str:
         self.units.setdefault(unit.key, unit)
@@ -204,7 +207,12 @@ class Builder:
             if extra:
                 ov.setdefault(section, {}).update(extra)
         ov.setdefault("train", {}).update({"device": self.device, "progress": False})
-        spec = {"task": task, "mode": mode, "preset": self.scale.preset, "seed": int(seed), "overrides": ov}
+        # the key hashes the fully resolved config: two override sets giving one config share a unit
+        memo = json.dumps([task, mode, int(seed), ov], sort_keys=True)
+        if memo not in self._resolved:
+            self._resolved[memo] = resolve(task, mode, self.scale.preset, int(seed), ov).to_dict()
+        cfg = self._resolved[memo]
+        spec = {"task": task, "mode": mode, "seed": int(seed), "config": cfg}
         label = f"train {task} {mode} seed={seed} " + " ".join(
             f"{k}={v}" for s in ("channel", "model", "data") for k, v in (ov.get(s) or {}).items()
             if s != "data" or k == "n_nodes")
@@ -271,9 +279,14 @@ class Builder:
             base = {"fading": "gaussian", "mu": 0.9, "delta": 0.1, "snr_db": 50.0}
             for s in self.seeds:
                 ideal = self.train(SL, "ideal", s, data={"n_nodes": sc.stab_nodes})
-                for panel, grid in (("mu", sc.stab_mu), ("delta", sc.stab_delta), ("snr_db", sc.stab_snrs_db)):
+                # the paper's sweeps (the other two parameters at their defaults), and each sweep
+                # again with the other fading parameter at its ideal value (delta = 0 resp. mu = 1)
+                for panel, grid, mild in (("mu", sc.stab_mu, {"delta": 0.0}), ("delta", sc.stab_delta, {"mu": 1.0}),
+                                          ("snr_db", sc.stab_snrs_db, {"mu": 1.0, "delta": 0.0})):
+                    tag = "gnn-air " + ",".join(f"{k}={v:g}" for k, v in mild.items())
                     for v in grid:
                         self.point(fig, panel, v, "gnn-air", s, self.evaluate(SL, ideal, {**base, panel: v}))
+                        self.point(fig, panel, v, tag, s, self.evaluate(SL, ideal, {**base, **mild, panel: v}))
                         self.point(fig, panel, v, "ideal", s, ideal)
         elif fig == "fig11":
             for s in self.seeds:

@@ -23,7 +23,7 @@ def _style(method: str, methods: list[str]) -> dict:
         return {"color": COLORS[method], "label": METHOD_LABELS.get(method, method), "ls": "-"}
     # threshold figures: "airgnn-csi beta=0.5" solid, "airgnn-nocsi beta=0.5" dashed, one color per beta
     mode, beta = method.split(" ", 1)
-    betas = sorted({m.split(" ", 1)[1] for m in methods if " " in m}, key=lambda b: float(b.split("=")[1]))
+    betas = sorted({m.split(" ", 1)[1] for m in methods if " " in m})
     color = BETA_COLORS[betas.index(beta) % len(BETA_COLORS)]
     label = f"{METHOD_LABELS.get(mode, mode)}, {beta}"
     return {"color": color, "label": label, "ls": "-" if mode == "airgnn-csi" else "--"}
@@ -54,7 +54,7 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
                 ax.plot(x, guide, color="0.6", ls=":", label=f"slope {PREDICTED_SLOPE:g} (Theorem 1)")
             ax.plot(x, mean, color=st["color"], ls=st["ls"], marker="o" if x.size < 30 else None, ms=3, label=label)
             lo = np.maximum(mean - std, mean * 1e-3) if spec.loglog else mean - std
-            ax.fill_between(x, lo, mean + std, color=st["color"], alpha=0.18, lw=0)
+            ax.fill_between(x, lo, mean + std, color=st["color"], alpha=0.18 if st["ls"] == "-" else 0.06, lw=0)
         if spec.loglog:
             ax.set_xscale("log")
             ax.set_yscale("log")
@@ -66,7 +66,7 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6.5)
     fig.suptitle(f"{spec.name}: {spec.title}" + (f"\n{subtitle}" if subtitle else ""), fontsize=9)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08 if len(panels) > 1 else 0.15, right=0.98, bottom=0.15, top=0.82, wspace=0.3)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)

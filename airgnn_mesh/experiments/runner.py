@@ -17,7 +17,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, TextIO
 
-from .units import Unit, is_done, run_unit
+from .units import WORKER_ENV, Unit, is_done, run_unit
 
 
 @dataclass
@@ -34,13 +34,20 @@ class SweepResult:
 
 
 def _init_worker() -> None:
-    import torch
+    """Worker start: one thread per process (``run_unit`` applies it to torch when it loads)."""
+    import os
 
-    torch.set_num_threads(1)
+    os.environ[WORKER_ENV] = "1"
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 class Progress:
-    """One line per finished unit: done / left, elapsed, ETA from the mean time per unit kind."""
+    """One line per finished unit: done / left, elapsed, ETA.
+
+    ETA: the mean seconds per unit of each kind so far (train, eval, ...) times the units of that
+    kind left, over ``jobs``; a kind not seen yet counts as the slowest kind seen.
+    """
 
     def __init__(self, units: dict[str, Unit], todo: list[str], cached: int, stream: TextIO | None, jobs: int):
         self.units, self.stream, self.jobs = units, stream, jobs

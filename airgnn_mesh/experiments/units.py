@@ -29,6 +29,7 @@ import numpy as np
 
 UNIT_KINDS = ("train", "eval", "theory", "synthetic")
 RESULT_NAME = "result.json"
+WORKER_ENV = "AIRGNN_REPRODUCE_WORKER"  # set in worker processes: one torch thread each
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,10 @@ def run_unit(root: str, kind: str, spec: dict) -> dict:
     d = unit_dir(root_p, key)
     d.mkdir(parents=True, exist_ok=True)
     write_json_atomic(d / "unit.json", {"kind": kind, "spec": spec, "key": key})
+    if os.environ.get(WORKER_ENV) and kind in ("train", "eval"):
+        import torch
+
+        torch.set_num_threads(1)
     t0 = time.perf_counter()
     result = COMPUTE[kind](root_p, d, spec)
     seconds = time.perf_counter() - t0
@@ -114,10 +119,10 @@ def run_unit(root: str, kind: str, spec: dict) -> dict:
 
 
 def _compute_train(root: Path, d: Path, spec: dict) -> dict:
-    from ..config import resolve
+    from ..config import RunConfig
     from ..train import train_run
 
-    cfg = resolve(spec["task"], spec["mode"], spec["preset"], spec["seed"], spec.get("overrides") or {})
+    cfg = RunConfig.from_dict(spec["config"])
     m = train_run(cfg, d / "run", progress=False)
     out = {"task": spec["task"], "mode": spec["mode"], "seed": spec["seed"],
            "train_seconds": m.get("train_seconds")}

@@ -132,7 +132,7 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
             size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
             lk = sum(l.n_shifts for l in w.layers)
             res["raw_round_ms"][n] = raw_round_ms(n, rounds, size)
-            mp, ready = start_mesh(d, None, f"bench{n}", ready_timeout_s=120)
+            mp, ready = start_mesh(d, None, f"bench{n}", rx_timeout_s=60.0, ready_timeout_s=120)
             with mp, _open_client(mp.spec.endpoint) as session:
                 drv = ZenohDriver(session, f"bench{n}", n, w.n_outputs)
                 drv.wait_ready(n, 60)
@@ -151,31 +151,34 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                     res["ready_seconds"] = ready
                     res["nodes_throughput"] = n
                     res["node_rss_mb"] = _node_rss_mb(p.pid for name, p in mp.procs.items() if name.startswith("node-"))
-                    xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
-                    base = repeats + 10
-                    sps, cen = {}, {}
-                    version = 2
-                    for block in ch.FADING_BLOCKS:
-                        chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
-                        drv.set_topology(wire.TopologyFrame(version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)))
-                        version += 1
-                        jobs = [(base + j, xb) for j in range(throughput_inferences)]
-                        base += throughput_inferences
-                        t0 = time.perf_counter()
-                        for _ in drv.run(jobs, window=2, timeout_s=120):
-                            pass
-                        sps[block] = batch * throughput_inferences / (time.perf_counter() - t0)
-                        ref = CentralizedReference(w, ckpt.graph, chan, channel_seed(ckpt))
-                        t0 = time.perf_counter()
-                        for inf, xx in jobs[:2]:
-                            ref.outputs(inf, xx)
-                        cen[block] = batch * 2 / (time.perf_counter() - t0)
-                    res["samples_per_s_by_fading_block"] = sps
-                    res["centralized_samples_per_s_by_fading_block"] = cen
-                    res["samples_per_s"] = sps["frame"]
-                    res["centralized_samples_per_s"] = cen["frame"]
-                    res["throughput_ratio"] = sps["frame"] / cen["frame"]
-                    res["throughput_ratio_by_fading_block"] = {b: sps[b] / cen[b] for b in sps}
+                    try:
+                        xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
+                        base = repeats + 10
+                        sps, cen = {}, {}
+                        version = 2
+                        for block in ch.FADING_BLOCKS:
+                            chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
+                            drv.set_topology(wire.TopologyFrame(version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)))
+                            version += 1
+                            jobs = [(base + j, xb) for j in range(throughput_inferences)]
+                            base += throughput_inferences
+                            t0 = time.perf_counter()
+                            for _ in drv.run(jobs, window=2, timeout_s=120):
+                                pass
+                            sps[block] = batch * throughput_inferences / (time.perf_counter() - t0)
+                            ref = CentralizedReference(w, ckpt.graph, chan, channel_seed(ckpt))
+                            t0 = time.perf_counter()
+                            for inf, xx in jobs[:2]:
+                                ref.outputs(inf, xx)
+                            cen[block] = batch * 2 / (time.perf_counter() - t0)
+                        res["samples_per_s_by_fading_block"] = sps
+                        res["centralized_samples_per_s_by_fading_block"] = cen
+                        res["samples_per_s"] = sps["frame"]
+                        res["centralized_samples_per_s"] = cen["frame"]
+                        res["throughput_ratio"] = sps["frame"] / cen["frame"]
+                        res["throughput_ratio_by_fading_block"] = {b: sps[b] / cen[b] for b in sps}
+                    except Exception as exc:  # noqa: BLE001 - report what was measured so far
+                        res["throughput_error"] = f"{type(exc).__name__}: {exc}"
     res["emulator_nodes"] = emulator_nodes
     res["emulator_round_ms"] = {"B=1": emulator_round_ms(emulator_nodes, 32, 1),
                                 "B=100": emulator_round_ms(emulator_nodes, 32, 100, repeats=3)}

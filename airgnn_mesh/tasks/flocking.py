@@ -74,7 +74,7 @@ class FlockingConfig:
     n_val: int = 25
     n_test: int = 25
     normalize_features: bool = True  # per-feature-pair scale 1/rms(train), folded into layer-0 taps
-    dagger_rounds: int = 0  # DAgger rounds after the initial epochs (0 = plain behaviour cloning)
+    dagger_rounds: int = 0  # DAgger rounds after the initial epochs (0 = behaviour cloning, as the paper; 2 helps: docs)
     dagger_trajectories: int = 50  # learner rollouts added per DAgger round
     dagger_epochs: int = 1  # epochs over the aggregated data after each DAgger round
     eval_trajectories: int = 25  # test trajectories rolled out for the metrics (<= n_test)

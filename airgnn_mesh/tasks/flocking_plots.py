@@ -64,7 +64,7 @@ def animate_swarm(pos: np.ndarray, vel: np.ndarray, comm_radius_m: float, dt_s: 
     dots = ax.scatter(pos[0, :, 0], pos[0, :, 1], s=12, c="tab:blue", zorder=3)
     arrows = ax.quiver(pos[0, :, 0], pos[0, :, 1], vel[0, :, 0], vel[0, :, 1], angles="xy", scale_units="xy",
                        scale=4.0, width=0.004, color="tab:red", zorder=4)
-    label = ax.set_title("")
+    label = ax.set_title("", fontsize=8)
 
     def update(k: int):
         p, v = pos[k], vel[k]

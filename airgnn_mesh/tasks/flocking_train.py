@@ -271,7 +271,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
             if bar is not None:
                 bar.close()
             row = {"epoch": epoch, "train_loss": float(np.mean(losses)), "n_samples": len(data)}
-            if epoch % tcfg.val_every == 0:
+            if epoch % tcfg.val_every == 0 and best.get("select", True):
                 model.eval()
                 row["val_loss"] = mean_loss(model, val, scale_t, amax, val_draw(), tcfg.eval_batch_size // dcfg.n_robots + 1)
                 if row["val_loss"] < best["val_loss"]:
@@ -280,6 +280,11 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
             history.append(row)
 
     run_epochs(tcfg.epochs, train)
+    if dcfg.dagger_rounds and best["state"] is not None:
+        # DAgger continues from the best behaviour-cloning model and keeps its last model: the
+        # validation set holds expert states only, so it cannot judge the learner's own states.
+        model.load_state_dict(best["state"])
+        best["state"] = None
     for rnd in range(dcfg.dagger_rounds):
         meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
         w = export_controller(model, scale, amax, meta)
@@ -290,7 +295,9 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
         n = dcfg.n_robots
         train = StateSet.concat(train, states_from(traj.pos[:, :-1].reshape(-1, n, 2),
                                                    traj.vel[:, :-1].reshape(-1, n, 2), dcfg))
+        best["select"] = False
         run_epochs(dcfg.dagger_epochs, train)
+        best["epoch"] = epoch
     if best["state"] is not None:
         model.load_state_dict(best["state"])
     train_seconds = time.perf_counter() - t_start
@@ -347,11 +354,14 @@ def evaluate_flocking(run_dir: Path, overrides: dict | None = None, test_channel
 
     ck = load_checkpoint(run_dir)
     cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})
-    forced = {"ideal": IDEAL, "nocsi": dataclasses.replace(cfg.channel, csi=False),
-              "csi": dataclasses.replace(cfg.channel, csi=True)}
-    if test_channel != "mode" and test_channel not in forced:
+    if test_channel == "mode":
+        test_ch = channels_for_mode(cfg)[1]
+    elif test_channel == "ideal":
+        test_ch = IDEAL
+    elif test_channel in ("nocsi", "csi"):
+        test_ch = dataclasses.replace(cfg.channel, csi=test_channel == "csi")
+    else:
         raise ValueError(f"test_channel must be 'mode', 'ideal', 'nocsi' or 'csi', got {test_channel!r}")
-    test_ch = channels_for_mode(cfg)[1] if test_channel == "mode" else forced[test_channel]
     draw_seed = (cfg.seed if seed is None else int(seed)) * 1000 + 3
     learned, expert = rollout_metrics(ck.weights, cfg, test_ch, cfg.data.eval_trajectories, draw_seed)
     out = {"task": "flocking", "mode": cfg.mode, "seed": cfg.seed, "run_dir": str(run_dir),

@@ -1,0 +1,266 @@
+"""The reproduction sweep: unit cache and resume, tables, claims logic, theory fit, end to end."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airgnn_mesh.cli import main
+from airgnn_mesh.experiments import claims as C
+from airgnn_mesh.experiments.figures import SCALES, build, flocking_available, resolve_figures
+from airgnn_mesh.experiments.runner import run_sweep
+from airgnn_mesh.experiments.tables import collect, summarize, write_csv
+from airgnn_mesh.experiments.theory import deviation_sweep, fit_loglog_slope
+from airgnn_mesh.experiments.units import Unit, is_done, read_result, unit_dir
+
+
+def synth(value: float, flag: Path | None = None, deps: tuple = ()) -> Unit:
+    return Unit("synthetic", {"value": value, "fail_if_exists": str(flag) if flag else None}, deps=deps,
+                label=f"synthetic {value}")
+
+
+# --------------------------------------------------------------------------------------------
+# units and the runner
+# --------------------------------------------------------------------------------------------
+def test_unit_key_hashes_kind_and_spec_only():
+    a, b = synth(1.0), synth(1.0)
+    assert a.key == b.key and len(a.key) == 16
+    assert synth(2.0).key != a.key
+    assert Unit("synthetic", {"value": 1.0, "fail_if_exists": None}, label="other label").key == a.key
+    with pytest.raises(ValueError, match="unit kind"):
+        Unit("nope", {})
+
+
+def test_rerun_skips_done_units(tmp_path):
+    units = {u.key: u for u in (synth(1.0), synth(2.0), synth(3.0))}
+    log = io.StringIO()
+    res = run_sweep(units, tmp_path, jobs=1, stream=log)
+    assert (res.computed, res.cached, res.failed) == (3, 0, {})
+    assert "3/3 units done, 0 left" in log.getvalue() and "ETA" in log.getvalue()
+    assert [read_result(tmp_path, k)["value"] for k in units] == [1.0, 2.0, 3.0]
+    assert not list(tmp_path.rglob("*.tmp.*"))  # atomic writes leave no temporaries
+    res2 = run_sweep(units, tmp_path, jobs=1, stream=None)
+    assert (res2.computed, res2.cached) == (0, 3)
+
+
+def test_interrupted_sweep_resumes_only_what_is_not_done(tmp_path):
+    flag = tmp_path / "fail-now"
+    flag.touch()
+    ok1, bad, ok2 = synth(1.0), synth(2.0, flag), synth(3.0)
+    child = synth(4.0, deps=(bad.key,))  # needs the failing unit: must not run
+    units = {u.key: u for u in (ok1, bad, child, ok2)}
+    res = run_sweep(units, tmp_path / "out", jobs=1, stream=None)
+    assert set(res.failed) == {bad.key} and "synthetic failure" in res.failed[bad.key]
+    assert res.blocked == [child.key]
+    assert is_done(tmp_path / "out", ok1.key) and is_done(tmp_path / "out", ok2.key)
+    assert not is_done(tmp_path / "out", bad.key) and not is_done(tmp_path / "out", child.key)
+    assert (unit_dir(tmp_path / "out", bad.key) / "unit.json").is_file()  # started, no result
+    flag.unlink()
+    res2 = run_sweep(units, tmp_path / "out", jobs=1, stream=None)
+    assert (res2.computed, res2.cached, res2.failed, res2.blocked) == (2, 2, {}, [])
+    assert read_result(tmp_path / "out", child.key)["value"] == 4.0
+
+
+def test_parallel_jobs_with_spawned_workers(tmp_path):
+    flag = tmp_path / "fail-now"
+    flag.touch()
+    units = {u.key: u for u in (synth(1.0), synth(2.0), synth(5.0, flag), synth(3.0))}
+    res = run_sweep(units, tmp_path / "out", jobs=2, stream=None)
+    assert res.computed == 3 and len(res.failed) == 1
+    with pytest.raises(ValueError, match="jobs"):
+        run_sweep(units, tmp_path / "out", jobs=0, stream=None)
+
+
+# --------------------------------------------------------------------------------------------
+# tables
+# --------------------------------------------------------------------------------------------
+def test_summary_and_csv_mean_std_per_seed(tmp_path):
+    rows = [{"figure": "fig2", "panel": "beta", "x": 1.0, "method": "m", "seed": s, "value": v}
+            for s, v in enumerate([0.5, 0.7, 0.9])]
+    rows.append({"figure": "fig2", "panel": "beta", "x": 2.0, "method": "m", "seed": 0, "value": 0.25})
+    summary = summarize(rows)
+    r1 = next(r for r in summary if r["x"] == 1.0)
+    assert r1["n"] == 3 and r1["mean"] == pytest.approx(0.7) and r1["std"] == pytest.approx(0.2)  # ddof = 1
+    r2 = next(r for r in summary if r["x"] == 2.0)
+    assert (r2["n"], r2["mean"], r2["std"]) == (1, 0.25, 0.0)
+    write_csv(tmp_path / "f.csv", "fig2", summary)
+    lines = list(csv.DictReader(open(tmp_path / "f.csv")))
+    assert [k for k in lines[0]][:7] == ["figure", "panel", "x", "method", "n_seeds", "mean", "std"]
+    row = next(line for line in lines if line["x"] == "1")
+    assert float(row["mean"]) == pytest.approx(0.7) and float(row["std"]) == pytest.approx(0.2)
+    assert [row["seed_0"], row["seed_1"], row["seed_2"]] == ["0.5", "0.7", "0.9"]
+    row2 = next(line for line in lines if line["x"] == "2")
+    assert row2["seed_1"] == "" and row2["n_seeds"] == "1"
+
+
+def test_collect_expands_series_and_skips_unfinished(tmp_path):
+    from airgnn_mesh.experiments.figures import Point
+    from airgnn_mesh.experiments.units import write_json_atomic
+
+    done, missing = synth(1.0), synth(9.0)
+    write_json_atomic(unit_dir(tmp_path, done.key) / "result.json",
+                      {"value": 0.5, "series": {"val_cost": {"x": [10, 20], "y": [2.0, 1.0]}}})
+    pts = [Point("fig1", "validation cost", 0, "m", 0, done.key, "series:val_cost"),
+           Point("fig2", "beta", 1.0, "m", 0, done.key), Point("fig2", "beta", 2.0, "m", 0, missing.key)]
+    rows = collect(pts, tmp_path)
+    assert [(r["x"], r["value"]) for r in rows] == [(10.0, 2.0), (20.0, 1.0), (1.0, 0.5)]
+
+
+# --------------------------------------------------------------------------------------------
+# claims logic on synthetic numbers
+# --------------------------------------------------------------------------------------------
+def table(lines: dict[str, dict[float, list[float]]], panel: str = "beta") -> list[dict]:
+    rows = [{"figure": "f", "panel": panel, "x": x, "method": m, "seed": s, "value": v}
+            for m, pts in lines.items() for x, vals in pts.items() for s, v in enumerate(vals)]
+    return summarize(rows)
+
+
+def test_better_holds_fails_inconclusive():
+    s = table({"a": {1: [0.8, 0.81, 0.79], 2: [0.7, 0.72, 0.71]}, "b": {1: [0.5, 0.52, 0.49], 2: [0.4, 0.41, 0.42]}})
+    assert C.better(s, "beta", "a", "b").status == C.HOLDS
+    assert C.better(s, "beta", "b", "a").status == C.FAILS
+    assert C.better(s, "beta", "a", "b", higher=False).status == C.FAILS  # lower is better: a loses
+    noisy = table({"a": {1: [0.8, 0.3, 0.6]}, "b": {1: [0.5, 0.6, 0.55]}})
+    assert C.better(noisy, "beta", "a", "b").status == C.INCONCLUSIVE
+    one_seed = table({"a": {1: [0.9]}, "b": {1: [0.1]}})
+    assert C.better(one_seed, "beta", "a", "b").status == C.INCONCLUSIVE  # no spread, no verdict
+    mixed = table({"a": {1: [0.8, 0.81], 2: [0.1, 0.11], 3: [0.9, 0.91]}, "b": {1: [0.5, 0.5], 2: [0.5, 0.51], 3: [0.2, 0.21]}})
+    assert C.better(mixed, "beta", "a", "b").status == C.FAILS
+    assert C.better(mixed, "beta", "a", "b", quantifier="most").status == C.HOLDS
+    assert C.better(s, "beta", "a", "zzz").status == C.NOT_RUN
+
+
+def test_trend_and_peak():
+    up = table({"m": {0.3: [0.5, 0.52], 0.5: [0.6, 0.61], 0.7: [0.7, 0.69]}}, "gamma")
+    assert C.trend(up, "gamma", "m", +1).status == C.HOLDS
+    assert C.trend(up, "gamma", "m", -1).status == C.FAILS
+    assert C.peak(up, "gamma", "m").status == C.FAILS  # monotone: best at the end, beyond the spread
+    hump = table({"m": {4: [0.5, 0.52], 16: [0.8, 0.79], 64: [0.6, 0.61]}}, "F")
+    assert C.peak(hump, "F", "m").status == C.HOLDS
+    assert C.peak(hump, "F", "m", higher=False).status == C.FAILS  # as a minimum it is at an end
+    flat = table({"m": {4: [0.5, 0.7], 16: [0.6, 0.62], 64: [0.5, 0.7]}}, "F")
+    assert C.peak(flat, "F", "m").status == C.INCONCLUSIVE
+
+
+def test_slope_claim_and_close():
+    assert C.slope_near([2.01, 1.98, 2.03], 2.0, 0.25, "mu").status == C.HOLDS
+    assert C.slope_near([1.0, 1.1, 0.9], 2.0, 0.25, "mu").status == C.FAILS
+    s = table({"gnn-air": {1.0: [0.80, 0.79]}, "ideal": {1.0: [0.81, 0.80]}}, "mu")
+    assert C.close_at(s, "mu", 1.0, "gnn-air", "ideal", 0.02).status == C.HOLDS
+    far = table({"gnn-air": {1.0: [0.50, 0.51]}, "ideal": {1.0: [0.81, 0.80]}}, "mu")
+    assert C.close_at(far, "mu", 1.0, "gnn-air", "ideal", 0.02).status == C.FAILS
+
+
+def test_worst_point_against_a_level():
+    s = table({"m": {0.5: [0.50, 0.52], 1.0: [0.40, 0.41], 2.0: [0.09, 0.10]}})
+    assert C.worst_vs(s, "beta", "m", 0.2, above=True).status == C.FAILS  # falls to chance at beta = 2
+    assert C.worst_vs(s, "beta", "m", 0.15, above=False).status == C.HOLDS
+    good = table({"m": {0.5: [0.50, 0.52], 1.0: [0.40, 0.41]}})
+    assert C.worst_vs(good, "beta", "m", 0.2, above=True).status == C.HOLDS
+
+
+def test_convergence_claim_needs_a_drop_and_a_flat_end():
+    def conv(curve_a, curve_b):
+        xs = [40, 80, 120, 160, 200, 240]
+        return table({m: {x: [v, v + 0.01] for x, v in zip(xs, c)}
+                      for m, c in (("airgnn-nocsi", curve_a), ("airgnn-csi", curve_b))}, "validation cost")
+    flat = [2.3, 1.5, 1.2, 1.1, 1.09, 1.1]
+    still = [2.3, 2.1, 1.9, 1.7, 1.5, 1.3]
+    assert C._cost_decreases(conv(flat, flat)).status == C.HOLDS
+    assert C._cost_decreases(conv(flat, still)).status == C.INCONCLUSIVE
+    assert C._cost_decreases(conv(flat, flat[::-1])).status == C.FAILS  # cost grows
+
+
+def test_evaluate_claims_marks_missing_figures_not_run():
+    out = C.evaluate_claims({})
+    assert len(out) >= 25 and all(v.status == C.NOT_RUN for _, v in out)
+    assert {c.figure for c, _ in out} == {f"fig{i}" for i in range(1, 12)}
+
+
+# --------------------------------------------------------------------------------------------
+# theory check
+# --------------------------------------------------------------------------------------------
+def test_loglog_slope_fit_on_synthetic_quadratic():
+    x = np.logspace(-3, -1, 6)
+    slope, c = fit_loglog_slope(x, 3.0 * x**2)
+    assert slope == pytest.approx(2.0, abs=1e-9) and c == pytest.approx(math.log(3.0))
+    rng = np.random.default_rng(0)
+    slope_n, _ = fit_loglog_slope(x, 3.0 * x**2 * np.exp(0.05 * rng.standard_normal(6)))
+    assert abs(slope_n - 2.0) < 0.1
+    assert fit_loglog_slope(x, x**3)[0] == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="x > 0"):
+        fit_loglog_slope([0.0, 1.0], [1.0, 2.0])
+
+
+@pytest.mark.parametrize("sweep", ["mu", "delta", "noise"])
+def test_measured_deviation_is_quadratic(sweep):
+    xs, ys = deviation_sweep(sweep, [1e-3, 1e-2, 3e-2], seed=1, n_nodes=20, n_draws=100)
+    assert all(b > a for a, b in zip(ys, ys[1:]))
+    assert fit_loglog_slope(xs, ys)[0] == pytest.approx(2.0, abs=0.15)
+    with pytest.raises(ValueError, match="sweep"):
+        deviation_sweep("bogus", [0.1], seed=0)
+
+
+# --------------------------------------------------------------------------------------------
+# figures and the command
+# --------------------------------------------------------------------------------------------
+def test_figures_share_trainings_and_resolve_names():
+    assert resolve_figures(["2", "fig1", "2"]) == ["fig1", "fig2"]
+    assert len(resolve_figures(["all"])) == 11
+    with pytest.raises(ValueError, match="unknown figure"):
+        resolve_figures(["fig12"])
+    b = build(["fig2", "fig3", "fig10"], SCALES["tiny"], [0, 1])
+    trains = [u for u in b.units.values() if u.kind == "train"]
+    # per seed: ideal n=100, ideal n=20 (fig10), 2 betas x 2 modes, 1 new SNR x 2 modes (SNR 40 dB = fig2's beta 1? no:
+    # tiny betas are 0.5 and 1.5, so both tiny SNRs are new)
+    assert len(trains) == 2 * (2 + 4 + 4)
+    assert len({u.key for u in trains if u.spec["mode"] == "ideal"}) == 4  # the ideal GNN ignores the channel
+
+
+def test_reproduce_end_to_end_tiny(tmp_path, capsys):
+    out = tmp_path / "repro"
+    argv = ["reproduce", "fig10", "fig11", "--scale", "tiny", "--seeds", "2", "--out", str(out)]
+    assert main(argv) == 0
+    for slug in ("fig10_stability", "fig11_theory_check"):
+        assert (out / f"{slug}.csv").stat().st_size > 0
+        assert (out / f"{slug}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader(open(out / "fig10_stability.csv")))
+    assert {r["method"] for r in rows} == {"ideal", "gnn-air"}
+    assert {r["panel"] for r in rows} == {"mu", "delta", "snr_db"}
+    assert all(r["n_seeds"] == "2" and r["seed_0"] and r["seed_1"] for r in rows)
+    for r in rows:
+        vals = [float(r["seed_0"]), float(r["seed_1"])]
+        assert float(r["mean"]) == pytest.approx(np.mean(vals), abs=1e-5)
+        assert float(r["std"]) == pytest.approx(np.std(vals, ddof=1), abs=1e-5)
+    report = (out / "REPORT.md").read_text()
+    assert "fig10_stability.png" in report and "Theorem 1" in report and "not run" in report
+    assert report.count("**holds**") >= 3  # the three theory slopes at least
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "0 units computed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["reproduce", "fig99", "--out", "X"], "unknown figure"),
+    (["reproduce", "fig2", "--seeds", "0", "--out", "X"], "--seeds"),
+    (["reproduce", "fig2", "--jobs", "0", "--out", "X"], "--jobs"),
+    (["reproduce", "fig2", "--device", "tpu", "--out", "X"], "--device"),
+])
+def test_reproduce_bad_values_exit_2(argv, msg, tmp_path, capsys):
+    argv = [a if a != "X" else str(tmp_path / "o") for a in argv]
+    assert main(argv) == 2
+    assert msg in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not flocking_available(), reason="flocking module not installed")
+def test_reproduce_flocking_figure_tiny(tmp_path):
+    out = tmp_path / "fl"
+    assert main(["reproduce", "fig9", "--scale", "tiny", "--seeds", "1", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "fig9_flocking_vs_gamma.csv")))
+    assert {r["method"] for r in rows} >= {"airgnn-csi beta=0.5", "airgnn-nocsi beta=1.5"}
+    assert all(float(r["mean"]) > 0 for r in rows)  # velocity variance
