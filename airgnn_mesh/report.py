@@ -19,13 +19,19 @@ MODE_LABELS = {
 }
 
 
+def _label(channel: Any) -> str:
+    return channel["label"] if isinstance(channel, dict) else str(channel)
+
+
 def format_run(metrics: dict, out_dir: Path) -> str:
     lines = [
         f"{metrics['task']} mode={metrics['mode']} seed={metrics['seed']}",
-        f"  train channel: {metrics['train_channel']['label']}",
-        f"  test channel:  {metrics['test_channel']['label']}  (draws: train per {metrics['draws']['train']},"
-        f" eval per {metrics['draws']['eval']}, fading per {metrics['draws']['fading_block']})",
+        f"  train channel: {_label(metrics['train_channel'])}",
+        f"  test channel:  {_label(metrics['test_channel'])}",
     ]
+    if "draws" in metrics:
+        d = metrics["draws"]
+        lines[-1] += f"  (draws: train per {d['train']}, eval per {d['eval']}, fading per {d['fading_block']})"
     if "test_accuracy" in metrics:
         lines.append(f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
                      f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
@@ -33,14 +39,15 @@ def format_run(metrics: dict, out_dir: Path) -> str:
     for key in ("velocity_variance", "velocity_variance_expert", "min_distance"):
         if key in metrics:
             lines.append(f"  {key}: {metrics[key]:.4g}")
-    lines.append(f"  {metrics['steps']} steps in {metrics['train_seconds']:.1f} s; wrote {out_dir}")
+    steps = f"{metrics['steps']} steps in " if "steps" in metrics else ""
+    lines.append(f"  {steps}{metrics['train_seconds']:.1f} s; wrote {out_dir}")
     return "\n".join(lines)
 
 
 def format_evaluation(result: dict) -> str:
     if "test_accuracy" not in result:
         return json.dumps({k: v for k, v in result.items() if k != "config"}, indent=2, default=str)
-    return (f"{result['run']}: mode={result['mode']} seed={result['seed']} over {result['test_channel']['label']}\n"
+    return (f"{result['run']}: mode={result['mode']} seed={result['seed']} over {_label(result['test_channel'])}\n"
             f"  test accuracy: per node {result['test_accuracy']:.4f}, majority vote "
             f"{result['test_accuracy_majority']:.4f}")
 
