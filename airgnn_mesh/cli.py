@@ -183,7 +183,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except (ConfigError, CheckpointError, ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as exc:
+    except (ConfigError, CheckpointError, ValueError, FileNotFoundError, NotADirectoryError, PermissionError,
+            TimeoutError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"{PROG}: error: {msg}", file=sys.stderr)
         return 2

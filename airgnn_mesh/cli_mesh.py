@@ -9,6 +9,7 @@ that times out prints ``airgnn-mesh: error: ...`` and returns 1.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
@@ -171,7 +172,7 @@ def cmd_weights_serve(args: Any) -> int:
     endpoint, mesh, _ = _endpoint_of(args)
     with _stop_on_signals() as stop, _open_client(endpoint, args) as session:
         print(f"serving the weights of {args.run} on airgnn/{mesh}/weights via {endpoint}", flush=True)
-        return serve(session, mesh, args.run, stop)
+        return serve(session, mesh, args.run, stop, ident=f"cli-{os.getpid()}")
 
 
 def cmd_weights_publish(args: Any) -> int:

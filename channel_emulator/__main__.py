@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ckpt = load_checkpoint(args.run)
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
     core = EmulatorCore(Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set())
+    core.warm_up()
     import zenoh
 
     from .service import run_emulator

@@ -76,6 +76,20 @@ def test_parallel_jobs_with_spawned_workers(tmp_path):
         run_sweep(units, tmp_path / "out", jobs=0, stream=None)
 
 
+def test_eta_from_cached_timings_and_jobs(tmp_path):
+    from airgnn_mesh.experiments.runner import Progress, prior_seconds
+
+    done, todo1, todo2 = synth(1.0), synth(2.0), synth(3.0)
+    run_sweep({done.key: done}, tmp_path, jobs=1, stream=None)
+    units = {u.key: u for u in (done, todo1, todo2)}
+    prior = prior_seconds(units, tmp_path)
+    assert list(prior) == ["synthetic:"] and len(prior["synthetic:"]) == 1
+    prior = {"synthetic:": [2.0]}
+    assert Progress(units, [todo1.key, todo2.key], 1, None, jobs=1, prior=prior).eta_seconds() == pytest.approx(4.0)
+    assert Progress(units, [todo1.key, todo2.key], 1, None, jobs=2, prior=prior).eta_seconds() == pytest.approx(2.0)
+    assert Progress(units, [todo1.key], 1, None, jobs=1).eta_seconds() is None  # nothing measured yet
+
+
 # --------------------------------------------------------------------------------------------
 # tables
 # --------------------------------------------------------------------------------------------
@@ -230,7 +244,7 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
         assert (out / f"{slug}.csv").stat().st_size > 0
         assert (out / f"{slug}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader(open(out / "fig10_stability.csv")))
-    assert {r["method"] for r in rows} == {"ideal", "gnn-air"}
+    assert {r["method"] for r in rows} == {"ideal", "gnn-air", "gnn-air delta=0", "gnn-air mu=1", "gnn-air mu=1,delta=0"}
     assert {r["panel"] for r in rows} == {"mu", "delta", "snr_db"}
     assert all(r["n_seeds"] == "2" and r["seed_0"] and r["seed_1"] for r in rows)
     for r in rows:

@@ -142,18 +142,6 @@ def worst_vs(summary: list[dict], panel: str, method: str, level: float, above: 
                    f"{'above' if above else 'below'} {level:g} by {_diff(m, se)} [{_mark(sign)}]")
 
 
-def degrades_more(summary: list[dict], panel: str, a: str, b: str, higher: bool = True) -> Verdict:
-    """``a`` loses more than ``b`` over the grid: per seed, (best - worst) of a minus that of b."""
-    xs, ya, yb = _aligned(summary, panel, a, b)
-    if xs.size < 2:
-        return Verdict(NOT_RUN, f"fewer than two common points of {a} and {b}")
-    drop = lambda y: y.max(axis=0) - y.min(axis=0)  # noqa: E731  (per seed)
-    m, se, sign = paired(drop(ya) - drop(yb))
-    status = {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign]
-    return Verdict(status, f"best-worst over {panel}: {a} {_ms(drop(ya))}, {b} {_ms(drop(yb))}; "
-                           f"difference {_diff(m, se)} [{_mark(sign)}]")
-
-
 def close_at(summary: list[dict], panel: str, x: float, a: str, ref: str, tol: float) -> Verdict:
     """``a`` within ``tol`` below ``ref`` at ``x`` (e.g. the GNN over a mild channel vs ideal)."""
     xs, ya, yr = _aligned(summary, panel, a, ref)

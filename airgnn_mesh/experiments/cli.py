@@ -15,9 +15,11 @@ from typing import Any
 
 from ..config import ConfigError
 from . import figures as F
+from .plots import plot_figure
 from .report_md import SKIPPED_NAME, write_report
 from .runner import run_sweep
 from .tables import collect, summarize, write_csv, write_summary_json
+from .units import is_done, read_result
 
 FLOCKING_FIGURES = ("fig7", "fig8", "fig9")
 
@@ -70,8 +72,6 @@ def handler(args: Any) -> int:
     seeds = list(range(n_seeds))
     b = F.build(figures, scale, seeds, args.device)
     if args.dry_run:
-        from .units import is_done
-
         kinds: dict[str, list[int]] = {}
         for k, u in b.units.items():
             c = kinds.setdefault(f"{u.kind} {u.spec.get('task', '')}".strip(), [0, 0])
@@ -97,15 +97,11 @@ def handler(args: Any) -> int:
             print(f"reproduce: {fig} has no finished units; no CSV/PNG", file=sys.stderr)
             continue
         summary = summarize(rows)
-        from .units import is_done, read_result
-
         compute = sum(read_result(out, k).get("seconds", 0.0) for k in keys if is_done(out, k))
         meta = {"scale": scale.name, "n_seeds": n_seeds, "units": len(keys), "compute_seconds": compute,
                 "units_done": sum(is_done(out, k) for k in keys), "device": args.device}
         write_csv(out / f"{spec.slug}.csv", fig, summary)
         write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
-        from .plots import plot_figure
-
         plot_figure(out / f"{spec.slug}.png", spec, summary,
                     subtitle=f"scale {scale.name}, {n_seeds} seed(s), mean ± std (shaded)")
     report = write_report(out)

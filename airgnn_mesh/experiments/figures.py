@@ -83,7 +83,7 @@ SCALES = {
         betas=(0.5, 1.0, 1.5, 2.0), snrs_db=(10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.5, 0.7),
         gamma_betas=(0.5, 1.0, 1.5), filters=(8, 32, 64), nodes=(50, 100, 150),
         fl_betas=(0.5, 1.0, 1.5), fl_snrs_db=(10.0, 20.0, 40.0), fl_gammas=(0.3, 0.5, 0.7),
-        stab_mu=(0.6, 0.7, 0.8, 0.9, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
+        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
         stab_snrs_db=(10.0, 20.0, 30.0, 40.0, 50.0),
         theory_values=_logspace(-3, -1, 5), theory_draws=500),
     # Paper: Sec. VII sizes (the paper presets), 10 seeds; grids where the paper gives none.
@@ -93,7 +93,7 @@ SCALES = {
         gammas=(0.3, 0.4, 0.5, 0.6, 0.7), gamma_betas=(0.5, 1.0, 1.5), filters=(4, 8, 16, 32, 64, 128),
         nodes=(50, 100, 150, 200, 300), fl_betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
         fl_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0), fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
-        stab_mu=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0), stab_delta=(0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5),
+        stab_mu=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5),
         stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0),
         theory_values=_logspace(-3, -0.5, 8), theory_draws=5000),
 }

@@ -17,7 +17,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, TextIO
 
-from .units import WORKER_ENV, Unit, is_done, run_unit
+from .units import WORKER_ENV, Unit, is_done, read_result, run_unit
 
 
 @dataclass
@@ -45,25 +45,28 @@ def _init_worker() -> None:
 class Progress:
     """One line per finished unit: done / left, elapsed, ETA.
 
-    ETA: the mean seconds per unit of each kind so far (train, eval, ...) times the units of that
-    kind left, over ``jobs``; a kind not seen yet counts as the slowest kind seen.
+    ETA: the mean seconds per unit of each timing class (kind and task) times the units of that
+    class left, over ``jobs``. A class not measured in this run uses the cached units of that
+    class (earlier runs), else counts as the slowest class seen.
     """
 
-    def __init__(self, units: dict[str, Unit], todo: list[str], cached: int, stream: TextIO | None, jobs: int):
+    def __init__(self, units: dict[str, Unit], todo: list[str], cached: int, stream: TextIO | None, jobs: int,
+                 prior: dict[str, list[float]] | None = None):
         self.units, self.stream, self.jobs = units, stream, jobs
-        self.left = {k: units[k].kind for k in todo}
+        self.left = {k: kind_of(units[k]) for k in todo}
         self.total, self.done, self.t0 = len(units), cached, time.perf_counter()
+        self.prior = prior or {}  # seconds of cached units of each kind (earlier runs): used until measured now
         self.per_kind: dict[str, list[float]] = {}
 
     def eta_seconds(self) -> float | None:
-        known = {k: sum(v) / len(v) for k, v in self.per_kind.items() if v}
+        known = {k: sum(v) / len(v) for k, v in {**self.prior, **self.per_kind}.items() if v}
         if not known:
             return None
         fallback = max(known.values())
         return sum(known.get(kind, fallback) for kind in self.left.values()) / self.jobs
 
     def finish(self, key: str, seconds: float | None, error: str | None = None) -> None:
-        kind = self.left.pop(key, self.units[key].kind)
+        kind = self.left.pop(key, kind_of(self.units[key]))
         self.done += 1
         if seconds is not None:
             self.per_kind.setdefault(kind, []).append(seconds)
@@ -75,6 +78,26 @@ class Progress:
                           f"elapsed {_fmt(time.perf_counter() - self.t0)}, ETA {_fmt(eta) if eta is not None else '?'}"
                           f" | {self.units[key].label or key} ({status})\n")
         self.stream.flush()
+
+
+def kind_of(unit: Unit) -> str:
+    """The timing class of a unit: its kind and task (a flocking training is not a source-localization one)."""
+    return f"{unit.kind}:{unit.spec.get('task', '')}"
+
+
+def prior_seconds(units: dict[str, Unit], root: Path, per_kind: int = 50) -> dict[str, list[float]]:
+    """Measured seconds of up to ``per_kind`` cached units of each timing class."""
+    out: dict[str, list[float]] = {}
+    for k, u in units.items():
+        c = out.setdefault(kind_of(u), [])
+        if len(c) < per_kind and is_done(root, k):
+            try:
+                seconds = read_result(root, k).get("seconds")
+            except (OSError, ValueError):
+                continue
+            if isinstance(seconds, (int, float)) and seconds > 0:
+                c.append(float(seconds))
+    return {k: v for k, v in out.items() if v}
 
 
 def _fmt(seconds: float) -> str:
@@ -91,7 +114,7 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
     t0 = time.perf_counter()
     todo = sorted((k for k in units if not is_done(root, k)), key=lambda k: units[k].kind == "eval")  # deps first
     res = SweepResult(total=len(units), cached=len(units) - len(todo))
-    prog = Progress(units, todo, res.cached, stream, jobs)
+    prog = Progress(units, todo, res.cached, stream, jobs, prior_seconds(units, root) if stream is not None else None)
     if stream is not None:
         stream.write(f"[reproduce] {len(units)} units: {res.cached} cached, {len(todo)} to run, jobs={jobs}\n")
     pending = list(todo)

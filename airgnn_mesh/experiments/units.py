@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -182,7 +181,3 @@ def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
 
 COMPUTE = {"train": _compute_train, "eval": _compute_eval, "theory": _compute_theory,
            "synthetic": _compute_synthetic}
-
-
-def finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and math.isfinite(v)

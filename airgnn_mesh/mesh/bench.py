@@ -144,6 +144,11 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                     if r >= 3:
                         lat.append(time.perf_counter() - t0)
                 res["latency_ms"][n] = float(np.median(lat) * 1e3)
+                emu = next((st for st in drv.stats() if st.get("role") == "emulator"), None)
+                if emu and emu.get("rounds"):  # where a single-sample round's time goes (means)
+                    res.setdefault("emulator_live_ms_per_round", {})[n] = {
+                        "collect": 1e3 * emu["collect_s"] / max(1, emu["rounds"] - 3),
+                        "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3)}
                 res["latency_to_raw_ratio"][n] = res["latency_ms"][n] / (lk * res["raw_round_ms"][n])
                 res.setdefault("rounds_per_inference", lk)
                 res.setdefault("tx_frame_bytes", {})[n] = size
@@ -197,6 +202,9 @@ def format_bench(r: dict) -> str:
     for n in r["latency_ms"]:
         lines.append(f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
                      f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f})")
+        live = r.get("emulator_live_ms_per_round", {}).get(n)
+        if live:
+            lines.append(f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply {live['apply']:.2f} ms")
     if "samples_per_s" in r:
         for b, v in r["samples_per_s_by_fading_block"].items():
             c = r["centralized_samples_per_s_by_fading_block"][b]

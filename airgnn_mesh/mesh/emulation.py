@@ -15,6 +15,7 @@ y = S_air x + n (B, N, F) and sends receiver i its row y[:, i, :].
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -26,6 +27,7 @@ from ..wire import RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
 CLOSED_MEMORY = 65536
+WARM_ROUNDS = 3  # rounds not counted in the timing counters
 
 
 @dataclass
@@ -38,6 +40,7 @@ class Round:
     values: dict = field(default_factory=dict)
     topology: "Topology" = None
     pending: set = field(default_factory=set)  # expected senders (alive, in the topology) not heard yet
+    opened: float = 0.0  # ``now`` of its first tx
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,13 @@ class EmulatorCore:
         self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
         self.rounds: dict[tuple, Round] = {}
         self.closed: OrderedDict = OrderedDict()
-        self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1}
+        self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1,
+                         "collect_s": 0.0, "apply_s": 0.0}
+
+    def warm_up(self) -> None:
+        """Apply the channel once on zeros (imports, caches), so the first real round is not slow."""
+        g = self.topology.graph
+        apply_round(self.topology, (0, 0, 0), {i: np.zeros((1, 1)) for i in range(g.n_nodes)}, (1, 1))
 
     # ---- events -----------------------------------------------------------------------
     def set_topology(self, frame: TopologyFrame) -> None:
@@ -95,7 +104,7 @@ class EmulatorCore:
                 return []
             n = self.topology.graph.n_nodes
             rnd = Round(rid, now + self.deadline_s, tuple(frame.values.shape), topology=self.topology,
-                        pending={i for i in self.alive if i < n})
+                        pending={i for i in self.alive if i < n}, opened=now)
             self.rounds[rid] = rnd
         if frame.node >= rnd.topology.graph.n_nodes or frame.node in rnd.values or tuple(frame.values.shape) != rnd.shape:
             self.counters["rejected"] += 1
@@ -104,6 +113,8 @@ class EmulatorCore:
         rnd.pending.discard(frame.node)
         self.counters["max_inference"] = max(self.counters["max_inference"], frame.inference)
         if self._complete(rnd):
+            if self.counters["rounds"] >= WARM_ROUNDS:
+                self.counters["collect_s"] += now - rnd.opened  # first tx -> last tx of the round
             return self._close(rnd)
         return []
 
@@ -133,12 +144,15 @@ class EmulatorCore:
         self.closed[rnd.round_id] = True
         while len(self.closed) > CLOSED_MEMORY:
             self.closed.popitem(last=False)
+        t0 = time.perf_counter()
         y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape)
         self.counters["rounds"] += 1
         self.counters["missing"] += len(missing)
         receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
         inf, layer, shift = rnd.round_id
         rows = np.ascontiguousarray(y.transpose(1, 0, 2))  # (N, B, F): each receiver's frame contiguous
+        if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
+            self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
 

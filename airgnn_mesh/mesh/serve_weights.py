@@ -10,11 +10,12 @@ import sys
 import threading
 
 
-def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: int | None = None) -> int:
+def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: int | None = None,
+          ident: str = "0") -> int:
     from ..checkpoint import load_checkpoint
     from ..weights import WeightsService, weights_frame
 
-    service = WeightsService(session, mesh, weights_frame(load_checkpoint(run_dir).weights))
+    service = WeightsService(session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident)
     while not stop.wait(0.2):
         if parent_pid is not None and os.getppid() != parent_pid:
             break
