@@ -193,6 +193,47 @@ def cmd_weights_publish(args: Any) -> int:
 
 # ---- demo -----------------------------------------------------------------------------------
 def cmd_demo(args: Any) -> int:
+    if args.task == "flocking":
+        return cmd_demo_flocking(args)
+    if args.robots is not None or args.steps is not None:
+        raise ValueError("--robots and --steps only apply to 'demo flocking'")
+    if args.run is None:
+        args.run = str(Path("runs") / "demo-quick")
+    return _cmd_demo_source_localization(args)
+
+
+def cmd_demo_flocking(args: Any) -> int:
+    """Train (or reuse) the quick flocking model, run it in closed loop over the mesh, compare."""
+    from .checkpoint import CHECKPOINT_NAME
+    from .mesh.flocking_loop import format_flocking_report, run_flocking_demo
+
+    if args.robots is not None and args.robots < 2:
+        raise ValueError(f"--robots must be >= 2, got {args.robots}")
+    _check_positive("--steps", args.steps)
+    if args.nodes is not None:
+        raise ValueError("'demo flocking' takes --robots, not --nodes")
+    run_dir = Path(args.run or Path("runs") / "demo-flocking")
+    log = sys.stderr if args.json else sys.stdout
+    if not (run_dir / CHECKPOINT_NAME).exists():
+        from .config import resolve
+        from .train import train_run
+
+        print(f"no model in {run_dir}: training the quick flocking {args.mode} model (once; reused afterwards)",
+              file=log, flush=True)
+        train_run(resolve("flocking", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet)
+    else:
+        print(f"reusing the model in {run_dir}", file=log, flush=True)
+    mesh = "flocking" if args.mesh == "demo" else args.mesh
+    with _stop_on_signals():
+        try:
+            report = run_flocking_demo(run_dir, args.robots, args.steps, mesh, args.timeout, log=log)
+        except _mesh_errors() as exc:
+            return _fail(str(exc))
+    _print_json(report) if args.json else print(format_flocking_report(report))
+    return 0
+
+
+def _cmd_demo_source_localization(args: Any) -> int:
     from .checkpoint import CHECKPOINT_NAME, load_checkpoint
     from .mesh.driver import ZenohDriver
     from .mesh.evaluate import format_report, run_test_set, test_set
@@ -292,8 +333,14 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.set_defaults(func=cmd_weights_publish)
     w.set_defaults(func=lambda a: _usage("weights needs an action: serve | publish"))
 
-    p = subparsers.add_parser("demo", help="train (or reuse) the quick model, run it as a 100-node mesh, compare")
-    p.add_argument("--run", default=str(Path("runs") / "demo-quick"), help="run directory (default runs/demo-quick)")
+    p = subparsers.add_parser("demo", help="train (or reuse) the quick model, run it as a 100-node mesh, compare "
+                                           "('demo flocking': closed-loop flocking over the mesh)")
+    p.add_argument("task", nargs="?", default="source-localization", choices=["source-localization", "flocking"],
+                   help="source-localization (default) or flocking")
+    p.add_argument("--run", default=None,
+                   help="run directory (default runs/demo-quick; for flocking runs/demo-flocking)")
+    p.add_argument("--robots", type=int, default=None, help="flocking: robots = node agents (default: the run's, 50)")
+    p.add_argument("--steps", type=int, default=None, help="flocking: time steps (default: the run's, 100)")
     p.add_argument("--mode", default="airgnn-nocsi", help="mode to train if no model exists (default airgnn-nocsi)")
     p.add_argument("--seed", type=int, default=0, help="training seed if no model exists")
     p.add_argument("--nodes", type=int, default=None, help="node agents (default: every node, 100)")

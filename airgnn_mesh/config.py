@@ -13,7 +13,7 @@ import dataclasses
 import math
 import sys
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 

@@ -16,7 +16,7 @@ realization given by the caller (the mesh's keyed draws), so both paths can be c
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np

@@ -6,10 +6,7 @@ so a round's tx and rx each take one hop.
 
 from __future__ import annotations
 
-import argparse
-import signal
 import sys
-import threading
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,17 +15,14 @@ def main(argv: list[str] | None = None) -> int:
     from airgnn_mesh.mesh import runinfo
     from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
 
-    p = argparse.ArgumentParser(prog="channel_emulator", description="AirComp channel emulator of a Zenoh mesh")
-    p.add_argument("--mesh", required=True)
+    from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
+
+    p = process_parser("channel_emulator", "AirComp channel emulator of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory (graph and test channel of its checkpoint)")
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the run's seed)")
     p.add_argument("--deadline-ms", type=float, default=1000.0, help="round deadline after its first tx")
-    p.add_argument("--parent-pid", type=int, default=None, help="exit when this parent process is gone")
-    zenoh_config.add_arguments(p)
     args = p.parse_args(argv)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     ckpt = load_checkpoint(args.run)
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
     core = EmulatorCore(Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set())

@@ -2,26 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
-import signal
 import sys
-import threading
 
 
 def main(argv: list[str] | None = None) -> int:
     from airgnn_mesh import zenoh_config
 
-    p = argparse.ArgumentParser(prog="node_agent", description="one AirGNN node of a Zenoh mesh")
-    p.add_argument("--mesh", required=True, help="mesh name (key prefix airgnn/<mesh>/...)")
+    from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
+
+    p = process_parser("node_agent", "one AirGNN node of a Zenoh mesh")
     p.add_argument("--node", required=True, type=int, help="node id 0..N-1")
     p.add_argument("--rx-timeout", type=float, default=5.0, help="seconds to wait for one round's rx")
     p.add_argument("--weights-timeout", type=float, default=30.0, help="seconds to wait for the weights")
-    p.add_argument("--parent-pid", type=int, default=None, help="exit when this parent process is gone")
-    zenoh_config.add_arguments(p)
     args = p.parse_args(argv)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     import zenoh
 
     from .agent import run_node

@@ -278,3 +278,15 @@ def test_reproduce_flocking_figure_tiny(tmp_path):
     rows = list(csv.DictReader(open(out / "fig9_flocking_vs_gamma.csv")))
     assert {r["method"] for r in rows} >= {"airgnn-csi beta=0.5", "airgnn-nocsi beta=1.5"}
     assert all(float(r["mean"]) > 0 for r in rows)  # velocity variance
+
+
+def test_flocking_figures_skipped_with_a_message_when_the_module_is_missing(tmp_path, monkeypatch, capsys):
+    from airgnn_mesh.experiments import figures as F
+
+    monkeypatch.setattr(F, "flocking_available", lambda: False)
+    out = tmp_path / "nofl"
+    assert main(["reproduce", "fig8", "fig11", "--scale", "tiny", "--seeds", "1", "--out", str(out)]) == 0
+    assert "fig8 skipped" in capsys.readouterr().err
+    assert not (out / "fig8_flocking_vs_snr.csv").exists() and (out / "fig11_theory_check.csv").exists()
+    report = (out / "REPORT.md").read_text()
+    assert "flocking_train is not installed" in report

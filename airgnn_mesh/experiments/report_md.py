@@ -16,6 +16,11 @@ from .tables import read_summary_json
 SKIPPED_NAME = "skipped.json"
 
 
+def _cell(text: str) -> str:
+    """Text safe inside a Markdown table cell."""
+    return text.replace("|", "\\|")
+
+
 def load_summaries(out: Path) -> tuple[dict[str, list[dict]], dict[str, dict]]:
     summaries, metas = {}, {}
     for name in FIGURE_NAMES:
@@ -50,12 +55,12 @@ def write_report(out: Path) -> Path:
         spec = FIGURES[name]
         if name in metas:
             m = metas[name]
-            lines.append(f"| {name}: {spec.title} | {m.get('scale')} | {m.get('n_seeds')} | {m.get('units')} "
+            lines.append(f"| {name}: {_cell(spec.title)} | {m.get('scale')} | {m.get('n_seeds')} | {m.get('units')} "
                          f"| {m.get('compute_seconds', 0):.0f} | [{spec.slug}.csv]({spec.slug}.csv) "
                          f"| [{spec.slug}.png]({spec.slug}.png) |")
         else:
             why = skipped.get(name, "not run")
-            lines.append(f"| {name}: {spec.title} | - | - | - | - | - | {why} |")
+            lines.append(f"| {name}: {_cell(spec.title)} | - | - | - | - | - | {why} |")
     lines += ["", *[f"![{name}]({FIGURES[name].slug}.png)" for name in FIGURE_NAMES if name in metas], ""]
     if "fig11" in summaries:
         lines += ["## Theory check (Fig. 11)", "",
@@ -79,7 +84,7 @@ def write_report(out: Path) -> Path:
         "|---|---|---|---|",
     ]
     for i, (c, v) in enumerate(verdicts, 1):
-        lines.append(f"| {i} | {c.figure} | {c.text} | **{v.status}** |")
+        lines.append(f"| {i} | {c.figure} | {_cell(c.text)} | **{v.status}** |")
     lines += ["", "### Evidence", ""]
     for i, (c, v) in enumerate(verdicts, 1):
         lines += [f"{i}. **{v.status}** ({c.figure}) {c.text}", f"   - {v.evidence}", ""]

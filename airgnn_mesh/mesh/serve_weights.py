@@ -3,9 +3,7 @@ service process (``airgnn-mesh weights serve``). numpy + zenoh only."""
 
 from __future__ import annotations
 
-import argparse
 import os
-import signal
 import sys
 import threading
 
@@ -26,15 +24,12 @@ def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: i
 def main(argv: list[str] | None = None) -> int:
     from .. import zenoh_config
 
-    p = argparse.ArgumentParser(prog="serve_weights")
-    p.add_argument("--mesh", required=True)
-    p.add_argument("--run", required=True)
-    p.add_argument("--parent-pid", type=int, default=None, help="exit when this parent process is gone")
-    zenoh_config.add_arguments(p)
+    from .entry import process_parser, stop_on_signals
+
+    p = process_parser("serve_weights", "the weights service of a Zenoh mesh")
+    p.add_argument("--run", required=True, help="run directory whose checkpoint's weights are served")
     args = p.parse_args(argv)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     import zenoh
 
     with zenoh.open(zenoh_config.build_config(args.mode or "client", args.listen, args.connect, args.zenoh_config,
