@@ -83,8 +83,8 @@ def test_eta_from_cached_timings_and_jobs(tmp_path):
     run_sweep({done.key: done}, tmp_path, jobs=1, stream=None)
     units = {u.key: u for u in (done, todo1, todo2)}
     prior = prior_seconds(units, tmp_path)
-    assert list(prior) == ["synthetic:"] and len(prior["synthetic:"]) == 1
-    prior = {"synthetic:": [2.0]}
+    assert list(prior) == ["synthetic"] and len(prior["synthetic"]) == 1
+    prior = {"synthetic": [2.0]}
     assert Progress(units, [todo1.key, todo2.key], 1, None, jobs=1, prior=prior).eta_seconds() == pytest.approx(4.0)
     assert Progress(units, [todo1.key, todo2.key], 1, None, jobs=2, prior=prior).eta_seconds() == pytest.approx(2.0)
     assert Progress(units, [todo1.key], 1, None, jobs=1).eta_seconds() is None  # nothing measured yet
@@ -257,6 +257,9 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
     capsys.readouterr()
     assert main(argv) == 0
     assert "0 units computed" in capsys.readouterr().out
+    assert main(argv + ["--seeds", "3", "--dry-run"]) == 0  # seed 2 is new: its units are to run
+    text = capsys.readouterr().out
+    assert "train source-localization: 2 cached, 1 to run" in text and "estimated compute" in text
 
 
 @pytest.mark.parametrize("argv,msg", [

@@ -17,7 +17,7 @@ from ..config import ConfigError
 from . import figures as F
 from .plots import plot_figure
 from .report_md import SKIPPED_NAME, write_report
-from .runner import run_sweep
+from .runner import kind_of, prior_seconds, run_sweep
 from .tables import collect, summarize, write_csv, write_summary_json
 from .units import is_done, read_result
 
@@ -79,6 +79,18 @@ def handler(args: Any) -> int:
         print(f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {n_seeds} seeds:")
         for k, (done, todo) in sorted(kinds.items()):
             print(f"  {k}: {done} cached, {todo} to run")
+        prior = prior_seconds(b.units, out)  # measured seconds of cached units, per timing class
+        todo_by_class: dict[str, int] = {}
+        for k, u in b.units.items():
+            if not is_done(out, k):
+                todo_by_class[kind_of(u)] = todo_by_class.get(kind_of(u), 0) + 1
+        known = sum(n * sum(prior[c]) / len(prior[c]) for c, n in todo_by_class.items() if c in prior)
+        unknown = sorted(c for c in todo_by_class if c not in prior)
+        if unknown and not known:
+            print(f"no estimate: no cached unit of {', '.join(unknown)} to time (run a few units first)")
+        else:
+            print(f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
+                  + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else ""))
         return 0
     if args.jobs == 1:
         import torch

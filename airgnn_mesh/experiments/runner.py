@@ -82,7 +82,8 @@ class Progress:
 
 def kind_of(unit: Unit) -> str:
     """The timing class of a unit: its kind and task (a flocking training is not a source-localization one)."""
-    return f"{unit.kind}:{unit.spec.get('task', '')}"
+    task = unit.spec.get("task")
+    return f"{unit.kind}:{task}" if task else unit.kind
 
 
 def prior_seconds(units: dict[str, Unit], root: Path, per_kind: int = 50) -> dict[str, list[float]]:

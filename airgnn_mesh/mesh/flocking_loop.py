@@ -110,7 +110,7 @@ def mesh_rollout(transport: MeshTransport, cfg: fl.FlockingConfig, state0: fl.Fl
     """Run the swarm ``n_steps`` steps with every acceleration computed by the mesh.
 
     Step t is inference ``inference_base + t`` with topology version ``inference_base + t + 2``.
-    Raises RuntimeError if any node gives no acceleration (NaN) at some step.
+    Raises MeshNodeError (a RuntimeError) if any node gives no acceleration (NaN) at some step.
     """
     world = fl.World(cfg)
     n = cfg.n_robots
@@ -134,8 +134,10 @@ def mesh_rollout(transport: MeshTransport, cfg: fl.FlockingConfig, state0: fl.Fl
         t2 = time.perf_counter()
         u = out[0]
         if not np.all(np.isfinite(u)):
+            from .driver import MeshNodeError  # a RuntimeError the CLI reports as a mesh failure
+
             bad = sorted(np.nonzero(~np.isfinite(u).all(-1))[0].tolist())
-            raise RuntimeError(f"step {t} (inference {inference}): robots {bad[:10]} gave no acceleration")
+            raise MeshNodeError(f"step {t} (inference {inference}): robots {bad[:10]} gave no acceleration")
         missing |= set(miss)
         raw[t] = u
         state = world.step(state, u)
