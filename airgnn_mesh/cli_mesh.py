@@ -57,7 +57,20 @@ def _open_client(endpoint: str, args: Any = None):
     from .zenoh_config import build_config
 
     cfg_file = getattr(args, "zenoh_config", None) if args is not None else None
-    return zenoh.open(build_config("client", connect=[endpoint], config_file=cfg_file))
+    try:
+        conf = build_config("client", connect=[endpoint], config_file=cfg_file)
+    except zenoh.ZError as exc:  # missing or unparsable json5: one line, not a traceback
+        raise ValueError(f"cannot read Zenoh config {cfg_file}: {_zerror_text(exc)}") from None
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:  # nothing listens at the endpoint, bad TLS files, ...
+        raise ValueError(f"cannot open a Zenoh session to {endpoint}: {_zerror_text(exc)}") from None
+
+
+def _zerror_text(exc: BaseException) -> str:
+    """A ZError's message without its Rust source location, on one line."""
+    text = " ".join(str(exc).split())
+    return text.split(" at /", 1)[0].strip() or type(exc).__name__
 
 
 def _endpoint_of(args: Any) -> tuple[str, str, dict]:
@@ -167,9 +180,11 @@ def cmd_mesh_infer(args: Any) -> int:
 
 # ---- weights --------------------------------------------------------------------------------
 def cmd_weights_serve(args: Any) -> int:
+    from .checkpoint import load_checkpoint
     from .mesh.serve_weights import serve
 
     endpoint, mesh, _ = _endpoint_of(args)
+    load_checkpoint(args.run)  # a missing or corrupt checkpoint is reported before any network wait
     with _stop_on_signals() as stop, _open_client(endpoint, args) as session:
         print(f"serving the weights of {args.run} on airgnn/{mesh}/weights via {endpoint}", flush=True)
         return serve(session, mesh, args.run, stop, ident=f"cli-{os.getpid()}")

@@ -107,8 +107,10 @@ class RunConfig:
         try:
             types = _section_types()
             task = d["task"]
+            if d["mode"] not in MODES:
+                raise ConfigError(f"mode must be one of {MODES}, got {d['mode']!r}")
             return cls(
-                task=task, mode=d["mode"], seed=int(d["seed"]), preset=d.get("preset", "quick"),
+                task=task, mode=d["mode"], seed=_coerce(d["seed"], int, "seed"), preset=d.get("preset", "quick"),
                 model=_build(types["model"], d["model"], "model"),
                 channel=_build(ChannelConfig, d["channel"], "channel"),
                 train=_build(TrainConfig, d["train"], "train"),
@@ -142,6 +144,8 @@ def _to_plain(v: Any) -> Any:
 
 
 def _build(cls: type, values: dict, section: str) -> Any:
+    if not isinstance(values, dict):
+        raise ConfigError(f"config section {section!r} must be a table, got {type(values).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - names

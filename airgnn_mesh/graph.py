@@ -49,9 +49,16 @@ class Graph:
         node_group: Any = None,
     ) -> "Graph":
         """Validate and sort edges into canonical order. Rejects self-loops and duplicates."""
+        try:
+            return cls._from_edges(n_nodes, senders, receivers, weights, positions, node_group)
+        except (TypeError, OverflowError) as exc:  # odd types from a file or a frame: still a ValueError
+            raise ValueError(f"graph arrays are malformed: {exc}") from None
+
+    @classmethod
+    def _from_edges(cls, n_nodes, senders, receivers, weights, positions, node_group) -> "Graph":
         n_nodes = int(n_nodes)
-        if n_nodes < 1:
-            raise ValueError(f"n_nodes must be >= 1, got {n_nodes}")
+        if not 1 <= n_nodes < 1 << 31:
+            raise ValueError(f"n_nodes must be in [1, 2^31), got {n_nodes}")
         s = np.asarray(senders, dtype=np.int64).reshape(-1)
         r = np.asarray(receivers, dtype=np.int64).reshape(-1)
         if s.shape != r.shape:
@@ -244,6 +251,8 @@ class Graph:
                                   arrays["weights"], arrays.get("positions"), arrays.get("node_group"))
         except KeyError as exc:
             raise ValueError(f"graph arrays lack {exc.args[0]!r}") from None
+        except TypeError as exc:  # e.g. n_nodes not a scalar
+            raise ValueError(f"graph arrays are malformed: {exc}") from None
 
 
 # --------------------------------------------------------------------------------------------

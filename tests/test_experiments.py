@@ -260,6 +260,8 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
     assert main(argv + ["--seeds", "3", "--dry-run"]) == 0  # seed 2 is new: its units are to run
     text = capsys.readouterr().out
     assert "train source-localization: 2 cached, 1 to run" in text and "estimated compute" in text
+    assert main(["reproduce", "fig10", "--scale", "tiny", "--out", str(tmp_path / "none"), "--dry-run"]) == 0
+    assert not (tmp_path / "none").exists()  # a dry run writes nothing
 
 
 @pytest.mark.parametrize("argv,msg", [

@@ -56,7 +56,6 @@ def handler(args: Any) -> int:
         if not torch.cuda.is_available():
             raise ConfigError(f"--device {args.device} but no CUDA device is available")
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     skipped_path = out / SKIPPED_NAME
     skipped = json.loads(skipped_path.read_text()) if skipped_path.is_file() else {}
     if not F.flocking_available():
@@ -67,7 +66,9 @@ def handler(args: Any) -> int:
                 print(f"reproduce: {fig} skipped (flocking module missing)", file=sys.stderr)
     for fig in figures:
         skipped.pop(fig, None)
-    skipped_path.write_text(json.dumps(skipped, indent=1))
+    if not args.dry_run:  # a dry run writes nothing
+        out.mkdir(parents=True, exist_ok=True)
+        skipped_path.write_text(json.dumps(skipped, indent=1))
 
     seeds = list(range(n_seeds))
     b = F.build(figures, scale, seeds, args.device)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import channel as ch
 from ..graph import Graph
-from ..wire import RxFrame, TopologyFrame, TxFrame
+from ..wire import MAX_NODES, RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
 CLOSED_MEMORY = 65536
@@ -76,6 +76,8 @@ class EmulatorCore:
         if frame.version <= self.topology.version:
             raise ValueError(f"topology version {frame.version} is not newer than {self.topology.version}")
         graph = Graph.from_arrays(frame.graph)
+        if graph.n_nodes > MAX_NODES:
+            raise ValueError(f"topology has {graph.n_nodes} nodes, more than the wire's {MAX_NODES}")
         cfg = self.topology.channel if frame.channel is None else _channel_from_dict(frame.channel)
         seed = self.topology.seed if frame.seed is None else int(frame.seed)
         ch.link_scale(graph, cfg)  # fails early on path loss without positions
