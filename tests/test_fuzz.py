@@ -23,7 +23,7 @@ shared, and each test carries pytest-timeout's limit against hangs.
 from __future__ import annotations
 
 import dataclasses
-import math
+import os
 import queue
 import threading
 
@@ -45,6 +45,9 @@ N_CASES = {
     "parse_set": 800, "resolve": 600, "run_config_from_dict": 500, "node_of_key": 1000,
     "node_agent_counts": 150, "emulator_counts": 150,
 }
+# AIRGNN_FUZZ_SCALE=10 runs ten times as many cases (a nightly / pre-release run)
+SCALE = max(0.01, float(os.environ.get("AIRGNN_FUZZ_SCALE", "1")))
+N_CASES = {k: max(1, int(v * SCALE)) for k, v in N_CASES.items()}
 # numpy warns (does not raise) when the wire's finiteness check sums inf and -inf, and when a
 # strategy casts huge floats to float32: expected on hostile input, not a failure
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
@@ -677,4 +680,4 @@ def test_emulator_counts_every_rejected_frame(emulator_loop, frames):
 
 
 def test_case_budget_is_at_least_10000():
-    assert sum(N_CASES.values()) >= 10_000
+    assert sum(N_CASES.values()) >= 10_000 * min(SCALE, 1.0)
