@@ -136,3 +136,25 @@ def majority_accuracy(logits: np.ndarray, labels: np.ndarray) -> float:
     votes = np.zeros((decisions.shape[0], n_classes), dtype=np.int64)
     np.add.at(votes, (np.arange(decisions.shape[0])[:, None], decisions), 1)
     return float(np.mean(np.argmax(votes, axis=1) == labels))
+
+
+def bayes_optimal_accuracy(data: SourceLocalizationData, noise_std: float, tau_min: int, tau_max: int) -> float:
+    """Accuracy of the Bayes-optimal *centralized* classifier on ``data``'s test split.
+
+    Knows every node's value, the graph, the sources and the noise: the posterior of class c
+    is proportional to ``sum_tau N(x; S^tau delta_c, noise_std^2 I)`` over the uniform tau
+    (uniform class prior). No decentralized classifier can beat it: it is the task's ceiling.
+    """
+    from scipy.special import logsumexp
+
+    if not noise_std > 0:
+        raise ValueError(f"noise_std must be > 0 for a likelihood, got {noise_std!r}")
+    table = diffusion_table(data.graph, data.sources, tau_max)[:, tau_min - 1:]  # (C, T, N)
+    x = data.x_test[:, :, 0]  # (M, N)
+    correct = 0
+    for start in range(0, x.shape[0], 250):
+        xb = x[start:start + 250]
+        sq = ((xb[:, None, None, :] - table[None]) ** 2).sum(-1)  # (M, C, T)
+        log_lik = logsumexp(-sq / (2 * noise_std**2), axis=2)  # (M, C)
+        correct += int(np.sum(np.argmax(log_lik, axis=1) == data.y_test[start:start + 250]))
+    return correct / x.shape[0]
