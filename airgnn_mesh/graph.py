@@ -165,13 +165,16 @@ class Graph:
         key = self._cache.get("reciprocal_np")
         if key is not None:
             return key
-        fwd = {(int(s), int(r)): e for e, (s, r) in enumerate(zip(self.senders, self.receivers))}
-        out = np.empty(self.n_edges, dtype=np.int64)
-        for e, (s, r) in enumerate(zip(self.senders, self.receivers)):
-            rev = fwd.get((int(r), int(s)))
-            if rev is None:
-                raise ValueError(f"reciprocal fading needs a symmetric graph; edge {s}->{r} has no reverse")
-            out[e] = min(e, rev)
+        n = self.n_nodes
+        keys = self.receivers * n + self.senders  # canonical order sorts by this key
+        rev_keys = self.senders * n + self.receivers  # key of each edge's reverse
+        pos = np.minimum(np.searchsorted(keys, rev_keys), max(self.n_edges - 1, 0))
+        found = keys[pos] == rev_keys if self.n_edges else np.zeros(0, dtype=bool)
+        if not np.all(found):
+            e = int(np.argmin(found))
+            raise ValueError(f"reciprocal fading needs a symmetric graph; edge {int(self.senders[e])}->"
+                             f"{int(self.receivers[e])} has no reverse")
+        out = np.minimum(np.arange(self.n_edges), pos).astype(np.int64)
         self._cache["reciprocal_np"] = out
         return out
 

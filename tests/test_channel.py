@@ -250,3 +250,13 @@ def test_channel_config_rejects_bad_values():
         ch.ChannelConfig(fading_block="symbol")
     with pytest.raises(ValueError, match="gaussian"):
         ch.ChannelConfig(fading="gaussian", csi=True)
+
+
+def test_reciprocal_index_pairs_each_edge_with_its_reverse(small_graph):
+    idx = small_graph.reciprocal_index()
+    for e, shared in enumerate(idx):
+        s, r = small_graph.senders[e], small_graph.receivers[e]
+        rev = np.flatnonzero((small_graph.senders == r) & (small_graph.receivers == s))[0]
+        assert shared == min(e, rev)
+    with pytest.raises(ValueError, match="0->1 has no reverse"):
+        Graph.from_edges(3, [0, 1], [1, 2]).reciprocal_index()
