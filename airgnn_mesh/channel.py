@@ -185,8 +185,17 @@ def power_scale(gamma: Any, beta: Any, power: float = 1.0) -> Any:
 # --------------------------------------------------------------------------------------------
 # Per-link and per-receiver constants of a channel on a graph
 # --------------------------------------------------------------------------------------------
+def _per_graph(graph: Any, name: str, cfg: ChannelConfig, make: Any) -> np.ndarray:
+    """A channel constant of (graph, cfg), computed once per graph (``Graph.memo``)."""
+    return graph.memo(("channel", name, cfg), make)
+
+
 def link_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
     """Per-edge Rayleigh scale b_e, shape (E,): ``beta`` or ``beta * dist_e^(-xi/2)``."""
+    return _per_graph(graph, "link_scale", cfg, lambda: _link_scale(graph, cfg))
+
+
+def _link_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
     scale = np.full(graph.n_edges, cfg.beta, dtype=np.float64)
     if cfg.path_loss and cfg.fading == "rayleigh":
         if graph.positions is None:
@@ -199,6 +208,11 @@ def link_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
 
 
 def noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
+    """Per-receiver factor of rms(x) giving the normalized noise std, shape (N,) (cached)."""
+    return _per_graph(graph, "noise_scale", cfg, lambda: _noise_scale(graph, cfg))
+
+
+def _noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
     """Per-receiver factor of rms(x) giving the normalized noise std, shape (N,).
 
     ``10^(-snr_db/20)`` without CSI; ``10^(-snr_db/20) * sqrt(P / P0_i)`` with truncated
@@ -331,7 +345,7 @@ def draw_realization_torch(
     gain = (h * h >= cfg.gamma).to(dtype) if cfg.csi else h
     scale_n = graph.torch_cache("noise_scale", lambda: noise_scale(graph, cfg), device, dtype, key=cfg)
     noise = None
-    if bool(torch.any(scale_n > 0)):
+    if np.any(noise_scale(graph, cfg) > 0):  # numpy (cached): no device sync
         noise = torch.randn((batch, graph.n_nodes, n_features), **kw)
     return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n)
 

@@ -121,7 +121,7 @@ def build_parser() -> Parser:
     p.add_argument("--run", required=True, help="run directory written by 'train'")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="channel.* or train.* override, e.g. --set channel.beta=1.5")
-    p.add_argument("--test-channel", default="mode", choices=None,
+    p.add_argument("--test-channel", default="mode", choices=("mode", "ideal", "nocsi", "csi"),
                    help="mode (default: the mode's test channel) | ideal | nocsi | csi")
     p.add_argument("--seed", type=int, default=None, help="seed of the evaluation's channel draws")
     p.add_argument("--out", default=None, help="also write the result JSON here")

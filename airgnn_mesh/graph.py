@@ -203,6 +203,15 @@ class Graph:
             self._cache[key] = got
         return got
 
+    def memo(self, key: Any, make: Callable[[], np.ndarray]) -> np.ndarray:
+        """A read-only array derived from this (immutable) graph, computed once per ``key``."""
+        got = self._cache.get(key)
+        if got is None:
+            got = np.asarray(make())
+            got.setflags(write=False)
+            self._cache[key] = got
+        return got
+
     def torch_cache(self, name: str, make: Callable[[], Any], device: Any, dtype: Any, key: Any = None) -> Any:
         """A torch copy of a per-graph numpy array, made once per (name, device, dtype, key)."""
         import torch
@@ -210,7 +219,7 @@ class Graph:
         k = (name, str(device), dtype, key)
         t = self._cache.get(k)
         if t is None:
-            arr = np.asarray(make())
+            arr = np.array(make())  # a writable copy: torch warns on read-only arrays
             t = torch.as_tensor(arr, device=device, dtype=dtype if dtype is not None else torch.long)
             self._cache[k] = t
         return t

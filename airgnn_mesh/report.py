@@ -73,7 +73,7 @@ def compare_modes(task: str, preset: str, seeds: list[int], overrides: dict[str,
     Runs already trained with the same config are reused.
     """
     from . import config
-    from .train import evaluate_run, train_run
+    from .train import evaluate_run, source_localization_config, train_run
 
     if task != "source-localization":
         raise ConfigError(f"compare supports task 'source-localization' for now, got {task!r}")
@@ -83,7 +83,7 @@ def compare_modes(task: str, preset: str, seeds: list[int], overrides: dict[str,
         for mode in ("ideal", "airgnn-nocsi", "airgnn-csi"):
             cfg = config.resolve(task, mode, preset, seed, overrides)
             run_dir = out_dir / mode / f"seed-{seed}"
-            metrics = _run_is_current(run_dir, _resolved_dict(cfg))
+            metrics = _run_is_current(run_dir, source_localization_config(cfg).to_dict())
             if metrics is None:
                 metrics = train_run(cfg, run_dir, progress=progress)
             per_mode[mode].append({"seed": seed, "accuracy": metrics["test_accuracy"],
@@ -112,17 +112,6 @@ def compare_modes(task: str, preset: str, seeds: list[int], overrides: dict[str,
     (out_dir / "table.json").write_text(json.dumps(table, indent=2, default=str))
     (out_dir / "table.md").write_text(format_table(table) + "\n")
     return table
-
-
-def _resolved_dict(cfg: Any) -> dict:
-    """The config dict a trained run records (train.py fixes the readout to the task's classes)."""
-    import dataclasses
-
-    from .tasks.source_localization import SourceLocalizationConfig
-
-    data: SourceLocalizationConfig = cfg.data
-    model = dataclasses.replace(cfg.model, readout=data.n_communities, in_features=1)
-    return dataclasses.replace(cfg, model=model).to_dict()
 
 
 def format_table(table: dict) -> str:

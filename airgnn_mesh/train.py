@@ -110,6 +110,13 @@ def classification_metrics(logits: np.ndarray, labels: np.ndarray) -> dict:
 # --------------------------------------------------------------------------------------------
 # source localization
 # --------------------------------------------------------------------------------------------
+def source_localization_config(cfg: RunConfig) -> RunConfig:
+    """The config a source-localization run records: one input value per node and one
+    readout output per community (derived from ``data``, whatever the model section says)."""
+    model = dataclasses.replace(cfg.model, readout=cfg.data.n_communities, in_features=1)
+    return cfg if model == cfg.model else dataclasses.replace(cfg, model=model)
+
+
 def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict:
     """Train one (mode, seed) of Sec. VII-A and write the run directory. Returns metrics."""
     from tqdm import tqdm
@@ -117,8 +124,7 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     t_start = time.perf_counter()
     device = resolve_device(cfg.train.device)
     data = sl.make_data(cfg.data, cfg.seed)
-    if cfg.model.readout != data.n_classes or cfg.model.in_features != 1:
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, readout=data.n_classes, in_features=1))
+    cfg = source_localization_config(cfg)
     train_channel, test_channel = channels_for_mode(cfg)
     input_scale = data.input_scale() if cfg.data.normalize_input else 1.0
     model = build_model(cfg.model, cfg.seed, input_scale, device=device)
@@ -152,9 +158,10 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
             loss.backward()
             opt.step()
             step += 1
-            running += loss.item()
+            loss_value = loss.item()
+            running += loss_value
             history["iteration"].append(step)
-            history["train_loss"].append(round(loss.item(), 6))
+            history["train_loss"].append(round(loss_value, 6))
             bar.update(1)
         if epoch % cfg.train.val_every == 0 or epoch == cfg.train.epochs:
             val = classification_metrics(
