@@ -12,8 +12,10 @@ receives an open session and never builds a Zenoh config.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from . import wire
@@ -64,15 +66,61 @@ def fetch_weights(session: Any, mesh: str, timeout_s: float = 5.0) -> tuple[wire
     return best
 
 
+STATE_KEEP = 4  # published versions kept in a service's state directory
+
+
+def save_state(state_dir: Path, payload: bytes, version: int) -> Path:
+    """Write a verified blob as ``weights-v<version>.msgpack`` (atomic rename); keep the newest
+    :data:`STATE_KEEP`."""
+    state_dir = Path(state_dir)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / f"weights-v{int(version)}.msgpack"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(payload)
+    os.replace(tmp, path)
+    for old in sorted(_state_files(state_dir), reverse=True)[STATE_KEEP:]:
+        old[1].unlink(missing_ok=True)
+    return path
+
+
+def _state_files(state_dir: Path) -> list[tuple[int, Path]]:
+    out = []
+    for f in Path(state_dir).glob("weights-v*.msgpack"):
+        tail = f.name[len("weights-v"):-len(".msgpack")]
+        if tail.isdigit():
+            out.append((int(tail), f))
+    return out
+
+
+def load_state(state_dir: Path | None) -> wire.WeightsFrame | None:
+    """The newest blob in ``state_dir`` that decodes and verifies (a corrupt file is skipped)."""
+    if state_dir is None or not Path(state_dir).is_dir():
+        return None
+    for _, f in sorted(_state_files(Path(state_dir)), reverse=True):
+        try:
+            frame, _ = decode_weights(f.read_bytes())
+        except (OSError, ValueError):
+            continue
+        return frame
+    return None
+
+
 class WeightsService:
     """Serves the newest verified weights blob; adopts newer versions announced by a put.
 
     Declares: queryable + subscriber on ``weights``, liveliness ``alive/weights/<ident>``.
-    ``counters['rejected']`` counts blobs that failed decoding or verification.
+    ``counters['rejected']`` counts blobs that failed decoding or verification. With
+    ``state_dir``, every adopted version is saved there and a restarted service starts from
+    the newest saved one that is newer than ``frame`` (a restart loses no published version).
     """
 
-    def __init__(self, session: Any, mesh: str, frame: wire.WeightsFrame, ident: str = "0") -> None:
+    def __init__(self, session: Any, mesh: str, frame: wire.WeightsFrame, ident: str = "0",
+                 state_dir: Path | None = None) -> None:
         verify_frame(frame)
+        saved = load_state(state_dir)
+        if saved is not None and saved.version > frame.version:
+            frame = saved
+        self.state_dir = None if state_dir is None else Path(state_dir)
         self.mesh = mesh
         self._lock = threading.Lock()
         self._frame = frame
@@ -112,6 +160,8 @@ class WeightsService:
             return
         with self._lock:
             if frame.version > self._frame.version:
+                if self.state_dir is not None:
+                    save_state(self.state_dir, payload, frame.version)
                 self._frame, self._payload = frame, payload
                 self.counters["versions"] += 1
 

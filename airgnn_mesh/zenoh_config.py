@@ -35,6 +35,18 @@ def build_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequ
     return conf
 
 
+def _lease_ms(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 100:
+        raise argparse.ArgumentTypeError(f"must be at least 100 ms, got {value}")
+    return value
+
+
 def add_arguments(parser) -> None:
     """``--mode --listen --connect --zenoh-config`` on an argparse parser."""
     parser.add_argument("--mode", default=None, choices=("peer", "client", "router"), help="Zenoh mode")
@@ -43,3 +55,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--zenoh-config", default=None, help="Zenoh json5 config file")
     parser.add_argument("--no-shm", dest="shared_memory", action="store_const", const=False, default=None,
                         help="turn off Zenoh shared memory (smaller resident memory)")
+    parser.add_argument("--lease-ms", type=_lease_ms, default=None,
+                        help="Zenoh link lease in ms: a hung peer is declared gone after about this long")
+
+
+def from_args(args, default_mode: str):
+    """The config of an entry point whose parser has :func:`add_arguments`."""
+    return build_config(args.mode or default_mode, args.listen, args.connect, args.zenoh_config,
+                        lease_ms=args.lease_ms, shared_memory=args.shared_memory)

@@ -31,8 +31,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .service import run_emulator
 
-    conf = zenoh_config.build_config(args.mode or "router", args.listen, args.connect, args.zenoh_config,
-                                         shared_memory=args.shared_memory)
+    conf = zenoh_config.from_args(args, "router")
     with zenoh.open(conf) as session:
         return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 

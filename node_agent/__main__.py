@@ -20,8 +20,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .agent import run_node
 
-    conf = zenoh_config.build_config(args.mode or "client", args.listen, args.connect, args.zenoh_config,
-                                         shared_memory=args.shared_memory)
+    conf = zenoh_config.from_args(args, "client")
     with zenoh.open(conf) as session:
         return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout, args.parent_pid)
 

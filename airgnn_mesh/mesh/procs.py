@@ -34,6 +34,8 @@ class MeshSpec:
     rx_timeout_s: float = 5.0  # node: wait for one round's rx
     log_dir: Path | None = None
     shared_memory: bool = False  # Zenoh shared memory: off (measured faster here, 16 MiB less RSS per process)
+    lease_ms: int | None = None  # Zenoh link lease of every process (None: Zenoh's 10 s); hang detection
+    weights_state_dir: Path | None = None  # where the weights service keeps published versions
 
     @property
     def endpoint(self) -> str:
@@ -64,10 +66,38 @@ class MeshProcesses:
         self.procs[name] = p
         return p
 
+    def _common_args(self) -> list[str]:
+        s = self.spec
+        return ([] if s.shared_memory else ["--no-shm"]) + ([] if s.lease_ms is None else ["--lease-ms", str(int(s.lease_ms))])
+
     def node_args(self, i: int) -> list[str]:
         s = self.spec
         return ["node_agent", "--mesh", s.mesh, "--node", str(i), "--connect", s.endpoint,
-                "--rx-timeout", str(s.rx_timeout_s)] + ([] if s.shared_memory else ["--no-shm"])
+                "--rx-timeout", str(s.rx_timeout_s)] + self._common_args()
+
+    def emulator_args(self) -> list[str]:
+        s = self.spec
+        emu = ["channel_emulator", "--mesh", s.mesh, "--run", str(s.run_dir), "--listen", s.endpoint,
+               "--deadline-ms", str(s.deadline_ms)]
+        if s.seed is not None:
+            emu += ["--seed", str(s.seed)]
+        return emu + self._common_args()
+
+    def weights_args(self) -> list[str]:
+        s = self.spec
+        state = s.weights_state_dir or (Path(s.run_dir) / "mesh" / "weights")
+        return ["airgnn_mesh.mesh.serve_weights", "--mesh", s.mesh, "--run", str(s.run_dir), "--connect", s.endpoint,
+                "--state-dir", str(state)] + self._common_args()
+
+    def args_of(self, name: str) -> list[str]:
+        """The command line (after ``python -m``) of process ``name``: emulator, weights, node-<i>."""
+        if name == "emulator":
+            return self.emulator_args()
+        if name == "weights":
+            return self.weights_args()
+        if name.startswith("node-") and name[5:].isdigit():
+            return self.node_args(int(name[5:]))
+        raise ValueError(f"no mesh process is called {name!r}")
 
     def start(self, timeout_s: float = 30.0) -> "MeshProcesses":
         """Spawn everything; on any failure stop what was already spawned, then re-raise."""
@@ -81,18 +111,24 @@ class MeshProcesses:
         s = self.spec
         if not s.port:
             s.port = free_port()
-        emu = ["channel_emulator", "--mesh", s.mesh, "--run", str(s.run_dir), "--listen", s.endpoint,
-               "--deadline-ms", str(s.deadline_ms)]
-        if s.seed is not None:
-            emu += ["--seed", str(s.seed)]
-        shm = [] if s.shared_memory else ["--no-shm"]
-        self._spawn("emulator", emu + shm)
+        self._spawn("emulator", self.emulator_args())
         wait_listening(s.port, timeout_s, self.procs["emulator"])
-        self._spawn("weights", ["airgnn_mesh.mesh.serve_weights", "--mesh", s.mesh, "--run", str(s.run_dir),
-                                "--connect", s.endpoint] + shm)
+        self._spawn("weights", self.weights_args())
         for i in range(s.n_nodes):
             self._spawn(f"node-{i}", self.node_args(i))
         return self
+
+    def restart(self, name: str, timeout_s: float = 30.0) -> subprocess.Popen:
+        """Start process ``name`` again (after it died or was killed); the old one must be gone.
+        The emulator comes back on the same port (the others reconnect to it)."""
+        old = self.procs.get(name)
+        if old is not None and old.poll() is None:
+            raise RuntimeError(f"{name} (pid {old.pid}) is still running")
+        p = self._spawn(name, self.args_of(name))
+        self.restarts += 1
+        if name == "emulator":
+            wait_listening(self.spec.port, timeout_s, p)
+        return p
 
     def pids(self) -> dict[str, int]:
         return {n: p.pid for n, p in self.procs.items()}
@@ -105,8 +141,7 @@ class MeshProcesses:
         out = []
         for name in self.dead():
             if name.startswith("node-"):
-                self._spawn(name, self.node_args(int(name[5:])))
-                self.restarts += 1
+                self.restart(name)
                 out.append(name)
         return out
 

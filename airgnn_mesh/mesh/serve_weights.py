@@ -9,11 +9,12 @@ import threading
 
 
 def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: int | None = None,
-          ident: str = "0") -> int:
+          ident: str = "0", state_dir: str | None = None) -> int:
     from ..checkpoint import load_checkpoint
     from ..weights import WeightsService, weights_frame
 
-    service = WeightsService(session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident)
+    service = WeightsService(session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident,
+                             state_dir=state_dir)
     while not stop.wait(0.2):
         if parent_pid is not None and os.getppid() != parent_pid:
             break
@@ -28,13 +29,14 @@ def main(argv: list[str] | None = None) -> int:
 
     p = process_parser("serve_weights", "the weights service of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory whose checkpoint's weights are served")
+    p.add_argument("--state-dir", default=None,
+                   help="keep published versions here; a restarted service resumes from the newest")
     args = p.parse_args(argv)
     stop = stop_on_signals()
     import zenoh
 
-    with zenoh.open(zenoh_config.build_config(args.mode or "client", args.listen, args.connect, args.zenoh_config,
-                                         shared_memory=args.shared_memory)) as s:
-        return serve(s, args.mesh, args.run, stop, args.parent_pid)
+    with zenoh.open(zenoh_config.from_args(args, "client")) as s:
+        return serve(s, args.mesh, args.run, stop, args.parent_pid, state_dir=args.state_dir)
 
 
 if __name__ == "__main__":
