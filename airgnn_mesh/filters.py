@@ -96,12 +96,18 @@ class AirGF(nn.Module):
 
     def shifted(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
                 tx_mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Taps ``[z^(0), ..., z^(K)]`` stacked: (B, N, F_in) -> (B, N, K+1, F_in) (eq. 4)."""
+        """Taps ``[z^(0), ..., z^(K)]`` stacked: (B, N, F_in) -> (B, N, K+1, F_in) (eq. 4).
+
+        ``tx_mask``: (N,) 0/1 for every shift, or a list of K such masks (or None), one per shift.
+        """
         if len(realizations) != self.n_shifts:
             raise ValueError(f"{self!r} needs {self.n_shifts} realizations, got {len(realizations)}")
+        masks = list(tx_mask) if isinstance(tx_mask, (list, tuple)) else [tx_mask] * self.n_shifts
+        if len(masks) != self.n_shifts:
+            raise ValueError(f"{self!r} needs {self.n_shifts} per-shift masks, got {len(masks)}")
         z = [x]
-        for real in realizations:
-            z.append(ch.apply(z[-1], real, graph, tx_mask))  # (B, N, F_in)
+        for real, mask in zip(realizations, masks):
+            z.append(ch.apply(z[-1], real, graph, mask))  # (B, N, F_in)
         return torch.stack(z, dim=-2)  # (B, N, K+1, F_in)
 
     def forward(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
@@ -181,8 +187,11 @@ class AirGNN(nn.Module):
         if len(realizations) != len(self.layers):
             raise ValueError(f"need realizations for {len(self.layers)} layers, got {len(realizations)}")
         h = x.to(self.dtype) * self.input_scale
-        for layer, reals in zip(self.layers, realizations):
-            h = layer(h, graph, reals, tx_mask)  # (B, N, F_l)
+        masks = list(tx_mask) if isinstance(tx_mask, (list, tuple)) else [tx_mask] * len(self.layers)
+        if len(masks) != len(self.layers):
+            raise ValueError(f"need tx masks for {len(self.layers)} layers, got {len(masks)}")
+        for layer, reals, mask in zip(self.layers, realizations, masks):
+            h = layer(h, graph, reals, mask)  # (B, N, F_l)
         return local.finish_output(h, self)  # (B, N, C)
 
     # ---- export to the numpy form the nodes run -----------------------------------------

@@ -16,6 +16,8 @@ Frames (shapes per node; B = samples in the frame, F = values per sample):
 * :class:`OutFrame` ``out/<node>``: node -> driver, the node's output (B, C) or an error.
 * :class:`WeightsFrame` ``weights``: versioned, checksummed model weights.
 * :class:`TopologyFrame` ``topology``: versioned graph (and optionally channel and seed).
+* :class:`RoundFrame` ``rounds``: emulator -> observers, how each round closed (missing
+  senders, weights versions seen), for audits and the fault checks (``airgnn-mesh chaos``).
 """
 
 from __future__ import annotations
@@ -141,12 +143,15 @@ class InputFrame:
     """Driver -> node: inputs of one inference.
 
     inference: inference id (keys the channel draws, DESIGN "Reproducible draws");
-    node: receiving node; values: raw input features (B, F0).
+    node: receiving node; values: raw input features (B, F0); weights_version: the weights
+    version every node must run this inference with (0: each node's newest), so that no
+    inference mixes versions while a new one spreads.
     """
 
     inference: int
     node: int
     values: np.ndarray
+    weights_version: int = 0
     TYPE = "in"
 
 
@@ -233,14 +238,35 @@ class TopologyFrame:
     TYPE = "topology"
 
 
-FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame)}
+@dataclass(slots=True)
+class RoundFrame:
+    """Emulator -> observers (``rounds``): how one round closed, for audits and fault checks.
+
+    missing: senders that contributed nothing; weights_versions: the distinct weights versions
+    of the round's transmissions (one, unless nodes mixed versions); topology_version.
+    """
+
+    inference: int
+    layer: int
+    shift: int
+    topology_version: int
+    missing: tuple[int, ...] = ()
+    weights_versions: tuple[int, ...] = ()
+    TYPE = "round"
+
+    @property
+    def round_id(self) -> tuple[int, int, int]:
+        return (self.inference, self.layer, self.shift)
+
+
+FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame, RoundFrame)}
 
 
 def encode(frame: Any) -> bytes:
     """Frame -> msgpack bytes."""
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
-        d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values))
+        d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
     elif isinstance(frame, TxFrame):
         d.update(i=frame.inference, l=frame.layer, k=frame.shift, n=frame.node, w=frame.weights_version,
                  x=pack_array(frame.values))
@@ -251,6 +277,9 @@ def encode(frame: Any) -> bytes:
         d.update(i=frame.inference, n=frame.node, w=frame.weights_version,
                  x=None if frame.values is None else pack_array(frame.values),
                  miss=[int(m) for m in frame.missing], err=frame.error)
+    elif isinstance(frame, RoundFrame):
+        d.update(i=frame.inference, l=frame.layer, k=frame.shift, tv=frame.topology_version,
+                 miss=[int(m) for m in frame.missing], wv=[int(v) for v in frame.weights_versions])
     elif isinstance(frame, WeightsFrame):
         d.update(ver=frame.version, sha=frame.sha256, hdr=frame.header,
                  a={k: pack_array(v) for k, v in frame.arrays.items()})
@@ -286,7 +315,8 @@ def _decode(payload: bytes, expect: str | None) -> Any:
     if expect is not None and t != expect:
         raise FrameError(f"expected a {expect!r} frame, got {t!r}")
     if t == "in":
-        return InputFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _frame_values(d.get("x"), "in.x"))
+        return InputFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _frame_values(d.get("x"), "in.x"),
+                          _int(d, "w") if "w" in d else 0)
     if t == "tx":
         return TxFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "n", hi=MAX_NODES - 1),
                        _int(d, "w"), _frame_values(d.get("x"), "tx.x"))
@@ -300,6 +330,12 @@ def _decode(payload: bytes, expect: str | None) -> Any:
         if (values is None) == (err is None):
             raise FrameError("out frame must carry exactly one of values and error")
         return OutFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _int(d, "w"), values, _node_list(d, "miss"), err)
+    if t == "round":
+        wv = d.get("wv", [])
+        if type(wv) is not list or len(wv) > 64 or any(type(v) is not int or not 0 <= v <= MAX_ID for v in wv):
+            raise FrameError("field 'wv' must be a short list of weights versions")
+        return RoundFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "tv"),
+                          _node_list(d, "miss"), tuple(wv))
     if t == "weights":
         hdr = d.get("hdr")
         arrays = d.get("a")

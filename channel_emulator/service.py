@@ -3,7 +3,7 @@
 Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
 joined earlier count) -- a node's DELETE removes it from the expected senders at once;
 subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
-acknowledgement); publishers ``rx/<i>``; queryable ``stats/emulator/0``; liveliness
+acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round); queryable ``stats/emulator/0``; liveliness
 ``alive/emulator/0``. One loop owns the core; callbacks only enqueue.
 """
 
@@ -40,14 +40,21 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
     def on_stats(query: Any) -> None:
         c = dict(core.counters)
         stats = {"role": "emulator", **c, "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
-                 "topology_version": core.topology.version, "alive": len(core.alive), "open_rounds": len(core.rounds)}
+                 "topology_version": core.topology.version, "alive": len(core.alive), "open_rounds": len(core.rounds),
+                 "suspect": sorted(core.suspect)}
         with query:
             query.reply(wire.key(mesh, "stats/emulator", 0), msgpack.packb(stats))
 
     stats_q = session.declare_queryable(wire.key(mesh, "stats/emulator", 0), on_stats, complete=True)
     pubs: dict[int, Any] = {}
+    core.report_rounds = True
+    rounds_pub = session.declare_publisher(wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def publish(frames: list) -> None:
+        if core.reports:
+            for r in core.reports:
+                rounds_pub.put(wire.encode(r))
+            core.reports.clear()
         for f in frames:
             pub = pubs.get(f.node)
             if pub is None:
@@ -112,5 +119,5 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             now = time.monotonic()
             publish(core.expire(now))
     finally:
-        del token, subs, topo_q, stats_q
+        del token, subs, topo_q, stats_q, rounds_pub
     return 0

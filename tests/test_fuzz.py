@@ -84,6 +84,7 @@ def valid_raw(t: str) -> dict:
         "tx": wire.TxFrame(4, 1, 2, 3, 5, x.astype(np.float32)),
         "rx": wire.RxFrame(4, 1, 2, 3, 9, x, (0, 7)),
         "out": wire.OutFrame(4, 3, 5, x, (1,)),
+        "round": wire.RoundFrame(4, 1, 2, 9, (0, 7), (3,)),
         "topology": wire.TopologyFrame(2, Graph.from_edges(3, [0, 1], [1, 0], [0.5, 0.5]).to_arrays(),
                                        {"fading": "ideal", "snr_db": "inf"}, 11),
     }
@@ -167,12 +168,14 @@ def check_accepted(frame, t: str) -> None:
             assert np.isfinite(arr).all()
     for m in getattr(frame, "missing", ()):
         assert 0 <= m < wire.MAX_NODES
+    for v in getattr(frame, "weights_versions", ()):
+        assert type(v) is int and 0 <= v <= wire.MAX_ID
 
 
 # ---- frame decoders ----------------------------------------------------------------------
 @pytest.mark.parametrize("t", TYPES)
 def test_mutated_frames_decode_or_frame_error(t):
-    @settings(max_examples=N_CASES["mutated_frames"] // 6, **FUZZ)
+    @settings(max_examples=N_CASES["mutated_frames"] // len(TYPES), **FUZZ)
     @given(mutated_frame(t), st.sampled_from([None, "same", "other"]))
     def prop(d, expect_kind):
         payload = _pack(d)

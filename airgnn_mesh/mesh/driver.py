@@ -12,6 +12,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Iterable
 
 import msgpack
@@ -27,6 +28,20 @@ class MeshTimeoutError(TimeoutError):
 
 class MeshNodeError(RuntimeError):
     """A node reported an error for an inference."""
+
+
+@dataclass
+class InferenceResult:
+    """What one inference gave: outputs (B, N, C) (NaN rows for nodes without one), the union
+    of missing senders, errors of nodes that took part in every round (an inference failure),
+    errors of nodes missing from some round (expected under faults), weights version per node."""
+
+    inference: int
+    outputs: np.ndarray
+    missing: set
+    errors: dict
+    dropped_errors: dict
+    versions: dict
 
 
 class ZenohDriver:
@@ -55,6 +70,17 @@ class ZenohDriver:
 
         self._alive_sub = session.liveliness().declare_subscriber(prefix + "/**", on_alive, history=True)
         self._buffer: dict[int, dict[int, wire.OutFrame]] = {}
+        self.weights_version = 0  # pinned weights version of submitted inferences (0: each node's newest)
+
+    def pin_weights(self, timeout_s: float = 5.0):
+        """Pin :attr:`weights_version` to what the weights service serves now (so a version
+        published during a run does not split it); returns those ModelWeights (None, and no
+        pin, if no service answered with a valid blob)."""
+        from ..weights import fetch_weights
+
+        got = fetch_weights(self.session, self.mesh, timeout_s)
+        self.weights_version = 0 if got is None else got[0].version
+        return None if got is None else got[1]
 
     # ---- readiness ------------------------------------------------------------------------
     def wait_ready(self, n_nodes: int, timeout_s: float = 30.0) -> float:
@@ -82,24 +108,41 @@ class ZenohDriver:
 
     # ---- inference ------------------------------------------------------------------------
     def submit(self, inference: int, x: np.ndarray) -> set:
-        """Send inference ``inference``'s inputs x (B, N, F0) to every alive node; returns them."""
+        """Send inference ``inference``'s inputs x (B, N, F0) to every alive node; returns them.
+        Every node runs it with weights version :attr:`weights_version` (0: its newest)."""
         with self._cv:
             targets = set(self.alive["node"]) & set(self._pubs)
+        wv = int(self.weights_version)
         for i in sorted(targets):
-            self._pubs[i].put(wire.encode(wire.InputFrame(inference, i, np.ascontiguousarray(x[:, i, :], dtype=np.float64))))
+            self._pubs[i].put(wire.encode(wire.InputFrame(inference, i, np.ascontiguousarray(x[:, i, :], dtype=np.float64), wv)))
         self._buffer.setdefault(inference, {})
         return targets
 
     def collect(self, inference: int, batch: int, targets: set, timeout_s: float) -> tuple[np.ndarray, set]:
-        """Wait for the outputs of ``inference`` from ``targets`` (minus nodes that died)."""
+        """Wait for the outputs of ``inference`` from ``targets``; (outputs (B, N, C), missing).
+        Raises MeshNodeError if a node that took part in every round reported an error."""
+        res = self.collect_result(inference, batch, targets, timeout_s)
+        if res.errors:
+            node, err = min(res.errors.items())
+            raise MeshNodeError(f"node {node}, inference {inference}: {err}")
+        return res.outputs, res.missing
+
+    def collect_result(self, inference: int, batch: int, targets: set, timeout_s: float) -> "InferenceResult":
+        """Wait for the outputs of ``inference`` from ``targets``.
+
+        Not waited for: nodes that died (while the emulator is up), and nodes that another
+        node's output lists as missing from some round (hung or late senders: they may never
+        answer). Their rows are NaN unless their output already came. Raises
+        MeshTimeoutError when the rest do not all answer within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         got = self._buffer.setdefault(inference, {})
         while True:
+            dropped = set().union(*(f.missing for f in got.values())) if got else set()
             with self._cv:
                 emulator_up = bool(self.alive["emulator"])
                 # a node that left counts as dead only while the emulator (the router) is up;
                 # without it every token vanishes and nothing can be concluded
-                waiting = ((targets & self.alive["node"]) if emulator_up else set(targets)) - set(got)
+                waiting = ((targets & self.alive["node"]) if emulator_up else set(targets)) - set(got) - dropped
             if not waiting:
                 break
             left = deadline - time.monotonic()
@@ -118,18 +161,25 @@ class ZenohDriver:
             except wire.FrameError:
                 self.decode_rejected += 1
                 continue
-            if f.error is not None:
-                raise MeshNodeError(f"node {f.node}, inference {f.inference}: {f.error}")
-            if f.inference in self._buffer:
+            if f.inference in self._buffer and f.node < self.n_nodes:
                 self._buffer[f.inference][f.node] = f
         del self._buffer[inference]
         out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
         missing: set = set()
+        errors: dict[int, str] = {}
+        versions: dict[int, int] = {}
         for node, f in got.items():
-            if f.values.shape == (batch, self.n_outputs):
-                out[:, node, :] = f.values
             missing.update(f.missing)
-        return out, missing
+            if f.error is not None:
+                errors[node] = f.error
+            elif f.values.shape == (batch, self.n_outputs):
+                out[:, node, :] = f.values
+                versions[node] = f.weights_version
+            else:
+                errors[node] = f"output of shape {f.values.shape}, expected {(batch, self.n_outputs)}"
+        # a node missing from some round may fail (e.g. its own rx timed out): not an error of the inference
+        return InferenceResult(inference, out, missing, {n: e for n, e in errors.items() if n not in missing},
+                               {n: e for n, e in errors.items() if n in missing}, versions)
 
     def infer(self, inference: int, x: np.ndarray, timeout_s: float = 10.0) -> tuple[np.ndarray, set]:
         return self.collect(inference, x.shape[0], self.submit(inference, x), timeout_s)

@@ -3,7 +3,11 @@
 A round (inference, layer, shift) opens with its first TxFrame and closes when every expected
 sender -- a node of the topology that is alive (liveliness) -- has transmitted, or at its
 deadline (``deadline_s`` after opening). Senders that sent nothing contribute nothing
-(``tx_mask``, also not to rms(x)) and are listed in every RxFrame's ``missing``. The round's
+(``tx_mask``, also not to rms(x)) and are listed in every RxFrame's ``missing``. A sender
+that missed a round's deadline while alive (hung, or too slow) becomes *suspect*: later
+rounds do not wait for it (they would each cost a full deadline) until a transmission of it
+arrives again, late or not, or it rejoins; a suspect's frame that arrives while a round is
+open still counts. The round's
 realization is drawn from ``channel.round_rng(seed, inference, layer, shift)`` per sample
 and applied with ``channel.apply`` -- the very functions the centralized model uses
 (``filters.keyed_realizations``), so there is no second copy of the channel math
@@ -23,7 +27,7 @@ import numpy as np
 
 from .. import channel as ch
 from ..graph import Graph
-from ..wire import MAX_NODES, RxFrame, TopologyFrame, TxFrame
+from ..wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
 CLOSED_MEMORY = 65536
@@ -41,6 +45,7 @@ class Round:
     topology: "Topology" = None
     pending: set = field(default_factory=set)  # expected senders (alive, in the topology) not heard yet
     opened: float = 0.0  # ``now`` of its first tx
+    weights_versions: set = field(default_factory=set)  # of the frames received
 
 
 @dataclass(frozen=True)
@@ -56,10 +61,14 @@ class Topology:
 class EmulatorCore:
     """Round collection and channel application (pure: time comes in as ``now``)."""
 
-    def __init__(self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None) -> None:
+    def __init__(self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None,
+                 report_rounds: bool = False) -> None:
         self.topology = topology
         self.deadline_s = float(deadline_s)
         self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
+        self.suspect: set[int] = set()  # alive senders that missed a deadline and have not sent since
+        self.report_rounds = report_rounds
+        self.reports: list[RoundFrame] = []  # with report_rounds: one per closed round, drained by the caller
         self.rounds: dict[tuple, Round] = {}
         self.closed: OrderedDict = OrderedDict()
         self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1,
@@ -85,6 +94,7 @@ class EmulatorCore:
 
     def on_alive(self, node: int, alive: bool, now: float) -> list[RxFrame]:
         """Liveliness change of a node; a death can complete rounds waiting for it."""
+        self.suspect.discard(node)
         if alive:
             self.alive.add(node)
             return []
@@ -96,6 +106,7 @@ class EmulatorCore:
     def on_tx(self, frame: TxFrame, now: float) -> list[RxFrame]:
         """One node's transmission. Returns the rx frames of the rounds it completed."""
         rid = frame.round_id
+        self.suspect.discard(frame.node)  # it transmits again: wait for it in rounds opened from now
         rnd = self.rounds.get(rid)
         if rnd is None:
             if rid in self.closed:
@@ -106,12 +117,13 @@ class EmulatorCore:
                 return []
             n = self.topology.graph.n_nodes
             rnd = Round(rid, now + self.deadline_s, tuple(frame.values.shape), topology=self.topology,
-                        pending={i for i in self.alive if i < n}, opened=now)
+                        pending={i for i in self.alive if i < n} - self.suspect, opened=now)
             self.rounds[rid] = rnd
         if frame.node >= rnd.topology.graph.n_nodes or frame.node in rnd.values or tuple(frame.values.shape) != rnd.shape:
             self.counters["rejected"] += 1
             return []
         rnd.values[frame.node] = frame.values
+        rnd.weights_versions.add(int(frame.weights_version))
         rnd.pending.discard(frame.node)
         self.counters["max_inference"] = max(self.counters["max_inference"], frame.inference)
         if self._complete(rnd):
@@ -124,6 +136,7 @@ class EmulatorCore:
         """Close every round past its deadline (late senders count as missing)."""
         out: list[RxFrame] = []
         for rnd in [r for r in self.rounds.values() if r.deadline <= now]:
+            self.suspect |= rnd.pending & self.alive  # alive but silent past the deadline
             out.extend(self._close(rnd))
         return out
 
@@ -155,6 +168,9 @@ class EmulatorCore:
         rows = np.ascontiguousarray(y.transpose(1, 0, 2))  # (N, B, F): each receiver's frame contiguous
         if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
             self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
+        if self.report_rounds:
+            self.reports.append(RoundFrame(inf, layer, shift, rnd.topology.version, missing,
+                                           tuple(sorted(rnd.weights_versions))))
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
 

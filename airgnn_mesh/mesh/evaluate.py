@@ -40,7 +40,9 @@ def run_test_set(driver: Any, ckpt: Checkpoint, channel: Any, seed: int, x: np.n
 
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
-    ref = CentralizedReference(ckpt.weights, ckpt.graph, channel, seed)
+    pin = getattr(driver, "pin_weights", None)  # the version the mesh serves now, for every batch
+    weights = (pin() if pin is not None else None) or ckpt.weights
+    ref = CentralizedReference(weights, ckpt.graph, channel, seed)
     m = x.shape[0]
     starts = list(range(0, m, batch))
     jobs = [(base + j, x[s:s + batch]) for j, s in enumerate(starts)]

@@ -11,8 +11,12 @@ it in round (inference, l, 1), ... until ``z^(K)`` (eq. 4); then it combines its
 ``(B, K+1, F_in)`` locally with :func:`airgnn_mesh.local.finish_layer` (eq. 6-7) and goes on
 with layer l+1. After the last layer :func:`airgnn_mesh.local.finish_output` gives its output
 (B, C), sent as an :class:`OutFrame`. Inputs queue up; one inference runs at a time; a new
-weights version is adopted only between inferences. A round whose rx does not arrive within
-``rx_timeout_s`` aborts the inference with an error OutFrame (never a hang).
+weights version is adopted only between inferences. An input that names a weights version
+(``InputFrame.weights_version`` > 0) runs with exactly that version: one of the last
+:data:`KEEP_VERSIONS` received, or, if it is newer than all of them, the input waits (up to
+``rx_timeout_s``) for it to arrive, so no inference mixes versions while a new one spreads.
+A round whose rx does not arrive within ``rx_timeout_s`` aborts the inference with an error
+OutFrame (never a hang).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from ..local import ModelWeights
 from ..wire import InputFrame, OutFrame, RxFrame, TxFrame
 
 MAX_EARLY_RX = 4096  # rx frames buffered for rounds the node has not reached yet
+KEEP_VERSIONS = 4  # weights versions a node keeps for inputs that name one
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,8 @@ class NodeState:
     running: Running | None = None
     early: dict = field(default_factory=dict)  # round id -> RxFrame
     last_done: int = -1
+    versions: dict = field(default_factory=dict)  # version -> ModelWeights, the last KEEP_VERSIONS
+    hold_deadline: float | None = None  # the head input waits for its weights version until then
     counters: dict = field(default_factory=lambda: {"rejected": 0, "stale": 0, "inferences": 0, "timeouts": 0})
 
     @property
@@ -80,6 +87,11 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
     """
     out: list = []
     if isinstance(event, NewWeights):
+        v = int(event.weights.version)
+        if v not in state.versions and (not state.versions or v > min(state.versions) or len(state.versions) < KEEP_VERSIONS):
+            state.versions[v] = event.weights
+            for old in sorted(state.versions)[:-KEEP_VERSIONS]:
+                del state.versions[old]
         if event.weights.version > max(state.weights_version, 0 if state.pending_weights is None else state.pending_weights.version):
             if state.running is None:  # idle is "between inferences": adopt now
                 state.weights, state.pending_weights = event.weights, None
@@ -180,13 +192,22 @@ def _maybe_start(state: NodeState, now: float, out: list) -> None:
     while state.running is None and state.inputs and state.weights is not None:
         if state.pending_weights is not None:  # switch versions only between inferences
             state.weights, state.pending_weights = state.pending_weights, None
-        frame: InputFrame = state.inputs.popleft()
-        w = state.weights
-        if frame.values.shape[1] != w.n_inputs or frame.inference <= state.last_done:
+        frame: InputFrame = state.inputs[0]
+        if frame.inference <= state.last_done:
+            state.inputs.popleft()
             state.counters["rejected"] += 1
-            if frame.inference > state.last_done:
-                out.append(OutFrame(frame.inference, state.node, w.version, None, (),
-                                    f"input has {frame.values.shape[1]} features, the model takes {w.n_inputs}"))
+            continue
+        w, error = _weights_for(state, frame, now)
+        if w is None and error is None:
+            return  # the version it names has not arrived yet: wait (Tick re-checks)
+        state.inputs.popleft()
+        state.hold_deadline = None
+        if w is not None and frame.values.shape[1] != w.n_inputs:
+            error = f"input has {frame.values.shape[1]} features, the model takes {w.n_inputs}"
+        if error is not None:
+            state.counters["rejected"] += 1
+            out.append(OutFrame(frame.inference, state.node, frame.weights_version or state.weights_version, None, (), error))
+            state.last_done = max(state.last_done, frame.inference)
             continue
         h = np.asarray(frame.values, dtype=np.float64) * w.input_scale  # (B, F0)
         run = Running(frame.inference, w, -1, 0, [], now + state.rx_timeout_s)
@@ -195,3 +216,20 @@ def _maybe_start(state: NodeState, now: float, out: list) -> None:
             nxt = state.early.pop((run.inference, run.layer, run.shift), None)
             if nxt is not None:
                 _consume(state, run, nxt, now, out)
+
+
+def _weights_for(state: NodeState, frame: InputFrame, now: float) -> tuple[ModelWeights | None, str | None]:
+    """(weights, None) to run ``frame`` with; (None, None) to wait; (None, error) to refuse it."""
+    want = int(frame.weights_version)
+    if want == 0:
+        return state.weights, None
+    if want in state.versions:
+        return state.versions[want], None
+    if state.versions and want < max(state.versions):
+        return None, f"weights version {want} is not held by node {state.node} (holds {sorted(state.versions)})"
+    if state.hold_deadline is None:
+        state.hold_deadline = now + state.rx_timeout_s
+    if now <= state.hold_deadline:
+        return None, None
+    return None, (f"weights version {want} did not reach node {state.node} within {state.rx_timeout_s:g} s "
+                  f"(it runs {state.weights_version})")

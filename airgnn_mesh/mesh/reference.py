@@ -7,7 +7,7 @@ and runs the AirGNN (eq. 7) with the mesh's missing senders silenced (``tx_mask`
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -50,15 +50,29 @@ class CentralizedReference:
         out.seed = self.seed if seed is None else int(seed)
         return out
 
-    def outputs(self, inference: int, x: np.ndarray, silenced: Iterable[int] = ()) -> np.ndarray:
+    def outputs(self, inference: int, x: np.ndarray, silenced: Iterable[int] | Mapping = ()) -> np.ndarray:
+        """Outputs (B, N, C) of inference ``inference`` on inputs x (B, N, F0).
+
+        ``silenced``: senders silenced in every round, or a mapping ``(layer, shift) -> senders``
+        (0-based; rounds not in it silence nobody), as the emulator's RoundFrames report them."""
         from ..filters import keyed_realizations
 
         torch = self._torch
-        silenced = sorted(set(silenced))
-        mask = None
-        if silenced:
-            mask = torch.ones(self.graph.n_nodes, dtype=torch.float64)
-            mask[silenced] = 0.0
+        n = self.graph.n_nodes
+
+        def mask_of(nodes) -> object:
+            nodes = sorted(set(nodes))
+            if not nodes:
+                return None
+            m = torch.ones(n, dtype=torch.float64)
+            m[nodes] = 0.0
+            return m
+
+        if isinstance(silenced, Mapping):
+            mask = [[mask_of(silenced.get((layer, shift), ())) for shift in range(self.cfg.n_shifts)]
+                    for layer in range(len(self.cfg.feature_sizes()))]
+        else:
+            mask = mask_of(silenced)
         reals = keyed_realizations(self.cfg, self.graph, self.channel, self.seed, inference, x.shape[0])
         with torch.no_grad():
             y = self.model(torch.as_tensor(np.asarray(x, dtype=np.float64)), self.graph, realizations=reals, tx_mask=mask)
