@@ -1,6 +1,10 @@
 """Wire frames of the mesh (DESIGN.md "The mesh runtime"): key expressions, encode, decode.
 
-Every message is a msgpack map ``{"v": WIRE_VERSION, "t": <type>, ...}``; arrays travel as
+Every message is a msgpack map ``{"v": WIRE_VERSION, "t": <type>, ...}`` followed by the
+CRC-32 of those bytes (4 bytes, little-endian): a frame corrupted anywhere on its way -- by a
+faulty relay, a bad buffer, a bit flip -- is rejected, not only a malformed one. (The CRC
+detects accidents; a forged frame is kept out by mutual TLS and access control, deploy/.)
+Arrays travel as
 ``{"dt": "f8"|"f4", "sh": [d0, d1, ...], "b": <raw little-endian bytes>}``. :func:`decode`
 validates the frame type, its version, every field's type, array dtype, shape bounds and
 finite values, and raises :class:`FrameError` on anything else; processes catch it, count
@@ -23,6 +27,7 @@ Frames (shapes per node; B = samples in the frame, F = values per sample):
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -262,8 +267,24 @@ class RoundFrame:
 FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame, RoundFrame)}
 
 
+def seal(body: bytes) -> bytes:
+    """msgpack bytes -> wire bytes: ``body`` + CRC-32(body), 4 bytes little-endian."""
+    return body + zlib.crc32(body).to_bytes(4, "little")
+
+
+def unseal(payload: bytes) -> bytes:
+    """Wire bytes -> the msgpack body, after checking its CRC-32 (FrameError if it fails)."""
+    if len(payload) < 5:
+        raise FrameError(f"frame of {len(payload)} bytes is too short")
+    view = memoryview(payload)
+    body = view[:-4]
+    if zlib.crc32(body) != int.from_bytes(view[-4:], "little"):
+        raise FrameError("frame CRC-32 mismatch (corrupted or truncated)")
+    return body
+
+
 def encode(frame: Any) -> bytes:
-    """Frame -> msgpack bytes."""
+    """Frame -> wire bytes (msgpack + CRC-32)."""
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
         d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
@@ -288,7 +309,7 @@ def encode(frame: Any) -> bytes:
                  ch=frame.channel, seed=frame.seed)
     else:
         raise TypeError(f"not a frame: {type(frame).__name__}")
-    return msgpack.packb(d, use_bin_type=True)
+    return seal(msgpack.packb(d, use_bin_type=True))
 
 
 def decode(payload: bytes, expect: str | None = None) -> Any:
@@ -304,7 +325,7 @@ def decode(payload: bytes, expect: str | None = None) -> Any:
 def _decode(payload: bytes, expect: str | None) -> Any:
     if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > (1 << 30):
         raise FrameError("payload is not bytes")
-    d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, max_bin_len=1 << 30)
+    d = msgpack.unpackb(unseal(payload), raw=False, strict_map_key=True, max_bin_len=1 << 30)
     if not isinstance(d, dict):
         raise FrameError("frame is not a map")
     if d.get("v") != WIRE_VERSION:

@@ -14,7 +14,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--node", required=True, type=int, help="node id 0..N-1")
     p.add_argument("--rx-timeout", type=float, default=5.0, help="seconds to wait for one round's rx")
     p.add_argument("--weights-timeout", type=float, default=30.0, help="seconds to wait for the weights")
+    p.add_argument("--inject", default=None, metavar="SPEC",
+                   help='fault injection on this node\'s tx (testing), e.g. "drop=0.05,dup=0.05,seed=3"')
     args = p.parse_args(argv)
+    inject = None
+    if args.inject:
+        from airgnn_mesh.chaos.inject import FaultSpec
+
+        try:
+            inject = FaultSpec.parse(args.inject)
+        except ValueError as exc:
+            p.error(str(exc))
     stop = stop_on_signals()
     import zenoh
 
@@ -22,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
 
     conf = zenoh_config.from_args(args, "client")
     with zenoh.open(conf) as session:
-        return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout, args.parent_pid)
+        return run_node(session, args.mesh, args.node, stop, args.rx_timeout, args.weights_timeout, args.parent_pid,
+                        inject)
 
 
 if __name__ == "__main__":

@@ -24,9 +24,11 @@ from airgnn_mesh.weights import decode_weights, fetch_weights
 
 
 def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeout_s: float = 5.0,
-             weights_timeout_s: float = 30.0, parent_pid: int | None = None) -> int:
+             weights_timeout_s: float = 30.0, parent_pid: int | None = None, inject: Any = None) -> int:
     """Serve as node ``node`` until ``stop`` is set (or, with ``parent_pid``, until that
-    parent is gone: a supervisor killed with -9 leaves no orphan). Returns an exit code."""
+    parent is gone: a supervisor killed with -9 leaves no orphan). Returns an exit code.
+    ``inject``: a :class:`airgnn_mesh.chaos.inject.FaultSpec` applied to the node's own tx
+    publications (fault scenarios only)."""
     state = proto.NodeState(node, rx_timeout_s=rx_timeout_s)
     counters = {"decode_rejected": 0, "weights_rejected": 0}
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -35,10 +37,16 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     subs.append(session.declare_subscriber(wire.key(mesh, "weights"), lambda s: q.put(("weights", s.payload.to_bytes()))))
     pubs = {kind: session.declare_publisher(wire.key(mesh, kind, node), congestion_control=zenoh.CongestionControl.BLOCK,
                                             express=True) for kind in ("tx", "out")}
+    zenoh_pubs = dict(pubs)  # keep the declared publishers referenced
+    if inject is not None:
+        from airgnn_mesh.chaos.inject import FaultyPublisher
+
+        pubs["tx"] = FaultyPublisher(pubs["tx"], inject)
 
     def on_stats(query: Any) -> None:
         c = dict(state.counters)
         stats = {"role": "node", "id": node, "weights_version": state.weights_version,
+                 "injected": dict(getattr(pubs["tx"], "counts", {})),
                  "rejected": c.pop("rejected") + counters["decode_rejected"] + counters["weights_rejected"], **c, **counters}
         with query:
             query.reply(wire.key(mesh, "stats/node", node), msgpack.packb(stats))
@@ -92,5 +100,5 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
             for f in frames:
                 pubs["tx" if isinstance(f, wire.TxFrame) else "out"].put(wire.encode(f))
     finally:
-        del token, subs, stats_q
+        del token, subs, stats_q, zenoh_pubs
     return 0

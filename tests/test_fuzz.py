@@ -40,7 +40,7 @@ from airgnn_mesh.graph import Graph
 from airgnn_mesh.local import LayerWeights, ModelWeights
 
 N_CASES = {
-    "mutated_frames": 6 * 450, "byte_mutations": 1000, "random_valid_frames": 500, "topology_into_emulator": 500,
+    "mutated_frames": 7 * 400, "byte_mutations": 1000, "crc_flips": 500, "random_valid_frames": 500, "topology_into_emulator": 500,
     "weights_blobs": 600, "weights_from_arrays": 500, "graph_from_edges": 700, "graph_from_arrays": 500,
     "parse_set": 800, "resolve": 600, "run_config_from_dict": 500, "node_of_key": 1000,
     "node_agent_counts": 150, "emulator_counts": 150,
@@ -94,7 +94,7 @@ def valid_raw(t: str) -> dict:
         frame = weights_frame(tiny_weights(), version=2)
     else:
         frame = frames[t]
-    return msgpack.unpackb(wire.encode(frame), raw=False)
+    return msgpack.unpackb(wire.unseal(wire.encode(frame)), raw=False)
 
 
 VALID = {t: valid_raw(t) for t in TYPES}
@@ -103,7 +103,7 @@ VALID_BYTES = {t: msgpack.packb(VALID[t], use_bin_type=True) for t in TYPES}
 
 def _pack(d) -> bytes:
     try:
-        return msgpack.packb(d, use_bin_type=True)
+        return wire.seal(msgpack.packb(d, use_bin_type=True))
     except (OverflowError, ValueError, TypeError):
         assume(False)  # the encoder side cannot write it: not a frame anybody can send
 
@@ -211,11 +211,24 @@ def test_byte_mutations_of_valid_frames(t, data):
             buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
         elif op == "delete" and buf:
             del buf[i:i + data.draw(st.integers(1, 8))]
-    try:
-        frame = wire.decode(bytes(buf))
+    try:  # sealed with a fresh CRC: the mutated body itself must be validated
+        frame = wire.decode(wire.seal(bytes(buf)))
     except wire.FrameError:
         return
     check_accepted(frame, frame.TYPE)
+
+
+@settings(max_examples=N_CASES["crc_flips"], **FUZZ)
+@given(st.sampled_from(TYPES), st.data())
+def test_any_bit_flip_or_cut_of_a_sealed_frame_is_rejected(t, data):
+    sealed = bytearray(wire.seal(VALID_BYTES[t]))
+    if data.draw(st.booleans()):
+        i = data.draw(st.integers(0, len(sealed) - 1))
+        sealed[i] ^= 1 << data.draw(st.integers(0, 7))  # CRC-32 detects every single-bit error
+    else:
+        del sealed[data.draw(st.integers(0, len(sealed) - 1)):]
+    with pytest.raises(wire.FrameError):
+        wire.decode(bytes(sealed))
 
 
 finite = st.floats(-1e300, 1e300, allow_nan=False)

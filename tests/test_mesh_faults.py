@@ -92,7 +92,7 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
     zm = zmesh_factory("garbage")
     s = zm.session
     nan_in = wire.encode(wire.InputFrame(5, 0, np.ones((1, 1))))
-    nan_in = nan_in.replace(np.float64(1.0).tobytes(), np.float64(np.nan).tobytes())
+    nan_in = wire.seal(bytes(wire.unseal(nan_in)).replace(np.float64(1.0).tobytes(), np.float64(np.nan).tobytes()))
     bad = [b"\x00garbage", wire.encode(wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()))[:-3]]
     pubs = []
     for k in [wire.key("garbage", "in", 0), wire.key("garbage", "rx", 0), wire.key("garbage", "tx", 0),

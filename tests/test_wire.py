@@ -51,13 +51,16 @@ def _raw(**fields):
     d = {"v": 1, "t": "tx", "i": 0, "l": 0, "k": 0, "n": 1, "w": 1,
          "x": {"dt": "f8", "sh": [1, 2], "b": np.zeros(2).tobytes()}}
     d.update(fields)
-    return msgpack.packb(d, use_bin_type=True)
+    return wire.seal(msgpack.packb(d, use_bin_type=True))
 
 
 @pytest.mark.parametrize("payload,why", [
     (b"", "empty"),
-    (b"\xc1garbage", "not msgpack"),
-    (msgpack.packb([1, 2, 3]), "not a map"),
+    (b"\xc1garbage", "bad crc"),
+    (wire.seal(b"\xc1garbage"), "not msgpack"),
+    (wire.seal(msgpack.packb([1, 2, 3])), "not a map"),
+    (_raw()[:-1], "truncated"),
+    (_raw()[:20] + bytes([_raw()[20] ^ 1]) + _raw()[21:], "one bit flipped"),
     (_raw(v=2), "wire version"),
     (_raw(t="nope"), "unknown type"),
     (_raw(i=-1), "negative id"),
@@ -112,7 +115,7 @@ def test_random_bytes_never_crash(data):
                                  st.lists(st.integers(-2, 2), max_size=3), st.sampled_from(list(wire.FRAME_TYPES)))))
 def test_random_maps_never_crash(d):
     try:
-        wire.decode(msgpack.packb(d, use_bin_type=True))
+        wire.decode(wire.seal(msgpack.packb(d, use_bin_type=True)))
     except wire.FrameError:
         pass
 

@@ -53,6 +53,7 @@ class ZenohDriver:
         self._cv = threading.Condition()
         self.alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
         self.decode_rejected = 0
+        self.duplicates = 0
         prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
         self._pubs = {i: session.declare_publisher(wire.key(mesh, "in", i), congestion_control=zenoh.CongestionControl.BLOCK,
                                                    express=True) for i in range(n_nodes)}
@@ -162,7 +163,10 @@ class ZenohDriver:
                 self.decode_rejected += 1
                 continue
             if f.inference in self._buffer and f.node < self.n_nodes:
-                self._buffer[f.inference][f.node] = f
+                if f.node in self._buffer[f.inference]:
+                    self.duplicates += 1  # the first output of a node counts; a replay cannot replace it
+                else:
+                    self._buffer[f.inference][f.node] = f
         del self._buffer[inference]
         out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
         missing: set = set()

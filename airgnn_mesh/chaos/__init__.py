@@ -1,0 +1,1 @@
+"""Fault injection and checked fault scenarios of the mesh (``airgnn-mesh chaos``, issue 6)."""
