@@ -147,6 +147,7 @@ def build_parser() -> Parser:
 
     _register_optional("airgnn_mesh.cli_mesh", sub, bsub)  # mesh, weights, demo, bench mesh
     _register_optional("airgnn_mesh.experiments.cli", sub, bsub)  # reproduce
+    _register_optional("airgnn_mesh.chaos.cli", sub, bsub)  # chaos
     return parser
 
 

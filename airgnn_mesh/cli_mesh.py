@@ -51,12 +51,13 @@ def _fail(msg: str) -> int:
     return 1
 
 
-def _open_client(endpoint: str, args: Any = None):
+def _open_client(endpoint: str, args: Any = None, config_file: str | os.PathLike | None = None):
     import zenoh
 
     from .zenoh_config import build_config
 
-    cfg_file = getattr(args, "zenoh_config", None) if args is not None else None
+    cfg_file = config_file or (getattr(args, "zenoh_config", None) if args is not None else None)
+    cfg_file = None if cfg_file is None else str(cfg_file)
     try:
         conf = build_config("client", connect=[endpoint], config_file=cfg_file)
     except zenoh.ZError as exc:  # missing or unparsable json5: one line, not a traceback
@@ -91,11 +92,15 @@ def _check_positive(name: str, value: Any) -> None:
 
 # ---- mesh up --------------------------------------------------------------------------------
 def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, seed: int | None = None,
-               deadline_ms: float = 1000.0, rx_timeout_s: float = 5.0, ready_timeout_s: float = 60.0):
-    """Spawn and wait for a mesh. Returns (MeshProcesses, ready_seconds); stops it on failure."""
+               deadline_ms: float = 1000.0, rx_timeout_s: float = 5.0, ready_timeout_s: float = 60.0, **spec_kw):
+    """Spawn and wait for a mesh. Returns (MeshProcesses, ready_seconds); stops it on failure.
+
+    ``spec_kw``: more MeshSpec fields (secure_dir, roles, node_ids, listen, connect). Only a
+    host that runs every role waits for readiness (a driver session: the driver's config when
+    secure); a part of a multi-host mesh is ready once spawned (and its router listens)."""
     from .checkpoint import load_checkpoint
     from .mesh.driver import ZenohDriver
-    from .mesh.procs import MeshProcesses, MeshSpec
+    from .mesh.procs import ROLES, MeshProcesses, MeshSpec
 
     ckpt = load_checkpoint(run_dir)
     n_graph = ckpt.graph.n_nodes
@@ -103,36 +108,135 @@ def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, see
     if not 1 <= n <= n_graph:
         raise ValueError(f"--nodes must be in 1..{n_graph} (the checkpoint's graph), got {n}")
     mp = MeshProcesses(MeshSpec(Path(run_dir), n, mesh=mesh, port=port, seed=seed, deadline_ms=deadline_ms,
-                                rx_timeout_s=rx_timeout_s))
+                                rx_timeout_s=rx_timeout_s, **spec_kw))
     t0 = time.monotonic()
     try:
         mp.start(timeout_s=ready_timeout_s)
-        with _open_client(mp.spec.endpoint) as session:
-            ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs).wait_ready(n, ready_timeout_s)
+        if set(ROLES) <= set(mp.spec.roles):
+            with _open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver")) as session:
+                ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs).wait_ready(len(mp.spec.nodes()), ready_timeout_s)
     except BaseException:
         mp.stop()
         raise
     return mp, time.monotonic() - t0
 
 
+def _parse_roles(text: str) -> tuple:
+    from .mesh.procs import ROLES
+
+    roles = tuple(r.strip() for r in text.split(",") if r.strip())
+    bad = [r for r in roles if r not in ROLES]
+    if bad or not roles:
+        raise ValueError(f"--roles must be a comma list of {', '.join(ROLES)}, got {text!r}")
+    return roles
+
+
+def _parse_ids(text: str) -> tuple:
+    """``0-5``, ``0,2,7``, ``0-3,8-11`` -> node ids (sorted, unique)."""
+    ids: set = set()
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a < 0 or b < a:
+                raise ValueError
+            ids.update(range(a, b + 1))
+    except ValueError:
+        raise ValueError(f"--node-ids must look like 0-5 or 0,2,7, got {text!r}") from None
+    return tuple(sorted(ids))
+
+
+def _secure_spec(args: Any, n_mesh: int, roles: tuple, node_ids: list, listen: str | None, connect: str | None,
+                 port: int) -> Path | None:
+    """Write this host's Zenoh configs (``--secure``: a fresh PKI in <run>/mesh/secure; ``--certs
+    DIR``: the certificates of ``mesh certs``) and return their folder (None: plain TCP)."""
+    import shutil
+
+    from .mesh import secure
+
+    if not (args.secure or args.certs):
+        return None
+    if args.secure and args.certs:
+        raise ValueError("--secure makes a new CA for this run; --certs uses one made by 'mesh certs': pass one of them")
+    local = (["emulator"] if "emulator" in roles else []) + (["weights"] if "weights" in roles else []) + \
+        [f"node-{i}" for i in node_ids]
+    listen_ep = listen or f"tls/127.0.0.1:{port}"
+    connect_ep = connect or listen_ep.replace("/0.0.0.0:", "/127.0.0.1:")
+    if args.secure:
+        from .mesh.procs import ROLES
+
+        if set(roles) != set(ROLES):
+            raise ValueError("--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
+                             "once with 'airgnn-mesh mesh certs' and pass --certs DIR on every host")
+        out = Path(args.run) / "mesh" / "secure"
+        shutil.rmtree(out, ignore_errors=True)  # a fresh CA per run
+        secure.make_secure_dir(out, n_mesh, args.mesh, listen_ep, connect_ep, lease_ms=getattr(args, "lease_ms", None))
+        return out
+    certs = Path(args.certs) / "certs" if (Path(args.certs) / "certs").is_dir() else Path(args.certs)
+    driver = ["driver"] if (certs / "driver.pem").is_file() else []
+    out = Path(args.run) / "mesh" / "zenoh"
+    secure.write_configs(certs, out, local + driver, args.mesh, n_mesh, listen_ep, connect_ep,
+                         lease_ms=getattr(args, "lease_ms", None))
+    return out
+
+
 def cmd_mesh_up(args: Any) -> int:
     from .checkpoint import load_checkpoint
     from .mesh.runinfo import channel_seed, state_path, write_state
 
+    from .mesh.procs import ROLES, endpoint_port
+    from .mesh.runinfo import free_port
+
     _check_positive("--nodes", args.nodes)
     ckpt = load_checkpoint(args.run)
+    n_mesh = ckpt.graph.n_nodes if args.nodes is None else args.nodes
+    if n_mesh > ckpt.graph.n_nodes:
+        raise ValueError(f"--nodes must be in 1..{ckpt.graph.n_nodes} (the checkpoint's graph), got {n_mesh}")
+    roles = _parse_roles(args.roles)
+    node_ids = list(_parse_ids(args.node_ids)) if args.node_ids else list(range(n_mesh))
+    if args.node_ids and "nodes" not in roles:
+        raise ValueError("--node-ids needs the nodes role (--roles ...,nodes)")
+    if node_ids[-1] >= n_mesh:
+        raise ValueError(f"--node-ids must be in 0..{n_mesh - 1}, got {args.node_ids}")
+    for flag, ep in (("--listen", args.listen), ("--connect", args.connect)):
+        if ep is not None:
+            if not ep.startswith(("tcp/", "tls/")):
+                raise ValueError(f"{flag} must be a tcp/HOST:PORT or tls/HOST:PORT endpoint, got {ep!r}")
+            endpoint_port(ep)
+            if bool(args.secure or args.certs) != ep.startswith("tls/"):
+                raise ValueError(f"{flag} {ep}: use tls/ endpoints with --secure/--certs, tcp/ without")
+    if args.listen and "emulator" not in roles:
+        raise ValueError("--listen is the router's endpoint: only with the emulator role")
+    if "emulator" not in roles and not args.connect:
+        raise ValueError("without the emulator role, --connect must name the router's endpoint")
+    port = endpoint_port(args.listen) if args.listen else (args.port or (free_port() if "emulator" in roles else 0))
+    secure_dir = _secure_spec(args, n_mesh, roles, node_ids if "nodes" in roles else [], args.listen, args.connect, port)
+    spec_kw = dict(secure_dir=secure_dir, roles=roles, node_ids=tuple(node_ids), listen=args.listen, connect=args.connect)
+    full = set(ROLES) <= set(roles)
     with _stop_on_signals() as stop:
         try:
-            mp, ready = start_mesh(Path(args.run), args.nodes, args.mesh, args.port, args.seed, args.deadline_ms,
-                                   args.rx_timeout, args.ready_timeout)
+            mp, ready = start_mesh(Path(args.run), n_mesh, args.mesh, port, args.seed, args.deadline_ms,
+                                   args.rx_timeout, args.ready_timeout, **spec_kw)
         except _mesh_errors() as exc:
             return _fail(str(exc))
         with mp:
             seed = channel_seed(ckpt) if args.seed is None else args.seed
+            driver_conf = mp.spec.zenoh_config("driver")
             write_state(args.run, {"endpoint": mp.spec.endpoint, "mesh": args.mesh, "nodes": mp.spec.n_nodes,
-                                   "seed": seed, "pids": mp.pids()})
-            print(f"mesh '{args.mesh}' ready in {ready:.1f} s: {mp.spec.n_nodes} node agents, channel emulator "
-                  f"(router) and weights service; listening on {mp.spec.endpoint}", flush=True)
+                                   "seed": seed, "pids": mp.pids(), "roles": list(roles), "node_ids": mp.spec.nodes(),
+                                   "secure": secure_dir is not None,
+                                   "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None})
+            how = " over mutual TLS with access control" if secure_dir is not None else ""
+            if full:
+                print(f"mesh '{args.mesh}' ready in {ready:.1f} s: {len(mp.spec.nodes())} node agents, channel emulator "
+                      f"(router) and weights service{how}; listening on {mp.spec.endpoint}", flush=True)
+            else:
+                ids = mp.spec.nodes()
+                part = ([r for r in ("emulator", "weights") if r in roles]
+                        + ([f"{len(ids)} node agents ({_format_ids(ids)})"] if ids else []))
+                where = f"listening on {mp.spec.listen_endpoint}" if "emulator" in roles else f"router {mp.spec.endpoint}"
+                print(f"mesh '{args.mesh}' part ready in {ready:.1f} s on this host: {', '.join(part)}{how}; {where}",
+                      flush=True)
             print(f"run 'airgnn-mesh mesh infer --run {args.run}'; Ctrl-C or SIGTERM stops the mesh", flush=True)
             code = 0
             reported: set = set()
@@ -153,6 +257,39 @@ def cmd_mesh_up(args: Any) -> int:
     return code
 
 
+def _format_ids(ids: list) -> str:
+    if ids and ids == list(range(ids[0], ids[-1] + 1)):
+        return f"{ids[0]}-{ids[-1]}"
+    return ",".join(map(str, ids))
+
+
+# ---- mesh certs -----------------------------------------------------------------------------
+def cmd_mesh_certs(args: Any) -> int:
+    """A CA, one certificate per identity and one Zenoh config per process, for a multi-host mesh."""
+    from .mesh import secure
+    from .mesh.procs import endpoint_port
+
+    _check_positive("--nodes", args.nodes)
+    for flag, ep in (("--listen", args.listen), ("--connect", args.connect)):
+        if ep is not None and not ep.startswith("tls/"):
+            raise ValueError(f"{flag} must be a tls/HOST:PORT endpoint, got {ep!r}")
+        if ep is not None:
+            endpoint_port(ep)
+    out = Path(args.out)
+    if (out / "certs" / "ca.pem").exists() and not args.force:
+        raise ValueError(f"{out / 'certs'} already holds a CA (pass --force to replace every certificate)")
+    hosts = list(dict.fromkeys([*secure.DEFAULT_HOSTS, *args.san]))
+    connect = args.connect or args.listen.replace("/0.0.0.0:", "/127.0.0.1:")
+    written = secure.make_secure_dir(out, args.nodes, args.mesh, args.listen, connect, hosts=hosts)
+    print(f"CA and {len(written)} certificates in {out / 'certs'} (SAN {', '.join(hosts)}; keys mode 0600; "
+          f"ca-key.pem: keep it offline)")
+    print(f"Zenoh configs in {out}: emulator.json5 (router, listens on {args.listen}, ACL for nodes 0-{args.nodes - 1}), "
+          f"weights.json5, driver.json5, node-<i>.json5 (clients of {connect})")
+    print("give each host certs/ca.pem and the certificate + key of each identity it runs; "
+          "then 'airgnn-mesh mesh up --certs DIR ...' there")
+    return 0
+
+
 # ---- mesh infer -----------------------------------------------------------------------------
 def cmd_mesh_infer(args: Any) -> int:
     from .checkpoint import load_checkpoint
@@ -163,6 +300,8 @@ def cmd_mesh_infer(args: Any) -> int:
     _check_positive("--samples", args.samples)
     _check_positive("--batch", args.batch)
     endpoint, mesh, state = _endpoint_of(args)
+    if args.zenoh_config is None and state.get("zenoh_config") and (args.connect is None or args.connect == endpoint):
+        args.zenoh_config = state["zenoh_config"]  # a secure mesh: the driver's certificate
     ckpt = load_checkpoint(args.run)
     x, y = test_set(ckpt, args.samples)
     seed = state.get("seed", channel_seed(ckpt)) if args.seed is None else args.seed
@@ -325,7 +464,27 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--rx-timeout", type=float, default=5.0, help="a node's wait for one round, s (default 5)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="wait for readiness, s (default 60)")
     p.add_argument("--restart-crashed", action="store_true", help="restart node agents that die")
+    p.add_argument("--secure", action="store_true",
+                   help="mutual TLS on every link and access control at the router, with a new CA in <run>/mesh/secure")
+    p.add_argument("--certs", default=None, metavar="DIR", help="mutual TLS + ACL with the certificates of 'mesh certs'")
+    p.add_argument("--roles", default="emulator,weights,nodes",
+                   help="what this host runs (multi-host): comma list of emulator, weights, nodes (default all)")
+    p.add_argument("--node-ids", default=None, help="node agents this host runs, e.g. 0-5 or 0,2,4 (default: all)")
+    p.add_argument("--listen", default=None, help="router endpoint to listen on, e.g. tcp/0.0.0.0:7447 "
+                                                  "(default tcp|tls/127.0.0.1:<port>)")
+    p.add_argument("--connect", default=None, help="router endpoint the clients dial (needed without the emulator role)")
     p.set_defaults(func=cmd_mesh_up)
+
+    p = msub.add_parser("certs", help="make a CA, certificates and Zenoh configs for a (multi-host) secure mesh")
+    p.add_argument("--out", required=True, help="folder for certs/ and <identity>.json5")
+    p.add_argument("--nodes", type=int, required=True, help="node identities node-0 .. node-<N-1>")
+    p.add_argument("--mesh", default="demo", help="mesh name the access rules are written for (default demo)")
+    p.add_argument("--listen", default="tls/127.0.0.1:7448", help="router endpoint (default tls/127.0.0.1:7448)")
+    p.add_argument("--connect", default=None, help="endpoint clients dial (default: --listen, 0.0.0.0 -> 127.0.0.1)")
+    p.add_argument("--san", action="append", default=[], metavar="HOST",
+                   help="DNS name or IP to add to the certificates (the name clients dial); repeatable")
+    p.add_argument("--force", action="store_true", help="replace an existing CA in --out")
+    p.set_defaults(func=cmd_mesh_certs)
 
     p = msub.add_parser("infer", help="decentralized inference on the test set vs the centralized model")
     _add_mesh_flags(p)
@@ -335,7 +494,7 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the mesh's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_mesh_infer)
-    mesh.set_defaults(func=lambda a: _usage("mesh needs an action: up | infer"))
+    mesh.set_defaults(func=lambda a: _usage("mesh needs an action: up | infer | certs"))
 
     w = subparsers.add_parser("weights", help="the weights service (serve / publish a checkpoint's weights)")
     wsub = w.add_subparsers(dest="weights_command", metavar="ACTION", parser_class=type(w))

@@ -15,8 +15,6 @@ use; once the marker is delivered, anything sent before it would have been too.
 
 from __future__ import annotations
 
-import datetime
-import ipaddress
 import json
 import queue
 import socket
@@ -26,6 +24,9 @@ from pathlib import Path
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
+pytest.importorskip("cryptography")
+
+from airgnn_mesh.mesh.secure import make_pki  # noqa: E402
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 CONFIGS = sorted(DEPLOY.glob("*.json5"))
@@ -56,48 +57,7 @@ def test_config_parses(path):
             assert set(pol["rules"]) <= rule_ids and set(pol["subjects"]) <= subject_ids
 
 
-# ---- certificates -----------------------------------------------------------------------
-def _pki(root: Path, names: list[str], ca_name: str = "airgnn-mesh test CA") -> dict[str, tuple[str, str]]:
-    """A CA and one (cert, key) PEM pair per CN in ``names`` (SAN localhost, 127.0.0.1)."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-
-    root.mkdir(parents=True, exist_ok=True)
-    now = datetime.datetime.now(datetime.timezone.utc)
-
-    def write_key(key, path: Path) -> str:
-        path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))
-        return str(path)
-
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ca_name)])
-    ca = (x509.CertificateBuilder().subject_name(ca_subject).issuer_name(ca_subject).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-          .not_valid_after(now + datetime.timedelta(days=1))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
-                                       key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                       encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
-    (root / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    out = {"ca": (str(root / "ca.pem"), write_key(ca_key, root / "ca-key.pem"))}
-    for name in names:
-        key = ec.generate_private_key(ec.SECP256R1())
-        cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
-                .issuer_name(ca_subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=1))
-                .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
-                                                            x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                               critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .sign(ca_key, hashes.SHA256()))
-        (root / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-        out[name] = (str(root / f"{name}.pem"), write_key(key, root / f"{name}-key.pem"))
-    return out
+# ---- certificates: airgnn_mesh.mesh.secure.make_pki (a CA, one cert per CN, SAN localhost + 127.0.0.1)
 
 
 def _free_port() -> int:
@@ -142,7 +102,7 @@ def _wait_matching(pub, timeout_s: float = 10.0) -> None:
 
 @pytest.fixture()
 def acl_router(tmp_path):
-    pki = _pki(tmp_path / "certs", ["emulator", "node-0", "node-1", "driver"])
+    pki = make_pki(tmp_path / "certs", ["emulator", "node-0", "node-1", "driver"])
     port = _free_port()
     sessions = []
 
@@ -165,7 +125,7 @@ def test_no_certificate_or_foreign_ca_cannot_connect(acl_router):
     client("node-0")  # the legitimate one connects
     with pytest.raises(zenoh.ZError):
         client(None, timeout_ms=1000)
-    foreign = _pki(tmp / "foreign", ["node-0"], ca_name="someone else's CA")
+    foreign = make_pki(tmp / "foreign", ["node-0"], ca_name="someone else's CA")
     with pytest.raises(zenoh.ZError):
         zenoh.open(_client_conf(pki["ca"][0], port, foreign["node-0"], timeout_ms=1000)).close()
 
@@ -200,3 +160,30 @@ def test_intruder_with_another_nodes_cert_cannot_inject(acl_router):
     assert got.get(timeout=10) == (f"airgnn/{M}/rx/0", b"rx from the emulator")
     assert got.empty()
     del subs
+
+
+def test_secure_dir_of_mesh_up_parses_and_its_acl_is_an_allow_list(tmp_path):
+    from airgnn_mesh.mesh import secure
+
+    ep = "tls/127.0.0.1:7448"
+    paths = secure.make_secure_dir(tmp_path / "s", 5, "m", ep, ep)
+    assert set(paths) == set(secure.identities(5))
+    for name, path in paths.items():
+        conf = zenoh.Config.from_file(str(path))
+        tls = json.loads(conf.get_json("transport/link/tls"))
+        assert tls["enable_mtls"] is True and Path(tls["root_ca_certificate"]).is_file()
+        mode = json.loads(conf.get_json("mode"))
+        assert mode == ("router" if name == "emulator" else "client")
+        if mode == "client":
+            assert Path(tls["connect_certificate"]).name == f"{name}.pem" and tls["verify_name_on_connect"] is True
+            assert (Path(tls["connect_private_key"]).stat().st_mode & 0o777) == 0o600
+    acl = json.loads(zenoh.Config.from_file(str(paths["emulator"])).get_json("access_control"))
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert all(r["permission"] == "allow" for r in rules.values())
+    for pol in acl["policies"]:
+        assert set(pol["rules"]) <= set(rules) and set(pol["subjects"]) <= {s["id"] for s in acl["subjects"]}
+    assert rules["node-3"]["key_exprs"] == ["airgnn/m/tx/3", "airgnn/m/out/3"]
+    assert rules["node-3"]["messages"] == ["put"] and rules["node-3"]["flows"] == ["ingress"]
+    puts = {r["id"] for r in rules.values() if "put" in r["messages"] and r["flows"] == ["ingress"]}
+    assert puts == {"emulator", "weights", "driver", *(f"node-{i}" for i in range(5))}

@@ -23,13 +23,43 @@ from mesh_fixtures import assert_no_process_left, make_run_dir
     (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
     (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
     (["mesh"], "mesh needs an action"),
+    (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "--roles must be a comma list"),
+    (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
+    (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "--node-ids must look like 0-5"),
+    (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
+    (["mesh", "up", "--run", "RUN", "--roles", "weights", "--node-ids", "0-3", "--connect", "tcp/127.0.0.1:7447"],
+     "--node-ids needs the nodes role"),
+    (["mesh", "up", "--run", "RUN", "--listen", "tcp/127.0.0.1"], "endpoint must look like tcp/HOST:PORT"),
+    (["mesh", "up", "--run", "RUN", "--connect", "udp/127.0.0.1:7447", "--roles", "nodes"], "--connect must be a tcp/"),
+    (["mesh", "up", "--run", "RUN", "--roles", "nodes", "--listen", "tcp/127.0.0.1:7447"], "--listen is the router's"),
+    (["mesh", "up", "--run", "RUN", "--secure", "--listen", "tcp/127.0.0.1:7447"], "use tls/ endpoints with --secure"),
+    (["mesh", "up", "--run", "RUN", "--secure", "--certs", "DIR"], "pass one of them"),
+    (["mesh", "up", "--run", "RUN", "--secure", "--roles", "nodes", "--connect", "tls/127.0.0.1:7448"],
+     "--secure makes a CA on this host only"),
+    (["mesh", "up", "--run", "RUN", "--certs", "/nonexistent/pki", "--roles", "emulator"], "no ca.pem in /nonexistent/pki"),
+    (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "--nodes must be >= 1"),
+    (["mesh", "certs", "--out", "DIR", "--nodes", "2", "--listen", "tcp/127.0.0.1:7448"], "--listen must be a tls/"),
 ])
 def test_bad_flags_exit_2_with_one_line(tmp_path, capsys, argv, msg):
     run = make_run_dir(tmp_path / "run")
-    code = main([str(run) if a == "RUN" else a for a in argv])
+    code = main([str(run) if a == "RUN" else str(tmp_path / "pki") if a == "DIR" else a for a in argv])
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("airgnn-mesh: error:") and msg in err and err.count("\n") == 1
+
+
+def test_mesh_certs_writes_private_keys_and_refuses_to_replace_a_ca(tmp_path, capsys):
+    pytest.importorskip("cryptography")
+    out = tmp_path / "pki"
+    assert main(["mesh", "certs", "--out", str(out), "--nodes", "3", "--san", "emulator.mesh.example"]) == 0
+    assert "CA and 6 certificates" in capsys.readouterr().out
+    for name in ("ca", "emulator", "weights", "driver", "node-0", "node-2"):
+        assert (out / "certs" / f"{name}-key.pem").stat().st_mode & 0o777 == 0o600
+    assert sorted(p.name for p in out.glob("*.json5")) == ["driver.json5", "emulator.json5", "node-0.json5",
+                                                          "node-1.json5", "node-2.json5", "weights.json5"]
+    assert main(["mesh", "certs", "--out", str(out), "--nodes", "3"]) == 2
+    assert "already holds a CA" in capsys.readouterr().err
+    assert main(["mesh", "certs", "--out", str(out), "--nodes", "3", "--force"]) == 0
 
 
 def _lines(proc):

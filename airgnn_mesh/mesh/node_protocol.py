@@ -189,6 +189,8 @@ def _finish(state: NodeState, run: Running) -> None:
 
 
 def _maybe_start(state: NodeState, now: float, out: list) -> None:
+    if state.running is None and state.pending_weights is not None:  # idle is "between inferences"
+        state.weights, state.pending_weights = state.pending_weights, None
     while state.running is None and state.inputs and state.weights is not None:
         if state.pending_weights is not None:  # switch versions only between inferences
             state.weights, state.pending_weights = state.pending_weights, None

@@ -1,7 +1,9 @@
 """Spawning and supervising the mesh's processes (subprocess: exec, never a bare fork).
 
 Order: the channel emulator (the Zenoh router, listening on ``tcp/127.0.0.1:<port>``), then
-the weights service, then one node agent per node, all connecting to the router. All
+the weights service, then one node agent per node, all connecting to the router (a
+multi-host deployment runs a part of this list per host: ``MeshSpec.roles``; with
+``MeshSpec.secure_dir`` every process gets its own Zenoh config: mutual TLS, ACL). All
 children share one new process group, so :meth:`MeshProcesses.stop` (SIGTERM, then SIGKILL
 after a grace period) leaves no orphan, also when the supervisor's caller fails; logs go to
 ``<log_dir>/<name>.log``.
@@ -20,6 +22,19 @@ from pathlib import Path
 
 from .runinfo import free_port
 
+ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
+
+
+def endpoint_port(endpoint: str) -> int:
+    """The port of ``proto/host:port`` (ValueError with the endpoint otherwise)."""
+    try:
+        port = int(endpoint.rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        raise ValueError(f"endpoint must look like tcp/HOST:PORT or tls/HOST:PORT, got {endpoint!r}") from None
+    if not 0 < port < 65536:
+        raise ValueError(f"endpoint needs a port in 1..65535, got {endpoint!r}")
+    return port
+
 
 @dataclass
 class MeshSpec:
@@ -36,10 +51,42 @@ class MeshSpec:
     shared_memory: bool = False  # Zenoh shared memory: off (measured faster here, 16 MiB less RSS per process)
     lease_ms: int | None = None  # Zenoh link lease of every process (None: Zenoh's 10 s); hang detection
     weights_state_dir: Path | None = None  # where the weights service keeps published versions
+    inject: dict = field(default_factory=dict)  # node id -> fault spec of its tx (airgnn_mesh.chaos.inject)
+    # security (mesh/secure.py): a folder of Zenoh configs, <identity>.json5 per process (certificate
+    # paths, mutual TLS, the router's ACL); every link is then tls/ instead of tcp/
+    secure_dir: Path | None = None
+    # multi-host: the part of the mesh this host runs, and where the router is
+    roles: tuple = ROLES  # any of emulator, weights, nodes
+    node_ids: tuple | None = None  # node agents to run (None: 0 .. n_nodes-1)
+    listen: str | None = None  # the router's listen endpoint (None: <tcp|tls>/127.0.0.1:<port>)
+    connect: str | None = None  # the endpoint clients dial (None: the listen endpoint, 0.0.0.0 -> 127.0.0.1)
+
+    @property
+    def scheme(self) -> str:
+        return "tcp" if self.secure_dir is None else "tls"
+
+    @property
+    def listen_endpoint(self) -> str:
+        return self.listen or f"{self.scheme}/127.0.0.1:{self.port}"
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        """What clients (nodes, weights service, drivers) connect to."""
+        if self.connect:
+            return self.connect
+        proto, _, addr = self.listen_endpoint.partition("/")
+        host, _, port = addr.rpartition(":")
+        return f"{proto}/{'127.0.0.1' if host in ('0.0.0.0', '[::]') else host}:{port}"
+
+    def nodes(self) -> list[int]:
+        """The node agents this spec runs."""
+        if "nodes" not in self.roles:
+            return []
+        return list(range(self.n_nodes)) if self.node_ids is None else [int(i) for i in self.node_ids]
+
+    def zenoh_config(self, identity: str) -> Path | None:
+        """The secure config file of ``identity`` (emulator, weights, driver, node-<i>), or None."""
+        return None if self.secure_dir is None else Path(self.secure_dir) / f"{identity}.json5"
 
 
 @dataclass
@@ -66,28 +113,31 @@ class MeshProcesses:
         self.procs[name] = p
         return p
 
-    def _common_args(self) -> list[str]:
+    def _common_args(self, identity: str | None = None) -> list[str]:
         s = self.spec
-        return ([] if s.shared_memory else ["--no-shm"]) + ([] if s.lease_ms is None else ["--lease-ms", str(int(s.lease_ms))])
+        conf = s.zenoh_config(identity) if identity else None
+        return (([] if s.shared_memory else ["--no-shm"]) + ([] if s.lease_ms is None else ["--lease-ms", str(int(s.lease_ms))])
+                + ([] if conf is None else ["--zenoh-config", str(conf)]))
 
     def node_args(self, i: int) -> list[str]:
         s = self.spec
         return ["node_agent", "--mesh", s.mesh, "--node", str(i), "--connect", s.endpoint,
-                "--rx-timeout", str(s.rx_timeout_s)] + self._common_args()
+                "--rx-timeout", str(s.rx_timeout_s)] + self._common_args(f"node-{i}") + \
+            (["--inject", s.inject[i]] if i in s.inject else [])
 
     def emulator_args(self) -> list[str]:
         s = self.spec
-        emu = ["channel_emulator", "--mesh", s.mesh, "--run", str(s.run_dir), "--listen", s.endpoint,
+        emu = ["channel_emulator", "--mesh", s.mesh, "--run", str(s.run_dir), "--listen", s.listen_endpoint,
                "--deadline-ms", str(s.deadline_ms)]
         if s.seed is not None:
             emu += ["--seed", str(s.seed)]
-        return emu + self._common_args()
+        return emu + self._common_args("emulator")
 
     def weights_args(self) -> list[str]:
         s = self.spec
         state = s.weights_state_dir or (Path(s.run_dir) / "mesh" / "weights")
         return ["airgnn_mesh.mesh.serve_weights", "--mesh", s.mesh, "--run", str(s.run_dir), "--connect", s.endpoint,
-                "--state-dir", str(state)] + self._common_args()
+                "--state-dir", str(state)] + self._common_args("weights")
 
     def args_of(self, name: str) -> list[str]:
         """The command line (after ``python -m``) of process ``name``: emulator, weights, node-<i>."""
@@ -109,12 +159,27 @@ class MeshProcesses:
 
     def _start(self, timeout_s: float) -> "MeshProcesses":
         s = self.spec
-        if not s.port:
+        unknown = set(s.roles) - set(ROLES)
+        if unknown:
+            raise ValueError(f"roles must be among {', '.join(ROLES)}, got {sorted(unknown)}")
+        if s.listen:
+            s.port = endpoint_port(s.listen)
+        elif not s.port and "emulator" in s.roles:
             s.port = free_port()
-        self._spawn("emulator", self.emulator_args())
-        wait_listening(s.port, timeout_s, self.procs["emulator"])
-        self._spawn("weights", self.weights_args())
-        for i in range(s.n_nodes):
+        if "emulator" not in s.roles and not (s.connect or s.listen or s.port):
+            raise ValueError("a host without the emulator needs the router's endpoint (--connect)")
+        names = (["emulator"] if "emulator" in s.roles else []) + (["weights"] if "weights" in s.roles else []) + \
+            [f"node-{i}" for i in s.nodes()]
+        for name in names:
+            conf = s.zenoh_config(name)
+            if conf is not None and not conf.is_file():
+                raise ValueError(f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/secure.py)")
+        if "emulator" in s.roles:
+            self._spawn("emulator", self.emulator_args())
+            wait_listening(s.port, timeout_s, self.procs["emulator"])
+        if "weights" in s.roles:
+            self._spawn("weights", self.weights_args())
+        for i in s.nodes():
             self._spawn(f"node-{i}", self.node_args(i))
         return self
 

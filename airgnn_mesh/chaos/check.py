@@ -1,0 +1,94 @@
+"""What a correct inference is under faults, and the check of every inference against it.
+
+Semantics (DESIGN.md "Round protocol", docs/mesh.md): a sender that is dead or late past a
+round's deadline contributes nothing to that round; the emulator says who, per round, in a
+:class:`airgnn_mesh.wire.RoundFrame` on ``rounds``. So the output of every node that answers
+must equal the centralized model (:class:`airgnn_mesh.mesh.reference.CentralizedReference`,
+the same keyed draws) with exactly those senders silenced in exactly those rounds, run with
+the weights version the inference was pinned to -- and no round may mix weights versions.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .. import wire
+
+TOLERANCE = 1e-9  # float64 mesh vs float64 centralized model (measured ~1e-15 when healthy)
+
+
+class RoundLog:
+    """Collects the emulator's RoundFrames (subscriber on ``rounds``), by inference."""
+
+    def __init__(self, session: Any, mesh: str) -> None:
+        self._cv = threading.Condition()
+        self.by_inference: dict[int, dict[tuple[int, int], wire.RoundFrame]] = {}
+        self.rejected = 0
+        self._sub = session.declare_subscriber(wire.key(mesh, "rounds"), self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            f = wire.decode(sample.payload.to_bytes(), expect="round")
+        except wire.FrameError:
+            with self._cv:
+                self.rejected += 1
+            return
+        with self._cv:
+            self.by_inference.setdefault(f.inference, {})[(f.layer, f.shift)] = f
+            self._cv.notify_all()
+
+    def wait(self, inference: int, n_rounds: int, timeout_s: float) -> dict | None:
+        """The ``n_rounds`` reports of ``inference`` (None if they did not all come in time)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while len(self.by_inference.get(inference, {})) < n_rounds:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(left)
+            return dict(self.by_inference.pop(inference))
+
+
+@dataclass
+class Verdict:
+    outcome: str  # correct | wrong | failed_clean
+    detail: str = ""
+    max_abs_diff: float = float("nan")
+    answered: int = 0
+
+
+def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pinned: int) -> Verdict:
+    """Classify one inference's :class:`airgnn_mesh.mesh.driver.InferenceResult`.
+
+    ``references``: weights version -> CentralizedReference; ``pinned``: the version the
+    inference was submitted with. ``rounds``: (layer, shift) -> RoundFrame of the inference.
+    """
+    if result.errors:
+        node, err = min(result.errors.items())
+        return Verdict("failed_clean", f"node {node}: {err}")
+    if rounds is None:
+        return Verdict("failed_clean", "the emulator's round reports did not all arrive")
+    mixed = {k: f.weights_versions for k, f in rounds.items() if len(f.weights_versions) > 1}
+    if mixed:
+        return Verdict("wrong", f"rounds mixed weights versions: {mixed}")
+    seen = {v for f in rounds.values() for v in f.weights_versions} | set(result.versions.values())
+    if pinned and seen - {pinned}:
+        return Verdict("wrong", f"pinned to weights version {pinned}, ran {sorted(seen)}")
+    version = pinned or (max(seen) if seen else 0)
+    ref = references.get(version)
+    if ref is None:
+        return Verdict("wrong", f"outputs of unknown weights version {version}")
+    answered = [n for n in range(result.outputs.shape[1]) if not np.isnan(result.outputs[:, n, :]).any()]
+    if not answered:
+        return Verdict("failed_clean", "no node answered")
+    silenced = {k: set(f.missing) for k, f in rounds.items()}
+    want = ref.outputs(result.inference, x, silenced=silenced)
+    diff = float(np.max(np.abs(result.outputs[:, answered, :] - want[:, answered, :])))
+    if not diff < TOLERANCE:
+        return Verdict("wrong", f"max |mesh - semantics| = {diff:.3g} over {len(answered)} nodes", diff, len(answered))
+    return Verdict("correct", "", diff, len(answered))
