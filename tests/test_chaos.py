@@ -159,6 +159,7 @@ def _check_report(rep: dict, nodes: int) -> None:
     assert sc["weights-update"]["notes"]["node_versions_after_bad_blobs"] == [2]
     assert sc["weights-update"]["notes"]["service_version_after_bad_blobs"] == 2
     assert sc["weights-service-restart"]["notes"]["version_before_after"] == [2, 2]
+    assert sc["weights-service-restart"]["notes"]["late_node_alive_while_service_down"] is False
     assert sc["emulator-restart"]["failed_clean"] >= 1  # the inference in flight when it died
     assert "emulator is gone" in sc["emulator-restart"]["notes"]["inflight_error"]
 

@@ -345,11 +345,12 @@ def weights_service_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.kill(f"node-{late}")
     cm.procs.restart(f"node-{late}")
     cm.run(t, n // 2)  # the mesh serves on without its weights service
+    t.notes["late_node_alive_while_service_down"] = late in cm.alive_nodes()  # expected False: no weights
     cm.procs.restart("weights")
     t.notes["service_back_s"] = round(cm.wait_for(lambda: current_version(cm.session, cm.mesh, 1.0) is not None, 30,
                                                   "the weights service to answer"), 3)
     t.notes["version_before_after"] = [before, current_version(cm.session, cm.mesh)]
-    t.notes["late_node_join_s"] = round(cm.wait_for(lambda: late in cm.alive_nodes(), 30, "the late node"), 3)
+    t.notes["late_node_join_s"] = round(cm.wait_for(lambda: late in cm.alive_nodes(), 30, "the late node"), 3)  # after the service answered
     t.notes["late_node_version"] = cm.node_stats().get(late, {}).get("weights_version")
     cm.run(t, n - n // 2)
     return t
