@@ -11,6 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m compileall -q airgnn_mesh node_agent channel_emulator > /dev/null  # PYTHONDONTWRITEBYTECODE=1 here: cache once
 	touch $(STAMP)
 
 demo: $(STAMP)
