@@ -119,3 +119,40 @@ class ZenohMesh:
             self.session = None
         self.procs.stop()
         return pids
+
+
+def output_lines(proc):
+    """A queue of ``proc``'s stdout lines (None at EOF), filled by a daemon thread."""
+    import queue
+    import threading
+
+    q = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            q.put(line)
+        q.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def wait_line(q, needle: str, timeout_s: float, what: str = "") -> str:
+    """The first line from ``q`` (see :func:`output_lines`) containing ``needle``; AssertionError
+    listing what came instead after ``timeout_s`` or at EOF."""
+    import queue
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    seen = []
+    while time.monotonic() < deadline:
+        try:
+            line = q.get(timeout=max(0.01, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        seen.append(line)
+        if needle in line:
+            return line
+    raise AssertionError(f"{what}no line with {needle!r} within {timeout_s} s; got {seen}")

@@ -2,17 +2,14 @@
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
-import time
 
 import pytest
 
 from airgnn_mesh.cli import main
-from mesh_fixtures import assert_no_process_left, make_run_dir
+from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, wait_line
 
 
 @pytest.mark.parametrize("argv,msg", [
@@ -62,34 +59,6 @@ def test_mesh_certs_writes_private_keys_and_refuses_to_replace_a_ca(tmp_path, ca
     assert main(["mesh", "certs", "--out", str(out), "--nodes", "3", "--force"]) == 0
 
 
-def _lines(proc):
-    q = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            q.put(line)
-        q.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
-
-
-def _wait_line(q, needle, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    seen = []
-    while time.monotonic() < deadline:
-        try:
-            line = q.get(timeout=max(0.01, deadline - time.monotonic()))
-        except queue.Empty:
-            break
-        if line is None:
-            break
-        seen.append(line)
-        if needle in line:
-            return line
-    raise AssertionError(f"no line with {needle!r} within {timeout_s} s; got {seen}")
-
-
 @pytest.mark.mesh
 def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
     run = make_run_dir(tmp_path / "run", n_test=8)
@@ -98,8 +67,8 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
                           process_group=0)
     pids = []
     try:
-        lines = _lines(up)
-        ready = _wait_line(lines, "ready in", 60)
+        lines = output_lines(up)
+        ready = wait_line(lines, "ready in", 60)
         assert "12 node agents" in ready and "tcp/127.0.0.1:" in ready
         state = json.loads((run / "mesh" / "state.json").read_text())
         pids = list(state["pids"].values())
@@ -113,7 +82,7 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
         assert main(["weights", "publish", "--run", str(run)]) == 0
         assert "published weights version 2" in capsys.readouterr().out
         os.kill(state["pids"]["node-5"], signal.SIGKILL)
-        _wait_line(lines, "restarted node-5", 30)
+        wait_line(lines, "restarted node-5", 30)
         import psutil
 
         pids += [c.pid for c in psutil.Process(up.pid).children(recursive=True)]  # incl. the restarted node
@@ -149,7 +118,7 @@ def test_supervisor_killed_with_9_leaves_no_orphans(tmp_path):
                            "--nodes", "4"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, process_group=0)
     children = []
     try:
-        _wait_line(_lines(up), "ready in", 60)
+        wait_line(output_lines(up), "ready in", 60)
         children = psutil.Process(up.pid).children(recursive=True)
         assert len(children) == 6  # emulator, weights service, 4 nodes
         up.kill()

@@ -23,14 +23,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
-import time
 
 import pytest
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.mesh.runinfo import free_port
-from mesh_fixtures import assert_no_process_left, make_run_dir
+from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, wait_line
 
 pytestmark = pytest.mark.mesh
 M = "multihost"
@@ -42,33 +40,10 @@ HOSTS = {  # host -> (roles, node ids, identities whose certificates it gets)
 }
 
 
-def _wait_line(proc, lines: queue.Queue, needle: str, timeout_s: float) -> str:
-    deadline = time.monotonic() + timeout_s
-    seen = []
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
-        except queue.Empty:
-            break
-        if line is None:
-            break
-        seen.append(line)
-        if needle in line:
-            return line
-    raise AssertionError(f"{proc.args[4:]}: no line with {needle!r} within {timeout_s} s; got {seen}")
-
-
 def _start(argv: list[str]) -> tuple[subprocess.Popen, queue.Queue]:
     proc = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, process_group=0)
-    lines: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
+    lines = output_lines(proc)
     return proc, lines
 
 
@@ -105,7 +80,7 @@ def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transpo
             if node_ids:
                 argv += ["--node-ids", node_ids]
             procs[host], lines = _start(argv)
-            line = _wait_line(procs[host], lines, "ready in", 60)
+            line = wait_line(lines, "ready in", 60, what=f"{procs[host].args[4:]}: ")
             assert "part ready" in line and ("over mutual TLS" in line) == (transport == "tls"), line
         driver_run = tmp_path / "operator" / "run"
         shutil.copytree(model, driver_run)
