@@ -146,22 +146,23 @@ def _chaos(nodes: int, inferences: int, timeout: int) -> dict:
 
 
 def _check_report(rep: dict, nodes: int) -> None:
+    why = json.dumps(rep, indent=1, default=str)[:6000]  # the whole report when anything fails
     assert set(rep["scenarios"]) == {"baseline", "hostile-frames", "kill9-nodes", "sigstop-node", "weights-update",
-                                     "weights-service-restart", "emulator-restart"}
-    assert rep["scenario_errors"] == {}
+                                     "weights-service-restart", "emulator-restart"}, why
+    assert rep["scenario_errors"] == {}, why
     for name, s in rep["scenarios"].items():
-        assert s["wrong"] == 0 and s["hung"] == 0, (name, s["problems"])
-        assert s["attempted"] == s["correct"] + s["failed_clean"] > 0
+        assert s["wrong"] == 0 and s["hung"] == 0, (name, why)
+        assert s["attempted"] == s["correct"] + s["failed_clean"] > 0, (name, why)
     sc = rep["scenarios"]
-    assert sc["baseline"]["correct"] == sc["baseline"]["attempted"]
-    assert sc["hostile-frames"]["frames_rejected"] > 0 and sc["hostile-frames"]["notes"]["hostile"]["flip"] > 0
-    assert sc["kill9-nodes"]["notes"]["all_answer_after_rejoin"]
-    assert sc["weights-update"]["notes"]["node_versions_after_bad_blobs"] == [2]
-    assert sc["weights-update"]["notes"]["service_version_after_bad_blobs"] == 2
-    assert sc["weights-service-restart"]["notes"]["version_before_after"] == [2, 2]
-    assert sc["weights-service-restart"]["notes"]["late_node_alive_while_service_down"] is False
-    assert sc["emulator-restart"]["failed_clean"] >= 1  # the inference in flight when it died
-    assert "emulator is gone" in sc["emulator-restart"]["notes"]["inflight_error"]
+    assert sc["baseline"]["correct"] == sc["baseline"]["attempted"], why
+    assert sc["hostile-frames"]["frames_rejected"] > 0 and sc["hostile-frames"]["notes"]["hostile"]["flip"] > 0, why
+    assert sc["kill9-nodes"]["notes"]["all_answer_after_rejoin"], why
+    assert sc["weights-update"]["notes"]["node_versions_after_bad_blobs"] == [2], why
+    assert sc["weights-update"]["notes"]["service_version_after_bad_blobs"] == 2, why
+    assert sc["weights-service-restart"]["notes"]["version_before_after"] == [2, 2], why
+    assert sc["weights-service-restart"]["notes"]["late_node_alive_while_service_down"] is False, why
+    assert sc["emulator-restart"]["failed_clean"] >= 1, why  # the inference in flight when it died
+    assert "emulator is gone" in sc["emulator-restart"]["notes"]["inflight_error"], why
 
 
 @pytest.mark.mesh

@@ -364,14 +364,15 @@ def emulator_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     inf = cm.next_inference
     cm.next_inference += 1
     x = cm.np_rng.normal(size=(cm.batch, cm.n, cm.ckpt.weights.n_inputs)) * 0.1
+    cm.signal("emulator", signal.SIGSTOP)  # frozen first, so the inference is surely in flight when it dies
     targets = cm.driver.submit(inf, x)
     cm.kill("emulator")
     from ..mesh.driver import MeshTimeoutError
 
     t0 = time.monotonic()
     try:
-        cm.driver.collect_result(inf, cm.batch, targets, timeout_s=3.0)
-        t.add(Verdict("wrong", "an inference completed with the emulator killed"))
+        result = cm.driver.collect_result(inf, cm.batch, targets, timeout_s=3.0)
+        t.add(judge(result, x, cm.rounds.wait(inf, cm.n_rounds, 3.0), cm.references, cm.driver.weights_version))
     except MeshTimeoutError as exc:
         t.add(Verdict("failed_clean", str(exc)))
         t.notes["inflight_error"] = str(exc)
