@@ -177,7 +177,8 @@ def test_chaos_12_nodes_no_wrong_no_hung():
 def test_chaos_50_nodes_no_wrong_no_hung():
     rep = _chaos(50, 24, timeout=900)
     _check_report(rep, 50)
-    assert rep["scenarios"]["kill9-nodes"]["notes"]["rejoin_s_max"] < 2.0
+    notes = rep["scenarios"]["kill9-nodes"]["notes"]
+    assert notes["rejoin_s_max"] < 2.0 and notes["serve_s"] < 2.0, notes
 
 
 def test_chaos_bad_flags_exit_2_with_one_line():

@@ -215,8 +215,14 @@ def kill9_nodes(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.wait_for(rejoined, 30, "the restarted nodes to rejoin")
     t.notes["rejoin_s_max"] = round(max(back.values()), 3)
     t.notes["rejoin_s_median"] = round(float(np.median(list(back.values()))), 3)
-    after = cm.run(t, n - 2 * (n // 3))
-    t.notes["all_answer_after_rejoin"] = all(v.answered == cm.n for v in after if v.outcome == "correct")
+    served_s = None
+    for _ in range(n - 2 * (n // 3)):
+        v = cm.infer(t)
+        if served_s is None and v.outcome == "correct" and v.answered == cm.n:
+            served_s = time.monotonic() - min(starts.values())
+    # restart -> the end of the first inference every node (the restarted ones too) answered
+    t.notes["serve_s"] = None if served_s is None else round(served_s, 3)
+    t.notes["all_answer_after_rejoin"] = served_s is not None
     return t
 
 
