@@ -222,10 +222,14 @@ def cmd_mesh_up(args: Any) -> int:
         with mp:
             seed = channel_seed(ckpt) if args.seed is None else args.seed
             driver_conf = mp.spec.zenoh_config("driver")
+            weights_conf = mp.spec.zenoh_config("weights")
             write_state(args.run, {"endpoint": mp.spec.endpoint, "mesh": args.mesh, "nodes": mp.spec.n_nodes,
                                    "seed": seed, "pids": mp.pids(), "roles": list(roles), "node_ids": mp.spec.nodes(),
                                    "secure": secure_dir is not None,
-                                   "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None})
+                                   "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None,
+                                   # `weights publish` speaks as the weights service (the ACL lets only it put)
+                                   "weights_zenoh_config": str(weights_conf) if weights_conf and weights_conf.is_file()
+                                   else None})
             how = " over mutual TLS with access control" if secure_dir is not None else ""
             if full:
                 print(f"mesh '{args.mesh}' ready in {ready:.1f} s: {len(mp.spec.nodes())} node agents, channel emulator "
@@ -334,7 +338,9 @@ def cmd_weights_publish(args: Any) -> int:
     from .weights import publish_weights
 
     _check_positive("--version", args.version)
-    endpoint, mesh, _ = _endpoint_of(args)
+    endpoint, mesh, state = _endpoint_of(args)
+    if args.zenoh_config is None and state.get("weights_zenoh_config") and (args.connect is None or args.connect == endpoint):
+        args.zenoh_config = state["weights_zenoh_config"]  # a secure mesh: the weights service's certificate
     weights = load_checkpoint(args.run).weights
     try:
         with _open_client(endpoint, args) as session:

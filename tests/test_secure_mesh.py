@@ -197,7 +197,7 @@ def test_intruder_with_node1_cert_gets_nothing_delivered_on_keys_it_does_not_own
 
 def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
     """``mesh up --secure``: the run's mesh state names the driver's config, so ``mesh infer
-    --run DIR`` needs no flag; publishing weights takes the weights service's certificate."""
+    --run DIR`` needs no flag, nor does ``weights publish`` (it takes the weights service's certificate)."""
     import os
     import signal
     import subprocess
@@ -222,8 +222,8 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert main(["mesh", "infer", "--run", str(run), "--samples", "8", "--batch", "4", "--json"]) == 0
         report = json.loads(capsys.readouterr().out)
         assert report["nodes"] == 12 and report["max_abs_diff"] < 1e-9
-        weights_conf = run / "mesh" / "secure" / "weights.json5"
-        assert main(["weights", "publish", "--run", str(run), "--zenoh-config", str(weights_conf)]) == 0
+        assert state["weights_zenoh_config"] == str(run / "mesh" / "secure" / "weights.json5")
+        assert main(["weights", "publish", "--run", str(run)]) == 0  # speaks as the weights service
         assert "published weights version 2" in capsys.readouterr().out
         from airgnn_mesh.weights import current_version
 
