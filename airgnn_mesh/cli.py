@@ -32,6 +32,20 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value, e.g. --set channel.beta=1.5 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="run seed: graph, data, init, channel draws (default 0)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice); use 1 when several jobs share the cores")
+
+
+def _set_threads(n: int | None) -> None:
+    """``torch.set_num_threads(n)``: with 2 threads in processes that compete for 2 cores, a
+    training step was measured up to 10x slower than with 1 (OpenMP oversubscription)."""
+    if n is None:
+        return
+    if n < 1:
+        raise UsageError(f"--threads must be >= 1, got {n}")
+    import torch
+
+    torch.set_num_threads(n)
 
 
 def _print_json(obj: Any) -> None:
@@ -44,6 +58,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .train import train_run
 
     cfg = config.resolve(args.task, args.mode, args.preset, args.seed, config.parse_set(args.overrides))
+    _set_threads(args.threads)
     out = Path(args.out)
     metrics = train_run(cfg, out, progress=not args.quiet)
     summary = {k: metrics[k] for k in metrics if k not in ("history", "config")}
@@ -83,6 +98,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
     overrides = config.parse_set(args.overrides)
+    _set_threads(args.threads)
     table = compare_modes(args.task, args.preset, list(range(args.seed, args.seed + args.seeds)), overrides,
                           Path(args.out), progress=not args.quiet)
     if args.json:

@@ -79,6 +79,10 @@ CASES = [
     # compare
     ("compare-flag", C("compare", "--bogus"), "--bogus"),
     ("compare-value", C("compare", "--seeds", "0"), "--seeds"),
+    ("train-threads", C("train", "--mode", "ideal", "--out", "{under_file}", "--threads", "0"), "--threads"),
+    ("chaos-flag", C("chaos", "--bogus"), "--bogus"),
+    ("chaos-value", C("chaos", "--scenarios", "baseline,nope"), "nope"),
+    ("chaos-run", C("chaos", "--run", "{corrupt}"), "checkpoint"),
     ("compare-out-under-file", C("compare", "--seeds", "1", "--out", "{under_file}", "--quiet", *TINY), "a-file"),
     # bench train
     ("bench-train-flag", C("bench", "train", "--bogus"), "--bogus"),
@@ -154,7 +158,7 @@ def test_bad_input_one_line_nonzero_no_traceback(argv, needle, files, capsys):
 def test_matrix_covers_every_command():
     ids = [i for i, _, _ in CASES]
     for cmd in ("train", "evaluate", "compare", "bench-train", "bench-mesh", "mesh-up", "mesh-infer",
-                "weights-serve", "weights-publish", "demo", "reproduce"):
+                "weights-serve", "weights-publish", "demo", "reproduce", "chaos"):
         assert f"{cmd}-flag" in ids, cmd
         assert any(i.startswith(cmd) and i != f"{cmd}-flag" for i in ids), cmd
 
