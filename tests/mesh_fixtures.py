@@ -156,3 +156,20 @@ def wait_line(q, needle: str, timeout_s: float, what: str = "") -> str:
         if needle in line:
             return line
     raise AssertionError(f"{what}no line with {needle!r} within {timeout_s} s; got {seen}")
+
+
+def reap(procs, pids=()) -> None:
+    """Kill what a test started, whatever happened: the supervisors ``procs`` (Popen) and
+    every process id in ``pids`` (their children)."""
+    import os
+    import signal
+
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=10)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

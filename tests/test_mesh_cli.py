@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from airgnn_mesh.cli import main
-from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, wait_line
+from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
 
 
 @pytest.mark.parametrize("argv,msg", [
@@ -92,14 +92,7 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
         assert not (run / "mesh" / "state.json").exists()
         assert_no_process_left(pids)
     finally:
-        if up.poll() is None:
-            up.kill()
-        up.wait(timeout=10)
-        for pid in pids:  # whatever happened above, nothing survives the test
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        reap([up], pids)  # whatever happened above, nothing survives the test
 
 
 def test_node_agent_and_emulator_never_import_torch():

@@ -17,7 +17,6 @@ the driver uses the ``driver.json5`` that ``mesh certs`` wrote.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import shutil
 import signal
@@ -28,7 +27,7 @@ import pytest
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.mesh.runinfo import free_port
-from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, wait_line
+from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
 
 pytestmark = pytest.mark.mesh
 M = "multihost"
@@ -102,12 +101,4 @@ def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transpo
             assert not (tmp_path / host / "run" / "mesh" / "state.json").exists()
         assert_no_process_left(pids)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
-        for pid in pids:  # whatever happened above, nothing survives the test
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        reap(procs.values(), pids)  # whatever happened above, nothing survives the test

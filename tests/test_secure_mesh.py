@@ -40,7 +40,7 @@ from airgnn_mesh.mesh.driver import ZenohDriver  # noqa: E402
 from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec  # noqa: E402
 from airgnn_mesh.mesh.reference import CentralizedReference  # noqa: E402
 from airgnn_mesh.mesh.runinfo import channel_seed, free_port, run_test_channel  # noqa: E402
-from mesh_fixtures import assert_no_process_left, inputs, make_run_dir  # noqa: E402
+from mesh_fixtures import assert_no_process_left, inputs, make_run_dir, reap  # noqa: E402
 
 pytestmark = pytest.mark.mesh
 M = "secure"
@@ -198,7 +198,6 @@ def test_intruder_with_node1_cert_gets_nothing_delivered_on_keys_it_does_not_own
 def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
     """``mesh up --secure``: the run's mesh state names the driver's config, so ``mesh infer
     --run DIR`` needs no flag, nor does ``weights publish`` (it takes the weights service's certificate)."""
-    import os
     import signal
     import subprocess
     import sys
@@ -236,11 +235,4 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert up.wait(timeout=30) == 0
         assert_no_process_left(pids)
     finally:
-        if up.poll() is None:
-            up.kill()
-        up.wait(timeout=10)
-        for pid in pids:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        reap([up], pids)  # whatever happened above, nothing survives the test
