@@ -171,8 +171,7 @@ class ChaosMesh:
         return time.monotonic() - t0
 
     def alive_nodes(self) -> set:
-        with self.driver._cv:
-            return set(self.driver.alive["node"])
+        return self.driver.alive_nodes()
 
     def signal(self, name: str, sig: int) -> None:
         os.kill(self.procs.procs[name].pid, sig)

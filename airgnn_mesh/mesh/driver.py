@@ -107,6 +107,11 @@ class ZenohDriver:
                     time.sleep(0.005)
         return time.monotonic() - t0
 
+    def alive_nodes(self) -> set:
+        """The node ids whose liveliness token is up now (they hold weights)."""
+        with self._cv:
+            return set(self.alive["node"])
+
     # ---- inference ------------------------------------------------------------------------
     def submit(self, inference: int, x: np.ndarray) -> set:
         """Send inference ``inference``'s inputs x (B, N, F0) to every alive node; returns them.
@@ -137,8 +142,8 @@ class ZenohDriver:
         MeshTimeoutError when the rest do not all answer within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         got = self._buffer.setdefault(inference, {})
+        dropped: set = set().union(*(f.missing for f in got.values()))  # kept up to date as outputs come
         while True:
-            dropped = set().union(*(f.missing for f in got.values())) if got else set()
             with self._cv:
                 emulator_up = bool(self.alive["emulator"])
                 # a node that left counts as dead only while the emulator (the router) is up;
@@ -167,6 +172,8 @@ class ZenohDriver:
                     self.duplicates += 1  # the first output of a node counts; a replay cannot replace it
                 else:
                     self._buffer[f.inference][f.node] = f
+                    if f.inference == inference:
+                        dropped.update(f.missing)
         del self._buffer[inference]
         out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
         missing: set = set()
