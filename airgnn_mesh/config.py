@@ -247,13 +247,17 @@ def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
                 raise ConfigError(f"config section {section!r} must be a table")
             sections[section].update(kv)
     types = _section_types()
-    return RunConfig(
+    run = RunConfig(
         task=task, mode=mode, seed=int(seed), preset=preset,
         model=_build(types["model"], sections["model"], "model"),
         channel=_build(ChannelConfig, sections["channel"], "channel"),
         train=_build(TrainConfig, sections["train"], "train"),
         data=_build(data_config_type(task), sections["data"], "data"),
     )
+    if task == "flocking" and run.train.device != "cpu":  # said, not silently ignored
+        raise ConfigError(f"flocking trains on the CPU only (its expert and rollouts are numpy); "
+                          f"got train.device={run.train.device!r}")
+    return run
 
 
 def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:

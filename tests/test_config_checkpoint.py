@@ -99,3 +99,13 @@ def test_torch_is_not_imported_by_the_light_modules():
             "airgnn_mesh.graph; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_flocking_refuses_a_device_it_would_ignore():
+    import pytest
+
+    from airgnn_mesh.config import ConfigError, resolve
+
+    with pytest.raises(ConfigError, match="flocking trains on the CPU only"):
+        resolve("flocking", "ideal", overrides={"train": {"device": "cuda"}})
+    assert resolve("source-localization", "ideal", overrides={"train": {"device": "cuda"}}).train.device == "cuda"

@@ -34,7 +34,7 @@ CONFIGS = sorted(DEPLOY.glob("*.json5"))
 
 def test_deploy_has_the_configs_of_the_issue():
     names = {p.name for p in CONFIGS}
-    assert {"local-peer.json5", "peer-mesh.json5", "router.json5", "client.json5", "tls-router.json5",
+    assert {"local-client.json5", "peer-mesh.json5", "router.json5", "client.json5", "tls-router.json5",
             "tls-client.json5", "acl-router.json5"} <= names
     assert (DEPLOY / "README.md").is_file()
 
