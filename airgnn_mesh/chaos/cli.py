@@ -56,7 +56,8 @@ def cmd_chaos(args: Any) -> int:
                 raise ValueError(f"--nodes {args.nodes} differs from the run's graph ({n_graph} nodes)")
             args.nodes = n_graph
         log = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
-        with ChaosMesh(run_dir, args.nodes, batch=args.batch, seed=args.seed, log_dir=Path(tmp) / "logs") as cm:
+        with ChaosMesh(run_dir, args.nodes, batch=args.batch, seed=args.seed, log_dir=Path(tmp) / "logs",
+                       work_dir=Path(tmp)) as cm:  # nothing is written into a --run directory
             log(f"chaos: {args.nodes}-node mesh ready in {cm.ready_s:.1f} s; {len(names)} scenarios x "
                 f"{args.inferences} inferences")
             scenarios = run_scenarios(cm, names, args.inferences, progress=log)

@@ -62,7 +62,7 @@ class ChaosMesh:
 
     def __init__(self, run_dir: Path, n_nodes: int, mesh: str = "chaos", deadline_ms: float = 500.0,
                  rx_timeout_s: float = 3.0, lease_ms: int = 2000, batch: int = 1, timeout_s: float = 8.0,
-                 seed: int = 0, log_dir: Path | None = None) -> None:
+                 seed: int = 0, log_dir: Path | None = None, work_dir: Path | None = None) -> None:
         from ..checkpoint import load_checkpoint
         from ..mesh.procs import MeshSpec
         from ..mesh.reference import CentralizedReference
@@ -73,7 +73,8 @@ class ChaosMesh:
             raise ValueError(f"--nodes {n_nodes} differs from the run's graph ({self.ckpt.graph.n_nodes} nodes)")
         self.n, self.mesh, self.batch, self.timeout_s = n_nodes, mesh, batch, timeout_s
         self.spec = MeshSpec(Path(run_dir), n_nodes, mesh=mesh, deadline_ms=deadline_ms, rx_timeout_s=rx_timeout_s,
-                             lease_ms=lease_ms, log_dir=log_dir, weights_state_dir=Path(run_dir) / "mesh" / f"weights-{mesh}")
+                             lease_ms=lease_ms, log_dir=log_dir,
+                             weights_state_dir=Path(work_dir or Path(run_dir) / "mesh") / f"weights-{mesh}")
         self.rng = random.Random(seed)
         self.np_rng = np.random.default_rng(seed)
         self.channel, self.seed = run_test_channel(self.ckpt), channel_seed(self.ckpt)
