@@ -247,10 +247,10 @@ def model_from_weights(cfg: ModelConfig, weights: local.ModelWeights) -> AirGNN:
             if tuple(layer.taps.shape) != lw.taps.shape:
                 raise ValueError(f"weights taps shape {lw.taps.shape} does not fit {layer!r}")
             layer.taps.copy_(torch.tensor(np.array(lw.taps)))  # a copy: blob arrays are read-only buffers
-            layer.bias.copy_(torch.tensor(np.array(lw.bias)))
+            layer.bias.copy_(torch.from_numpy(np.array(lw.bias)))
         if model.readout_weight is not None:
             if weights.readout_weight is None or tuple(model.readout_weight.shape) != weights.readout_weight.shape:
                 raise ValueError("weights readout does not fit the model config")
-            model.readout_weight.copy_(torch.tensor(np.array(weights.readout_weight)))
-            model.readout_bias.copy_(torch.tensor(np.array(weights.readout_bias)))
+            model.readout_weight.copy_(torch.from_numpy(np.array(weights.readout_weight)))
+            model.readout_bias.copy_(torch.from_numpy(np.array(weights.readout_bias)))
     return model

@@ -34,7 +34,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2  # 2: CRC-32 trailer, InputFrame.weights_version, RoundFrame
 MAX_BATCH = 1 << 16
 MAX_FEATURES = 4096
 MAX_NODES = 1 << 20

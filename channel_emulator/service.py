@@ -3,8 +3,8 @@
 Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
 joined earlier count) -- a node's DELETE removes it from the expected senders at once;
 subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
-acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round); queryable ``stats/emulator/0``; liveliness
-``alive/emulator/0``. One loop owns the core; callbacks only enqueue.
+acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
+queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``. One loop owns the core; callbacks only enqueue.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
 
     stats_q = session.declare_queryable(wire.key(mesh, "stats/emulator", 0), on_stats, complete=True)
     pubs: dict[int, Any] = {}
-    core.report_rounds = True
+    core.report_rounds = True  # this loop publishes them
     rounds_pub = session.declare_publisher(wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def publish(frames: list) -> None:

@@ -301,7 +301,7 @@ channel_dicts = st.one_of(st.none(), st.dictionaries(
                        graph_value, max_size=7),
        channel_dicts, st.one_of(st.none(), st.integers(-3, 1 << 62)), st.integers(-1, 5))
 def test_topology_frames_into_emulator(graph, channel, seed, version):
-    d = {"v": 1, "t": "topology", "ver": version, "g": {k: _arr(v) for k, v in graph.items()}, "ch": channel,
+    d = {"v": wire.WIRE_VERSION, "t": "topology", "ver": version, "g": {k: _arr(v) for k, v in graph.items()}, "ch": channel,
          "seed": seed}
     core = _emulator_core()
     try:

@@ -48,7 +48,7 @@ def test_weights_blob_round_trip():
 
 
 def _raw(**fields):
-    d = {"v": 1, "t": "tx", "i": 0, "l": 0, "k": 0, "n": 1, "w": 1,
+    d = {"v": wire.WIRE_VERSION, "t": "tx", "i": 0, "l": 0, "k": 0, "n": 1, "w": 1,
          "x": {"dt": "f8", "sh": [1, 2], "b": np.zeros(2).tobytes()}}
     d.update(fields)
     return wire.seal(msgpack.packb(d, use_bin_type=True))
@@ -61,7 +61,7 @@ def _raw(**fields):
     (wire.seal(msgpack.packb([1, 2, 3])), "not a map"),
     (_raw()[:-1], "truncated"),
     (_raw()[:20] + bytes([_raw()[20] ^ 1]) + _raw()[21:], "one bit flipped"),
-    (_raw(v=2), "wire version"),
+    (_raw(v=1), "wire version"),
     (_raw(t="nope"), "unknown type"),
     (_raw(i=-1), "negative id"),
     (_raw(i=True), "bool id"),

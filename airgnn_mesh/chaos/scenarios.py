@@ -286,8 +286,11 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     """A new weights version published while inferences run (pinned per inference: none mixes
     versions); then a blob with a bad checksum and one with wrong shapes, both rejected while
     the nodes keep serving. ``switch_s``: publish -> every node reports the new version."""
+    import zenoh
+
+    from ..checkpoint import digest
     from ..mesh.reference import CentralizedReference
-    from ..weights import publish_weights, weights_frame
+    from ..weights import current_version, publish_weights, weights_frame
 
     current = cm.driver.weights_version or cm.ckpt.weights.version
     base = cm.references[current]
@@ -322,18 +325,12 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     arrays = dict(good.arrays)
     key0 = sorted(k for k in arrays if k.endswith("taps"))[0]
     arrays[key0] = arrays[key0][..., :1]  # wrong shape, with a checksum that matches it
-    from ..checkpoint import digest
-
     header = dict(good.header, version=good.version + 1)
     wrong_shape = wire.WeightsFrame(good.version + 1, digest(arrays, header), header, arrays)
-    import zenoh
-
     for frame in (tampered, wrong_shape):
         cm.session.put(wire.key(cm.mesh, "weights"), wire.encode(frame), congestion_control=zenoh.CongestionControl.BLOCK)
     cm.wait_for(lambda: all(s.get("weights_rejected", 0) >= before.get(i, 0) + 2 for i, s in cm.node_stats().items()),
                 20, "both bad blobs rejected by every node")
-    from ..weights import current_version
-
     t.notes["service_version_after_bad_blobs"] = current_version(cm.session, cm.mesh)
     t.notes["node_versions_after_bad_blobs"] = sorted({s.get("weights_version") for s in cm.node_stats().values()})
     cm.run(t, max(0, n - t.attempted))

@@ -136,7 +136,7 @@ class EmulatorCore:
         """Close every round past its deadline (late senders count as missing)."""
         out: list[RxFrame] = []
         for rnd in [r for r in self.rounds.values() if r.deadline <= now]:
-            self.suspect |= rnd.pending & self.alive  # alive but silent past the deadline
+            self.suspect |= rnd.pending  # alive (the dead leave pending) but silent past the deadline
             out.extend(self._close(rnd))
         return out
 

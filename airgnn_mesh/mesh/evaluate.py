@@ -41,7 +41,8 @@ def run_test_set(driver: Any, ckpt: Checkpoint, channel: Any, seed: int, x: np.n
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
     pin = getattr(driver, "pin_weights", None)  # the version the mesh serves now, for every batch
-    weights = (pin() if pin is not None else None) or ckpt.weights
+    served = pin() if pin is not None else None
+    weights = ckpt.weights if served is None else served
     ref = CentralizedReference(weights, ckpt.graph, channel, seed)
     m = x.shape[0]
     starts = list(range(0, m, batch))

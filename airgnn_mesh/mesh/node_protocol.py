@@ -88,15 +88,12 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
     out: list = []
     if isinstance(event, NewWeights):
         v = int(event.weights.version)
-        if v not in state.versions and (not state.versions or v > min(state.versions) or len(state.versions) < KEEP_VERSIONS):
+        if v not in state.versions:  # the first verified blob of a version counts
             state.versions[v] = event.weights
             for old in sorted(state.versions)[:-KEEP_VERSIONS]:
                 del state.versions[old]
-        if event.weights.version > max(state.weights_version, 0 if state.pending_weights is None else state.pending_weights.version):
-            if state.running is None:  # idle is "between inferences": adopt now
-                state.weights, state.pending_weights = event.weights, None
-            else:
-                state.pending_weights = event.weights
+        if v > max(state.weights_version, 0 if state.pending_weights is None else state.pending_weights.version):
+            state.pending_weights = event.weights  # adopted by _maybe_start once no inference runs
     elif isinstance(event, InputFrame):
         if event.node != state.node:
             state.counters["rejected"] += 1
@@ -192,8 +189,6 @@ def _maybe_start(state: NodeState, now: float, out: list) -> None:
     if state.running is None and state.pending_weights is not None:  # idle is "between inferences"
         state.weights, state.pending_weights = state.pending_weights, None
     while state.running is None and state.inputs and state.weights is not None:
-        if state.pending_weights is not None:  # switch versions only between inferences
-            state.weights, state.pending_weights = state.pending_weights, None
         frame: InputFrame = state.inputs[0]
         if frame.inference <= state.last_done:
             state.inputs.popleft()
