@@ -41,6 +41,8 @@ MAX_NODES = 1 << 20
 MAX_ELEMENTS = 1 << 26  # any one array
 MAX_ID = (1 << 62)
 _DTYPES = {"f8": np.dtype("<f8"), "f4": np.dtype("<f4"), "i8": np.dtype("<i8")}
+_F8 = _DTYPES["f8"]
+_FLOAT_DTYPES = {"f8": _F8, "f4": _DTYPES["f4"]}
 
 
 class FrameError(ValueError):
@@ -73,6 +75,8 @@ def node_of_key(key_expr: str) -> int:
 # ---- arrays ------------------------------------------------------------------------------
 def pack_array(a: np.ndarray) -> dict:
     """Array -> wire map (float64, float32 or int64 only)."""
+    if type(a) is np.ndarray and a.dtype is _F8:  # the frames' common case: no conversion
+        return {"dt": "f8", "sh": list(a.shape), "b": a.tobytes()}
     arr = np.asarray(a)
     if arr.dtype.kind == "f" and arr.dtype.itemsize == 4:
         name = "f4"
@@ -140,6 +144,60 @@ def _node_list(d: dict, name: str) -> tuple[int, ...]:
         if type(x) is not int or not 0 <= x < MAX_NODES:
             raise FrameError(f"field {name!r} must be a list of node ids")
     return tuple(v)
+
+
+def _hot_values(obj: Any) -> np.ndarray | None:
+    """The (B, F) values of a round frame's array record when every check passes, else None.
+
+    The same checks as :func:`_frame_values` in one flat function (a node runs it on every
+    rx, the emulator on every tx: few Python calls keep a just-woken process's cold caches
+    small). None sends the frame to the full validators, which accept it or say why not.
+    """
+    if type(obj) is not dict or len(obj) != 3:
+        return None
+    name, shape, buf = obj.get("dt"), obj.get("sh"), obj.get("b")
+    if type(name) is not str or type(shape) is not list or len(shape) != 2 or type(buf) is not bytes:
+        return None
+    dt = _FLOAT_DTYPES.get(name)
+    b, f = shape
+    if (dt is None or type(b) is not int or type(f) is not int or not 1 <= b <= MAX_BATCH
+            or not 1 <= f <= MAX_FEATURES or b * f > MAX_ELEMENTS or len(buf) != b * f * dt.itemsize):
+        return None
+    arr = np.ndarray((b, f), dt, buf)  # read-only view of the payload's bytes
+    if not math.isfinite(_add_reduce(arr, None)):  # nan/inf, or an overflowing sum: the full check decides
+        return None
+    return arr
+
+
+def _ids_ok(*ids: Any) -> bool:
+    for v in ids:
+        if type(v) is not int or not 0 <= v <= 1024:
+            return False
+    return True
+
+
+def _fast_round(d: dict, t: str) -> Any:
+    """tx / rx frames without a Python call per field, or None (then the full path runs)."""
+    i, n = d.get("i"), d.get("n")
+    if type(i) is not int or not 0 <= i <= MAX_ID or type(n) is not int or not 0 <= n < MAX_NODES:
+        return None
+    if not _ids_ok(d.get("l"), d.get("k")):
+        return None
+    ver = d.get("w" if t == "tx" else "tv")
+    if type(ver) is not int or not 0 <= ver <= MAX_ID:
+        return None
+    x = _hot_values(d.get("x"))
+    if x is None:
+        return None
+    if t == "tx":
+        return TxFrame(i, d["l"], d["k"], n, ver, x)
+    miss = d.get("miss", [])
+    if type(miss) is not list:
+        return None
+    return RxFrame(i, d["l"], d["k"], n, ver, x, tuple(miss) if not miss else _node_list(d, "miss"))
+
+
+_add_reduce = np.add.reduce
 
 
 # ---- frames ------------------------------------------------------------------------------
@@ -285,6 +343,15 @@ def unseal(payload: bytes) -> bytes:
 
 def encode(frame: Any) -> bytes:
     """Frame -> wire bytes (msgpack + CRC-32)."""
+    cls = type(frame)
+    if cls is RxFrame:  # the hot frames first, as one literal each
+        return seal(msgpack.packb({"v": WIRE_VERSION, "t": "rx", "i": frame.inference, "l": frame.layer, "k": frame.shift,
+                                   "n": frame.node, "tv": frame.topology_version, "x": pack_array(frame.values),
+                                   "miss": [int(m) for m in frame.missing]}, use_bin_type=True))
+    if cls is TxFrame:
+        return seal(msgpack.packb({"v": WIRE_VERSION, "t": "tx", "i": frame.inference, "l": frame.layer, "k": frame.shift,
+                                   "n": frame.node, "w": frame.weights_version, "x": pack_array(frame.values)},
+                                  use_bin_type=True))
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
         d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
@@ -335,6 +402,10 @@ def _decode(payload: bytes, expect: str | None) -> Any:
         raise FrameError(f"unknown frame type {t!r}")
     if expect is not None and t != expect:
         raise FrameError(f"expected a {expect!r} frame, got {t!r}")
+    if t == "rx" or t == "tx":
+        frame = _fast_round(d, t)
+        if frame is not None:
+            return frame
     if t == "in":
         return InputFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _frame_values(d.get("x"), "in.x"),
                           _int(d, "w") if "w" in d else 0)

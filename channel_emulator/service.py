@@ -95,6 +95,7 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
                 query.reply(wire.key(mesh, "topology"), msgpack.packb(
                     {"ok": err is None, "error": err, "version": core.topology.version}))
 
+    import gc; gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
     try:
         while not stop.is_set():

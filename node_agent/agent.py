@@ -23,6 +23,9 @@ from airgnn_mesh.mesh import node_protocol as proto
 from airgnn_mesh.weights import decode_weights, fetch_weights
 
 
+TICK = proto.Tick()
+
+
 def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeout_s: float = 5.0,
              weights_timeout_s: float = 30.0, parent_pid: int | None = None, inject: Any = None) -> int:
     """Serve as node ``node`` until ``stop`` is set (or, with ``parent_pid``, until that
@@ -70,6 +73,7 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     if got is None:
         return 0
     proto.step(state, proto.NewWeights(got[1]), time.monotonic())
+    import gc; gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "node", node))
     try:
         while not stop.is_set():
@@ -82,7 +86,7 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
             except queue.Empty:
                 kind, payload = None, None
             now = time.monotonic()
-            event: Any = proto.Tick()
+            event: Any = TICK
             if kind == "weights":
                 try:
                     event = proto.NewWeights(decode_weights(payload)[1])
@@ -94,7 +98,7 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
                 except wire.FrameError:
                     counters["decode_rejected"] += 1
             _, frames = proto.step(state, event, now)
-            if not isinstance(event, proto.Tick):
+            if kind is not None and proto.tick_due(state, now):  # a busy queue must not postpone deadlines
                 _, more = proto.step(state, proto.Tick(), now)
                 frames.extend(more)
             for f in frames:

@@ -30,6 +30,7 @@ from .. import local
 from ..local import ModelWeights
 from ..wire import InputFrame, OutFrame, RxFrame, TxFrame
 
+_F8 = np.dtype(np.float64)
 MAX_EARLY_RX = 4096  # rx frames buffered for rounds the node has not reached yet
 KEEP_VERSIONS = 4  # weights versions a node keeps for inputs that name one
 
@@ -86,7 +87,9 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
     Returns the state (updated in place) and the frames to send (TxFrame, OutFrame).
     """
     out: list = []
-    if isinstance(event, NewWeights):
+    if type(event) is RxFrame:  # the frequent event first
+        _on_rx(state, event, now, out)
+    elif isinstance(event, NewWeights):
         v = int(event.weights.version)
         if v not in state.versions:  # the first verified blob of a version counts
             state.versions[v] = event.weights
@@ -114,6 +117,12 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
     return state, out
 
 
+def tick_due(state: NodeState, now: float) -> bool:
+    """Whether a Tick at ``now`` would do anything: a round or a held input is past its deadline."""
+    run = state.running
+    return (run is not None and now > run.deadline) or (state.hold_deadline is not None and now > state.hold_deadline)
+
+
 def _on_rx(state: NodeState, rx: RxFrame, now: float, out: list) -> None:
     if rx.node != state.node:
         state.counters["rejected"] += 1
@@ -137,13 +146,14 @@ def _consume(state: NodeState, run: Running, rx: RxFrame, now: float, out: list)
         if rx.values.shape != run.taps[0].shape:
             state.counters["rejected"] += 1  # wrong batch or width for this round: wait for a good one
             return
-        run.taps.append(np.asarray(rx.values, dtype=np.float64))
+        values = rx.values
+        run.taps.append(values if values.dtype is _F8 else values.astype(np.float64))
         run.missing.update(rx.missing)
         if run.shift + 1 < layer_w.n_shifts:
             run.shift += 1
             _transmit(state, run, run.taps[-1], now, out)
         else:
-            taps = np.stack(run.taps, axis=-2)  # (B, K+1, F_in)
+            taps = np.array(run.taps).transpose(1, 0, 2)  # (K+1, B, F_in) -> (B, K+1, F_in)
             features = local.finish_layer(taps, layer_w)  # (B, F_out)
             if not _next_layer(state, run, features, now, out):
                 return
