@@ -163,10 +163,12 @@ def _hot_values(obj: Any) -> np.ndarray | None:
     if (dt is None or type(b) is not int or type(f) is not int or not 1 <= b <= MAX_BATCH
             or not 1 <= f <= MAX_FEATURES or b * f > MAX_ELEMENTS or len(buf) != b * f * dt.itemsize):
         return None
-    arr = np.ndarray((b, f), dt, buf)  # read-only view of the payload's bytes
-    if not math.isfinite(_add_reduce(arr, None)):  # nan/inf, or an overflowing sum: the full check decides
+    # all finite <=> the sum is finite (an overflowing sum: the full check decides); small frames
+    # are summed by the builtin, which wakes far less code than a numpy reduction
+    total = sum(memoryview(buf).cast("d" if name == "f8" else "f")) if b * f <= 256 else _add_reduce(np.frombuffer(buf, dt), None)
+    if not math.isfinite(total):
         return None
-    return arr
+    return np.ndarray((b, f), dt, buf)  # read-only view of the payload's bytes
 
 
 def _ids_ok(*ids: Any) -> bool:
@@ -379,17 +381,21 @@ def encode(frame: Any) -> bytes:
     return seal(msgpack.packb(d, use_bin_type=True))
 
 
-def decode(payload: bytes, expect: str | None = None) -> Any:
-    """msgpack bytes -> validated frame. Raises FrameError (never anything else)."""
+def decode(payload: bytes, expect: str | None = None, fast: bool = True) -> Any:
+    """msgpack bytes -> validated frame. Raises FrameError (never anything else).
+
+    ``fast=False`` skips the flat validator of tx/rx frames (:func:`_fast_round`) and runs the
+    per-field ones only: both accept the same frames (tests/test_fuzz.py checks it).
+    """
     try:
-        return _decode(payload, expect)
+        return _decode(payload, expect, fast)
     except FrameError:
         raise
     except Exception as exc:  # msgpack errors, odd types: all mean "bad frame"
         raise FrameError(f"undecodable frame ({type(exc).__name__}: {exc})") from None
 
 
-def _decode(payload: bytes, expect: str | None) -> Any:
+def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
     if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > (1 << 30):
         raise FrameError("payload is not bytes")
     d = msgpack.unpackb(unseal(payload), raw=False, strict_map_key=True, max_bin_len=1 << 30)
@@ -402,7 +408,7 @@ def _decode(payload: bytes, expect: str | None) -> Any:
         raise FrameError(f"unknown frame type {t!r}")
     if expect is not None and t != expect:
         raise FrameError(f"expected a {expect!r} frame, got {t!r}")
-    if t == "rx" or t == "tx":
+    if fast and (t == "rx" or t == "tx"):
         frame = _fast_round(d, t)
         if frame is not None:
             return frame

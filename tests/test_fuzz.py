@@ -194,6 +194,39 @@ def test_mutated_frames_decode_or_frame_error(t):
     prop()
 
 
+def _decoded(payload: bytes, fast: bool):
+    try:
+        f = wire.decode(payload, fast=fast)
+    except wire.FrameError:
+        return None
+    values = getattr(f, "values", None)
+    fields = {k: getattr(f, k) for k in f.__slots__ if k != "values"}
+    return type(f), fields, None if values is None else (values.dtype, values.shape, values.tobytes())
+
+
+@pytest.mark.parametrize("t", ["tx", "rx"])
+def test_fast_round_validator_accepts_what_the_full_one_does(t):
+    """tx/rx frames take a flat validator (a node's per-round cost): on mutated frames it must
+    give exactly what the per-field validators give, frame for frame, rejection for rejection."""
+    edge_ints = st.sampled_from([-1, 0, 1, 1024, 1025, wire.MAX_NODES - 1, wire.MAX_NODES, wire.MAX_ID, wire.MAX_ID + 1,
+                                 True, 1.0, None, "1"])
+    arrays = st.builds(lambda dt, shape, fill: {"dt": dt, "sh": list(shape),
+                                                "b": np.full(shape, fill).astype(dt if dt in ("f8", "f4") else "f8").tobytes()},
+                       st.sampled_from(["f8", "f4", "i8"]), st.sampled_from([(1, 1), (1, 32), (3, 2), (9, 40), (0, 3), (2,)]),
+                       st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308, 3e38]))
+    edges = st.fixed_dictionaries({}, optional={"i": edge_ints, "l": edge_ints, "k": edge_ints, "n": edge_ints,
+                                                "w": edge_ints, "tv": edge_ints, "x": arrays,
+                                                "miss": st.sampled_from([[], [0, 3], [-1], [True], "0"])})
+
+    @settings(max_examples=N_CASES["mutated_frames"] // len(TYPES), **FUZZ)
+    @given(st.one_of(mutated_frame(t), edges.map(lambda e: {**VALID[t], **e})))
+    def prop(d):
+        payload = _pack(d)
+        assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
+
+    prop()
+
+
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
 @given(st.sampled_from(TYPES), st.data())
 def test_byte_mutations_of_valid_frames(t, data):

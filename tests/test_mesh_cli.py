@@ -127,3 +127,22 @@ def test_supervisor_killed_with_9_leaves_no_orphans(tmp_path):
         if up.poll() is None:
             up.kill()
             up.wait(timeout=10)
+
+
+def test_spawner_byte_compiles_what_children_import():
+    """100 children must not each compile the package from source (PYTHONDONTWRITEBYTECODE
+    is set on these machines): the spawner writes the caches once."""
+    import importlib.util
+    from pathlib import Path
+
+    from airgnn_mesh import wire
+    from airgnn_mesh.mesh.procs import ensure_bytecode
+
+    cached = Path(importlib.util.cache_from_source(wire.__file__))
+    if cached.exists():
+        os.utime(wire.__file__)  # stale now: must be rewritten
+        before = cached.stat().st_mtime_ns
+    else:
+        before = None
+    assert ensure_bytecode() is True
+    assert cached.exists() and (before is None or cached.stat().st_mtime_ns > before)

@@ -25,6 +25,30 @@ from .runinfo import free_port
 ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
 
 
+def ensure_bytecode() -> bool:
+    """Byte-compile the packages the children import, once, before spawning them.
+
+    Where ``PYTHONDONTWRITEBYTECODE`` is set (or after a source edit), every child would
+    otherwise compile the same modules from source: at 100 nodes on 2 cores that is seconds
+    of start-up. Up-to-date caches cost one stat per file. Returns False where the package
+    directories are not writable (nothing is lost: the children then compile in memory).
+    """
+    import compileall
+    import importlib.util
+
+    ok = True
+    for pkg in ("airgnn_mesh", "node_agent", "channel_emulator"):
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        for d in spec.submodule_search_locations:
+            try:
+                ok = bool(compileall.compile_dir(d, quiet=2)) and ok
+            except OSError:
+                ok = False
+    return ok
+
+
 def endpoint_port(endpoint: str) -> int:
     """The port of ``proto/host:port`` (ValueError with the endpoint otherwise)."""
     try:
@@ -170,6 +194,7 @@ class MeshProcesses:
             raise ValueError("a host without the emulator needs the router's endpoint (--connect)")
         names = (["emulator"] if "emulator" in s.roles else []) + (["weights"] if "weights" in s.roles else []) + \
             [f"node-{i}" for i in s.nodes()]
+        ensure_bytecode()
         for name in names:
             conf = s.zenoh_config(name)
             if conf is not None and not conf.is_file():
