@@ -65,6 +65,7 @@ warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta"
 
 FADINGS = ("ideal", "rayleigh", "gaussian")
 FADING_BLOCKS = ("frame", "feature")
+DENSE_MAX_NODES = 256  # apply() on numpy with one draw block: dense (N, N) product up to this N
 
 
 # --------------------------------------------------------------------------------------------
@@ -433,6 +434,14 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
     d, _, fg = realization.edge_gain.shape
     if d not in (1, b) or fg not in (1, f):
         raise ValueError(f"realization gains of shape {tuple(realization.edge_gain.shape)} do not fit a signal of shape {(b, n, f)}")
+    if not torch_mode and d * fg == 1 and n <= DENSE_MAX_NODES:
+        # one draw block on a small graph (a single-sample round in the mesh): the same sum as
+        # a dense (N, N) product, without building a scipy matrix per round (its set-up, not
+        # the product, is the cost at this size)
+        s_dense = np.zeros((n, n), dtype=x.dtype)
+        s_dense[graph.receivers, graph.senders] = realization.edge_gain.reshape(-1) * graph.weights
+        out = (s_dense @ x.transpose(1, 0, 2).reshape(n, b * f)).reshape(n, b, f).transpose(1, 0, 2)
+        return _add_noise(out, x, realization, graph, torch_mode)
     s_air = _shift_operator(graph, realization.edge_gain, x)
     # lay the frames out as (blocks * N, columns): block index = (sample if D = B) x (feature if Fg = F)
     if d == 1 and fg == 1:
@@ -448,6 +457,11 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
         out = _permute((s_air @ cols).reshape(b, f, n), (0, 2, 1))
     if not torch_mode:
         out = np.asarray(out)
+    return _add_noise(out, x, realization, graph, torch_mode)
+
+
+def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mode: bool) -> Any:
+    """``out + noise_scale_i * rms(x) * z`` (eq. 5's n; rms detached for gradients)."""
     if realization.noise is not None:
         rms = signal_rms(x.detach() if torch_mode else x, graph)  # (B, G, F), constant for gradients
         if graph.n_groups > 1:

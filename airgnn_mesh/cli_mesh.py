@@ -441,8 +441,9 @@ def cmd_bench_mesh(args: Any) -> int:
 
     for n in args.nodes:
         _check_positive("--nodes", n)
+    _check_positive("--blocks", args.blocks)
     result = run_bench(nodes=args.nodes, rounds=args.rounds, repeats=args.repeats, batch=args.batch,
-                       emulator_nodes=args.emulator_nodes, run_dir=args.run)
+                       emulator_nodes=args.emulator_nodes, run_dir=args.run, pairs=args.blocks)
     _print_json(result) if args.json else print(format_bench(result))
     return 0
 
@@ -540,6 +541,8 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--nodes", type=int, nargs="+", default=[20, 100], help="mesh sizes N (default 20 100)")
     p.add_argument("--rounds", type=int, default=50, help="raw rounds per repeat (default 50)")
     p.add_argument("--repeats", type=int, default=30, help="single-sample inferences per size (default 30)")
+    p.add_argument("--blocks", type=int, default=3,
+                   help="alternating raw-round / mesh-inference blocks per size; ratios are the median over blocks (default 3)")
     p.add_argument("--batch", type=int, default=500, help="samples per frame for throughput (default 500)")
     p.add_argument("--emulator-nodes", type=int, default=1000, help="graph size of the emulator compute figure")
     p.add_argument("--run", default=None, help="use this run's model (default: a fresh untrained quick-size model)")

@@ -260,3 +260,19 @@ def test_reciprocal_index_pairs_each_edge_with_its_reverse(small_graph):
         assert shared == min(e, rev)
     with pytest.raises(ValueError, match="0->1 has no reverse"):
         Graph.from_edges(3, [0, 1], [1, 2]).reciprocal_index()
+
+
+@pytest.mark.parametrize("per_sample,batch,block", [(True, 1, "frame"), (False, 3, "frame"), (True, 1, "feature")])
+def test_dense_small_graph_path_equals_the_sparse_product(small_graph, monkeypatch, per_sample, batch, block):
+    """apply() takes a dense (N, N) product for one draw block on a small graph (the mesh's
+    single-sample rounds): it must give the sparse edge-list product's numbers."""
+    cfg = ch.ChannelConfig(snr_db=20.0, fading_block=block)
+    real = ch.draw_realization(ch.round_rng(3, 1, 0, 2), small_graph, cfg, batch, 4, per_sample=per_sample)
+    x = np.random.default_rng(1).normal(size=(batch, small_graph.n_nodes, 4))
+    mask = np.ones(small_graph.n_nodes)
+    mask[1] = 0.0
+    dense = ch.apply(x, real, small_graph, mask)
+    monkeypatch.setattr(ch, "DENSE_MAX_NODES", 0)  # the scipy path
+    sparse = ch.apply(x, real, small_graph, mask)
+    np.testing.assert_allclose(dense, sparse, rtol=1e-12, atol=1e-14)
+    assert not np.array_equal(dense, ch.apply(x, real, small_graph))  # the mask matters

@@ -5,7 +5,11 @@ Measured in one run, medians (issue "Performance"):
 * ``raw_round_ms[N]``: one synchronized round of N client processes through one relay
   (:mod:`airgnn_mesh.mesh.raw_round`), frames the size of the mesh's single-sample tx frame.
 * ``latency_ms[N]``: single-sample inference on an N-node mesh; ``latency_to_raw_ratio[N]`` =
-  latency / (L x K raw rounds).
+  latency / (L x K raw rounds). Raw rounds and mesh inferences alternate in ``pairs`` blocks
+  (the mesh stays up, idle, while a raw block runs); each block gives a ratio of figures
+  measured minutes apart at most, and the medians over blocks are reported
+  (``latency_to_raw_ratio_blocks`` keeps each block's), so a slower spell of a shared machine
+  moves both sides of a ratio rather than one.
 * ``samples_per_s`` / ``centralized_samples_per_s`` / ``throughput_ratio`` on the largest N, B
   samples per frame, for ``fading_block`` frame (and ``samples_per_s_by_fading_block``),
   the centralized figure being the float64 torch model in one process on the same keyed draws.
@@ -112,7 +116,7 @@ def _node_rss_mb(pids) -> float:
 
 
 def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int = 500, emulator_nodes: int = 1000,
-              run_dir: str | None = None, throughput_inferences: int = 4) -> dict:
+              run_dir: str | None = None, throughput_inferences: int = 4, pairs: int = 3) -> dict:
     from ..checkpoint import load_checkpoint
     from ..cli_mesh import _open_client, start_mesh
     from .driver import ZenohDriver
@@ -131,25 +135,37 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
             f_max = max(l.in_features for l in w.layers)
             size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
             lk = sum(l.n_shifts for l in w.layers)
-            res["raw_round_ms"][n] = raw_round_ms(n, rounds, size)
             mp, ready = start_mesh(d, None, f"bench{n}", rx_timeout_s=60.0, ready_timeout_s=120)
             with mp, _open_client(mp.spec.endpoint) as session:
                 drv = ZenohDriver(session, f"bench{n}", n, w.n_outputs)
                 drv.wait_ready(n, 60)
                 x1 = np.random.default_rng(0).normal(size=(1, n, 1)) * 0.02
-                lat = []
-                for r in range(repeats + 3):
-                    t0 = time.perf_counter()
+                for r in range(3):  # warm-up
                     drv.infer(r, x1, timeout_s=60)
-                    if r >= 3:
-                        lat.append(time.perf_counter() - t0)
-                res["latency_ms"][n] = float(np.median(lat) * 1e3)
+                # raw rounds and mesh inferences alternate in `pairs` blocks, so that a slower or
+                # faster spell of a shared machine moves both sides of each ratio alike; the
+                # idle mesh (timers only) stays up while the raw round runs
+                raws, lats, ratios, inf = [], [], [], 3
+                per_block = max(1, repeats // pairs)
+                for _ in range(pairs):
+                    raws.append(raw_round_ms(n, rounds, size))
+                    block = []
+                    for _ in range(per_block):
+                        t0 = time.perf_counter()
+                        drv.infer(inf, x1, timeout_s=60)
+                        block.append(time.perf_counter() - t0)
+                        inf += 1
+                    lats.append(float(np.median(block) * 1e3))
+                    ratios.append(lats[-1] / (lk * raws[-1]))
+                res["raw_round_ms"][n] = float(np.median(raws))
+                res["latency_ms"][n] = float(np.median(lats))
+                res["latency_to_raw_ratio"][n] = float(np.median(ratios))
+                res.setdefault("latency_to_raw_ratio_blocks", {})[n] = ratios
                 emu = next((st for st in drv.stats() if st.get("role") == "emulator"), None)
                 if emu and emu.get("rounds"):  # where a single-sample round's time goes (means)
                     res.setdefault("emulator_live_ms_per_round", {})[n] = {
                         "collect": 1e3 * emu["collect_s"] / max(1, emu["rounds"] - 3),
                         "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3)}
-                res["latency_to_raw_ratio"][n] = res["latency_ms"][n] / (lk * res["raw_round_ms"][n])
                 res.setdefault("rounds_per_inference", lk)
                 res.setdefault("tx_frame_bytes", {})[n] = size
                 if n == nodes[-1]:
@@ -158,7 +174,7 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                     res["node_rss_mb"] = _node_rss_mb(p.pid for name, p in mp.procs.items() if name.startswith("node-"))
                     try:
                         xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
-                        base = repeats + 10
+                        base = inf + 10
                         sps, cen = {}, {}
                         version = 2
                         for block in ch.FADING_BLOCKS:
@@ -200,8 +216,10 @@ def _chan_dict(c: ch.ChannelConfig) -> dict:
 def format_bench(r: dict) -> str:
     lines = [f"bench mesh on {r['machine']} (python {r['python']}); medians"]
     for n in r["latency_ms"]:
+        blocks = r.get("latency_to_raw_ratio_blocks", {}).get(n, [])
         lines.append(f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
-                     f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f})")
+                     f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f}"
+                     + (f", blocks {' '.join(f'{b:.2f}' for b in blocks)})" if blocks else ")"))
         live = r.get("emulator_live_ms_per_round", {}).get(n)
         if live:
             lines.append(f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply {live['apply']:.2f} ms")
