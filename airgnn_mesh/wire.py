@@ -27,12 +27,16 @@ Frames (shapes per node; B = samples in the frame, F = values per sample):
 from __future__ import annotations
 
 import math
-import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
 import numpy as np
+
+try:  # zlib-ng computes the very same CRC-32 as zlib, ~20x faster on a 128 KB frame (README)
+    from zlib_ng.zlib_ng import crc32 as _crc32
+except ImportError:  # pragma: no cover - the dependency is declared; the stdlib gives equal values
+    from zlib import crc32 as _crc32
 
 WIRE_VERSION = 2  # 2: CRC-32 trailer, InputFrame.weights_version, RoundFrame
 MAX_BATCH = 1 << 16
@@ -329,7 +333,7 @@ FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, Weigh
 
 def seal(body: bytes) -> bytes:
     """msgpack bytes -> wire bytes: ``body`` + CRC-32(body), 4 bytes little-endian."""
-    return body + zlib.crc32(body).to_bytes(4, "little")
+    return body + _crc32(body).to_bytes(4, "little")
 
 
 def unseal(payload: bytes) -> bytes:
@@ -338,7 +342,7 @@ def unseal(payload: bytes) -> bytes:
         raise FrameError(f"frame of {len(payload)} bytes is too short")
     view = memoryview(payload)
     body = view[:-4]
-    if zlib.crc32(body) != int.from_bytes(view[-4:], "little"):
+    if _crc32(body) != int.from_bytes(view[-4:], "little"):
         raise FrameError("frame CRC-32 mismatch (corrupted or truncated)")
     return body
 
