@@ -91,6 +91,7 @@ CASES = [
     # bench mesh
     ("bench-mesh-flag", C("bench", "mesh", "--bogus"), "--bogus"),
     ("bench-mesh-value", C("bench", "mesh", "--nodes", "0"), "--nodes"),
+    ("bench-mesh-blocks", C("bench", "mesh", "--nodes", "4", "--blocks", "0"), "--blocks"),
     ("bench-mesh-missing", C("bench", "mesh", "--nodes", "4", "--run", "{missing}"), "no checkpoint"),
     ("bench-mesh-corrupt", C("bench", "mesh", "--nodes", "4", "--run", "{corrupt}"), "not a readable checkpoint"),
     # mesh up
