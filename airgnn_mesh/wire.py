@@ -47,6 +47,7 @@ MAX_ID = (1 << 62)
 _DTYPES = {"f8": np.dtype("<f8"), "f4": np.dtype("<f4"), "i8": np.dtype("<i8")}
 _F8 = _DTYPES["f8"]
 _FLOAT_DTYPES = {"f8": _F8, "f4": _DTYPES["f4"]}
+_add_reduce = np.add.reduce
 
 
 class FrameError(ValueError):
@@ -201,9 +202,6 @@ def _fast_round(d: dict, t: str) -> Any:
     if type(miss) is not list:
         return None
     return RxFrame(i, d["l"], d["k"], n, ver, x, tuple(miss) if not miss else _node_list(d, "miss"))
-
-
-_add_reduce = np.add.reduce
 
 
 # ---- frames ------------------------------------------------------------------------------
@@ -361,12 +359,6 @@ def encode(frame: Any) -> bytes:
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
         d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
-    elif isinstance(frame, TxFrame):
-        d.update(i=frame.inference, l=frame.layer, k=frame.shift, n=frame.node, w=frame.weights_version,
-                 x=pack_array(frame.values))
-    elif isinstance(frame, RxFrame):
-        d.update(i=frame.inference, l=frame.layer, k=frame.shift, n=frame.node, tv=frame.topology_version,
-                 x=pack_array(frame.values), miss=[int(m) for m in frame.missing])
     elif isinstance(frame, OutFrame):
         d.update(i=frame.inference, n=frame.node, w=frame.weights_version,
                  x=None if frame.values is None else pack_array(frame.values),

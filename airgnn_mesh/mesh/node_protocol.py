@@ -87,7 +87,7 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
     Returns the state (updated in place) and the frames to send (TxFrame, OutFrame).
     """
     out: list = []
-    if type(event) is RxFrame:  # the frequent event first
+    if isinstance(event, RxFrame):  # the frequent event first
         _on_rx(state, event, now, out)
     elif isinstance(event, NewWeights):
         v = int(event.weights.version)
@@ -102,8 +102,6 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
             state.counters["rejected"] += 1
         else:
             state.inputs.append(event)
-    elif isinstance(event, RxFrame):
-        _on_rx(state, event, now, out)
     elif isinstance(event, Tick):
         run = state.running
         if run is not None and now > run.deadline:
