@@ -11,12 +11,19 @@ import json
 from typing import Sequence
 
 
+ROUTER_TX_QUEUE_DATA = 16  # batches per link for data (Zenoh 1.10's default: 2)
+
+
 def build_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = (),
-                 config_file: str | None = None, lease_ms: int | None = None, shared_memory: bool | None = None):
+                 config_file: str | None = None, lease_ms: int | None = None, shared_memory: bool | None = None,
+                 tx_queue_data: int | None = None):
     """A zenoh.Config: the file (json5) if given, then the explicit settings on top.
 
     ``shared_memory=False`` turns off Zenoh's shared-memory transport (a 16 MiB pool per
-    session, counted in each process's resident memory once touched)."""
+    session, counted in each process's resident memory once touched). ``tx_queue_data``: the
+    transmit queue of each link for data, in batches (up to 64 KiB each); a put with
+    congestion control BLOCK waits while its link's queue is full. A value set in the file
+    (other than Zenoh's default) wins over it."""
     import zenoh
 
     if mode not in ("peer", "client", "router"):
@@ -32,6 +39,9 @@ def build_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequ
         conf.insert_json5("transport/shared_memory/enabled", "true" if shared_memory else "false")
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    queue_key = "transport/link/tx/queue/size/data"
+    if tx_queue_data is not None and (not config_file or conf.get_json(queue_key) == zenoh.Config().get_json(queue_key)):
+        conf.insert_json5(queue_key, str(int(tx_queue_data)))
     return conf
 
 
@@ -60,6 +70,12 @@ def add_arguments(parser) -> None:
 
 
 def from_args(args, default_mode: str):
-    """The config of an entry point whose parser has :func:`add_arguments`."""
-    return build_config(args.mode or default_mode, args.listen, args.connect, args.zenoh_config,
-                        lease_ms=args.lease_ms, shared_memory=args.shared_memory)
+    """The config of an entry point whose parser has :func:`add_arguments`.
+
+    A router gets a transmit queue of ``ROUTER_TX_QUEUE_DATA`` batches per link: the channel
+    emulator sends every node its rx frame at once, and with Zenoh's default its puts of
+    B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/mesh.md, Run G)."""
+    mode = args.mode or default_mode
+    queue = ROUTER_TX_QUEUE_DATA if mode == "router" else None
+    return build_config(mode, args.listen, args.connect, args.zenoh_config,
+                        lease_ms=args.lease_ms, shared_memory=args.shared_memory, tx_queue_data=queue)

@@ -19,12 +19,13 @@ import msgpack
 import zenoh
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.emulation import EmulatorCore
+from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws
 
 
 def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Event,
-                 parent_pid: int | None = None) -> int:
-    """Serve until ``stop`` is set or the ``parent_pid`` process is gone."""
+                 parent_pid: int | None = None, draws: RoundDraws | None = None) -> int:
+    """Serve until ``stop`` is set or the ``parent_pid`` process is gone. ``draws``: large
+    rounds' realizations are drawn ahead on its worker thread (closed on return)."""
     q: queue.SimpleQueue = queue.SimpleQueue()
     counters = {"decode_rejected": 0, "topology_rejected": 0}
     alive_prefix = wire.alive_key(mesh, "node", "")
@@ -39,7 +40,8 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
 
     def on_stats(query: Any) -> None:
         c = dict(core.counters)
-        stats = {"role": "emulator", **c, "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
+        stats = {"role": "emulator", **c, **(draws.counters if draws else {}),
+                 "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
                  "topology_version": core.topology.version, "alive": len(core.alive), "open_rounds": len(core.rounds),
                  "suspect": sorted(core.suspect)}
         with query:
@@ -95,6 +97,7 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
                 query.reply(wire.key(mesh, "topology"), msgpack.packb(
                     {"ok": err is None, "error": err, "version": core.topology.version}))
 
+    core.draws = draws
     import gc; gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
     try:
@@ -120,5 +123,7 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             now = time.monotonic()
             publish(core.expire(now))
     finally:
+        if draws is not None:
+            draws.close()
         del token, subs, topo_q, stats_q, rounds_pub
     return 0

@@ -146,3 +146,12 @@ def test_spawner_byte_compiles_what_children_import():
         before = None
     assert ensure_bytecode() is True
     assert cached.exists() and (before is None or cached.stat().st_mtime_ns > before)
+
+
+def test_emulator_rejects_a_negative_draw_ahead_threshold(capsys):
+    from channel_emulator.__main__ import main as emulator_main
+
+    with pytest.raises(SystemExit) as exc:
+        emulator_main(["--mesh", "m", "--run", "/nonexistent", "--draw-ahead-min", "-1"])
+    assert exc.value.code == 2
+    assert "--draw-ahead-min must be >= 0, got -1" in capsys.readouterr().err

@@ -2,7 +2,8 @@
 
 One test body, two runtimes (a fixture): the in-process transport (no network, fast) and real
 processes over Zenoh (``mesh`` marker). Both go through the same keyed draws
-(``round_rng(seed, inference, layer, shift)``) as the centralized reference.
+(``round_rng(seed, inference, layer, shift)``) as the centralized reference. The Zenoh
+mesh's emulator draws every round ahead on its worker thread (``draw_ahead_min=1``).
 """
 
 import itertools
@@ -50,7 +51,7 @@ def run_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def zenoh_mesh(run_dir):
-    zm = ZenohMesh(run_dir, 12, mesh="equiv")
+    zm = ZenohMesh(run_dir, 12, mesh="equiv", draw_ahead_min=1)  # every round drawn ahead (RoundDraws)
     try:
         yield zm
     finally:
@@ -89,6 +90,9 @@ def test_mesh_equals_centralized(runtime, run_dir, channel):
     if not cfg.is_ideal:  # the draws matter: another seed gives other outputs
         other = CentralizedReference(ckpt.weights, ckpt.graph, cfg, SEED + 1).outputs(inference, x)
         assert np.max(np.abs(other - want)) > 1e-6
+    if isinstance(runtime, ZenohRuntime):  # the emulator used rounds it drew ahead
+        emu = next(st for st in runtime.zmesh.driver.stats() if st.get("role") == "emulator")
+        assert emu["drawn_ahead"] > 0 and emu["drawn_at_close"] == 0
 
 
 def test_topology_change_between_inferences(runtime, run_dir):

@@ -8,7 +8,7 @@ import pytest
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local, wire
 from airgnn_mesh.mesh import node_protocol as proto
-from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
+from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws, Topology
 from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 
@@ -169,3 +169,75 @@ def test_topology_versions():
     for i in range(6):
         out += emu.on_tx(wire.TxFrame(0, 0, 0, i, 1, np.ones((1, 1))), 0.0)
     assert {f.topology_version for f in out} == {2} and len(out) == 6
+
+
+# ---- drawing rounds ahead (RoundDraws) ------------------------------------------------------
+LAYOUT = [(0, 0, 1), (0, 1, 1), (1, 0, 3), (1, 1, 3)]  # (layer, shift, F) of one inference
+
+
+def run_inferences(emu, g, inferences, layout=LAYOUT, batch=2):
+    """Every node transmits every round of ``inferences``; returns {round id: y (B, N, F)}."""
+    got = {}
+    for inf in inferences:
+        for layer, shift, f in layout:
+            x = np.random.default_rng([inf, layer, shift]).normal(size=(batch, g.n_nodes, f))
+            out = []
+            for i in range(g.n_nodes):
+                out += emu.on_tx(wire.TxFrame(inf, layer, shift, i, 1, x[:, i, :]), 0.0)
+            assert len(out) == g.n_nodes
+            got[(inf, layer, shift)] = np.stack([fr.values for fr in sorted(out, key=lambda fr: fr.node)], axis=1)
+    return got
+
+
+def test_rounds_drawn_ahead_equal_rounds_drawn_at_close():
+    g, plain = core()
+    _, ahead = core()
+    ahead.draws = RoundDraws(min_values=1)
+    try:
+        want = run_inferences(plain, g, range(3))
+        got = run_inferences(ahead, g, range(3))
+        c = ahead.draws.counters
+    finally:
+        ahead.draws.close()
+    assert want.keys() == got.keys()
+    for rid in want:
+        assert np.array_equal(want[rid], got[rid]), rid
+    # the first inference is drawn as rounds open; later ones from the layout seen before
+    assert c["drawn_ahead"] == 3 * len(LAYOUT) and c["drawn_at_close"] == 0 and c["draws_wasted"] == 0
+
+
+def test_a_wrong_guess_is_dropped_never_used():
+    g, plain = core()
+    _, ahead = core()
+    ahead.draws = RoundDraws(min_values=1)
+    other = [(0, 0, 1), (0, 1, 2), (1, 0, 3), (1, 1, 3)]  # round (0, 1) changes its F from 1 to 2
+    try:
+        run_inferences(ahead, g, [0])
+        got = run_inferences(ahead, g, [1], layout=other)
+        c = ahead.draws.counters
+    finally:
+        ahead.draws.close()
+    want = run_inferences(plain, g, [1], layout=other)
+    for rid in want:
+        assert np.array_equal(want[rid], got[rid]), rid
+    assert c["draws_wasted"] >= 1
+
+
+def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted():
+    g, emu = core()
+    emu.draws = RoundDraws(min_values=10**9)
+    try:
+        run_inferences(emu, g, range(2))
+        assert emu.draws.counters["drawn_ahead"] == 0 and not emu.draws.pending
+    finally:
+        emu.draws.close()
+    per_round = 8 * (2 * g.n_nodes * 3 + 2 * g.n_edges)  # bytes of one (B=2, F=3) realization
+    draws = RoundDraws(min_values=1, max_bytes=2 * per_round)
+    topo = emu.topology
+    try:
+        for inf in range(5):  # guesses for inferences that never come
+            draws.opened(topo, (inf, 1, 0), (2, 3))
+        assert len(draws.pending) == 2 and draws.counters["draws_wasted"] == 3
+        assert {k[1][0] for k in draws.pending} == {3, 4}  # the newest kept
+    finally:
+        draws.close()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,8 @@ from ..graph import Graph
 from ..wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
+PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)
+PREFETCH_MAX_BYTES = 512 * 2**20  # realizations drawn ahead and not yet used, at most
 CLOSED_MEMORY = 65536
 WARM_ROUNDS = 3  # rounds not counted in the timing counters
 
@@ -73,6 +76,7 @@ class EmulatorCore:
         self.closed: OrderedDict = OrderedDict()
         self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1,
                          "collect_s": 0.0, "apply_s": 0.0}
+        self.draws: RoundDraws | None = None  # set: large rounds are drawn ahead, while they collect
 
     def warm_up(self) -> None:
         """Apply the channel once on zeros (imports, caches), so the first real round is not slow."""
@@ -119,6 +123,8 @@ class EmulatorCore:
             rnd = Round(rid, now + self.deadline_s, tuple(frame.values.shape), topology=self.topology,
                         pending={i for i in self.alive if i < n} - self.suspect, opened=now)
             self.rounds[rid] = rnd
+            if self.draws is not None:
+                self.draws.opened(rnd.topology, rid, rnd.shape)
         if frame.node >= rnd.topology.graph.n_nodes or frame.node in rnd.values or tuple(frame.values.shape) != rnd.shape:
             self.counters["rejected"] += 1
             return []
@@ -160,7 +166,8 @@ class EmulatorCore:
         while len(self.closed) > CLOSED_MEMORY:
             self.closed.popitem(last=False)
         t0 = time.perf_counter()
-        y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape)
+        real = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
+        y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, real)
         self.counters["rounds"] += 1
         self.counters["missing"] += len(missing)
         receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
@@ -174,12 +181,91 @@ class EmulatorCore:
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
 
-def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, shape: tuple[int, int]
-                ) -> tuple[np.ndarray, tuple[int, ...]]:
+def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
+    """Round ``round_id``'s realization: ``draw_realization(round_rng(seed, *round_id))``, per
+    sample, for frames of ``shape`` (B, F). It depends on the key and shape only, never on
+    the transmitted values, so it can be drawn before the round's frames arrive."""
+    b, f = shape
+    return ch.draw_realization(ch.round_rng(topo.seed, *round_id), topo.graph, topo.channel, b, f, per_sample=True)
+
+
+class RoundDraws:
+    """Draws large rounds' realizations ahead, on one worker thread.
+
+    A round's realization depends on its key and shape only (:func:`draw_round`), so it can be
+    drawn before its frames arrive. When round (i, l, k) closes, the next round of inference i
+    -- (i, l, k+1), else (i, l+1, 0), with the shape that round had in an earlier inference --
+    is drawn while the nodes compute what they will send in it; a round that nobody predicted
+    is drawn from its first frame on. ``take`` at close returns the very realization
+    :func:`draw_round` would give (a guess that turns out wrong is dropped, never used), so
+    results do not depend on this. numpy's generators and ufuncs release the GIL on large
+    arrays, so the draw runs beside the loop that decodes frames.
+
+    Rounds of fewer than ``min_values`` values (B x N x F) are drawn at close on the caller's
+    thread (a hand-off costs more than such a draw); at most ``max_bytes`` of realizations are
+    held ahead (the oldest guess
+    is dropped first).
+    """
+
+    def __init__(self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES) -> None:
+        self.min_values = int(min_values)
+        self.max_bytes = int(max_bytes)
+        self.pending: dict[tuple, tuple[Future, int]] = {}  # (topology version, round id, shape) -> (draw, bytes)
+        self.layout: dict[tuple[int, int], tuple[int, int]] = {}  # (layer, shift) -> shape last seen
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="emulator-draws")
+        self.counters = {"drawn_ahead": 0, "drawn_at_close": 0, "draws_wasted": 0}
+
+    def _submit(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> None:
+        b, f = shape
+        n_values = b * topo.graph.n_nodes * f
+        key = (topo.version, round_id, shape)
+        if n_values < self.min_values or key in self.pending:
+            return
+        fg = f if topo.channel.fading_block == "feature" else 1
+        n_bytes = 8 * (n_values + b * topo.graph.n_edges * fg)
+        if n_bytes > self.max_bytes:
+            return
+        while self.pending and sum(nb for _, nb in self.pending.values()) + n_bytes > self.max_bytes:
+            self.pending.pop(next(iter(self.pending)))[0].cancel()  # the oldest: likely a guess gone stale
+            self.counters["draws_wasted"] += 1
+        self.pending[key] = (self.pool.submit(draw_round, topo, round_id, shape), n_bytes)
+
+    def opened(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> None:
+        """Round ``round_id`` got its first frame, of ``shape``."""
+        if round_id[1:] in self.layout or len(self.layout) < MAX_OPEN_ROUNDS:
+            self.layout[round_id[1:]] = shape
+        self._submit(topo, round_id, shape)
+
+    def take(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
+        """The realization of a closing round; starts drawing the round predicted to come next."""
+        got = self.pending.pop((topo.version, round_id, shape), None)
+        for key in [k for k in self.pending if k[1] == round_id]:  # drawn for a shape it did not have
+            self.pending.pop(key)[0].cancel()
+            self.counters["draws_wasted"] += 1
+        inf, layer, shift = round_id
+        nxt = next((ls for ls in ((layer, shift + 1), (layer + 1, 0)) if ls in self.layout), None)
+        if nxt is not None:
+            self._submit(topo, (inf, *nxt), self.layout[nxt])
+        if got is None:
+            self.counters["drawn_at_close"] += 1
+            return draw_round(topo, round_id, shape)
+        self.counters["drawn_ahead"] += 1
+        return got[0].result(timeout=60.0)  # CPU only, no I/O: 60 s would mean a broken worker
+
+    def close(self) -> None:
+        for fut, _ in self.pending.values():
+            fut.cancel()
+        self.pending.clear()
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, shape: tuple[int, int],
+                realization: ch.Realization | None = None) -> tuple[np.ndarray, tuple[int, ...]]:
     """y (B, N, F) of one round from the senders' frames ``values`` (node -> (B, F)).
 
-    Draws ``round_rng(seed, *round_id)`` per sample and calls ``channel.apply`` with the
-    senders that did not transmit silenced (tx_mask). Returns (y, missing senders).
+    Draws ``round_rng(seed, *round_id)`` per sample (:func:`draw_round`, unless the round's
+    ``realization`` was drawn ahead) and calls ``channel.apply`` with the senders that did not
+    transmit silenced (tx_mask). Returns (y, missing senders).
     """
     graph = topo.graph
     b, f = shape
@@ -191,7 +277,7 @@ def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, sh
     if missing:
         mask = np.ones(graph.n_nodes)
         mask[list(missing)] = 0.0
-    real = ch.draw_realization(ch.round_rng(topo.seed, *round_id), graph, topo.channel, b, f, per_sample=True)
+    real = draw_round(topo, round_id, shape) if realization is None else realization
     return ch.apply(x, real, graph, mask), missing
 
 

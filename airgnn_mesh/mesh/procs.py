@@ -70,6 +70,7 @@ class MeshSpec:
     port: int = 0  # 0: pick a free port
     seed: int | None = None  # channel seed (None: the run's seed)
     deadline_ms: float = 1000.0  # emulator round deadline
+    draw_ahead_min: int | None = None  # emulator: rounds of at least this many values are drawn ahead (None: its default)
     rx_timeout_s: float = 5.0  # node: wait for one round's rx
     log_dir: Path | None = None
     shared_memory: bool = False  # Zenoh shared memory: off (measured faster here, 16 MiB less RSS per process)
@@ -155,6 +156,8 @@ class MeshProcesses:
                "--deadline-ms", str(s.deadline_ms)]
         if s.seed is not None:
             emu += ["--seed", str(s.seed)]
+        if s.draw_ahead_min is not None:
+            emu += ["--draw-ahead-min", str(int(s.draw_ahead_min))]
         return emu + self._common_args("emulator")
 
     def weights_args(self) -> list[str]:

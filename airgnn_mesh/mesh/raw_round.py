@@ -19,10 +19,10 @@ import time
 def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
     import zenoh
 
-    from ..zenoh_config import build_config
+    from ..zenoh_config import ROUTER_TX_QUEUE_DATA, build_config
 
     q: queue.SimpleQueue = queue.SimpleQueue()
-    with zenoh.open(build_config("router", listen=[endpoint])) as s:
+    with zenoh.open(build_config("router", listen=[endpoint], tx_queue_data=ROUTER_TX_QUEUE_DATA)) as s:
         sub = s.declare_subscriber("rawbench/tx/*", lambda smp: q.put(smp.payload.to_bytes()))
         pubs = [s.declare_publisher(f"rawbench/rx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
                 for i in range(n)]
