@@ -3,7 +3,8 @@
 Each round every client puts one frame of ``size`` bytes on ``rawbench/tx/<i>``; when the relay
 has all N it answers each on ``rawbench/rx/<i>``; a client waits for its answer, then puts the
 next. This is the mesh's round with no protocol, no channel math and no decoding: the
-per-message cost of Zenoh + Python on this machine. The relay prints the per-round seconds
+per-message cost of Zenoh + Python on this machine, received the way the mesh's processes
+receive (callback -> queue -> main thread). The relay prints the per-round seconds
 (JSON) on stdout. ``python -m airgnn_mesh.mesh.raw_round relay|client ...``.
 """
 
@@ -44,15 +45,15 @@ def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
 
 
 def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
-    import threading
-
+    """Receives like a node agent: the callback queues the payload's bytes, the main thread
+    takes them (a ``threading.Event`` client, the baseline until Run G, was 7-17% slower)."""
     import zenoh
 
     from ..zenoh_config import build_config
 
-    ev = threading.Event()
+    q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(build_config("client", connect=[endpoint])) as s:
-        sub = s.declare_subscriber(f"rawbench/rx/{i}", lambda smp: ev.set())
+        sub = s.declare_subscriber(f"rawbench/rx/{i}", lambda smp: q.put(smp.payload.to_bytes()))
         pub = s.declare_publisher(f"rawbench/tx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         deadline = time.monotonic() + 60
         while not pub.matching_status.matching and time.monotonic() < deadline:
@@ -60,9 +61,10 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
         # the relay's rx publisher must see our subscriber before round 1: wait for one echo
         payload = b"\x00" * size
         for _ in range(n_rounds):
-            ev.clear()
             pub.put(payload)
-            if not ev.wait(60):
+            try:
+                q.get(timeout=60)
+            except queue.Empty:
                 return 1
         del sub
     return 0
