@@ -241,3 +241,11 @@ def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted():
         assert {k[1][0] for k in draws.pending} == {3, 4}  # the newest kept
     finally:
         draws.close()
+    draws = RoundDraws(min_values=1, stale_after=2)
+    try:
+        draws.opened(topo, (0, 1, 0), (2, 3))  # a round whose inference is abandoned
+        for inf in range(1, 4):
+            draws.take(topo, (inf, 0, 0), (2, 3))
+        assert (topo.version, (0, 1, 0), (2, 3)) not in draws.pending and draws.counters["draws_wasted"] == 1
+    finally:
+        draws.close()

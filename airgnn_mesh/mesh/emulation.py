@@ -203,14 +203,18 @@ class RoundDraws:
 
     Rounds of fewer than ``min_values`` values (B x N x F) are drawn at close on the caller's
     thread (a hand-off costs more than such a draw); at most ``max_bytes`` of realizations are
-    held ahead (the oldest guess
-    is dropped first).
+    held ahead (the oldest guess is dropped first), and a guess not used within ``stale_after``
+    closed rounds (its inference was abandoned, or the topology changed) is dropped.
     """
 
-    def __init__(self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES) -> None:
+    def __init__(self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES,
+                 stale_after: int = 64) -> None:
         self.min_values = int(min_values)
         self.max_bytes = int(max_bytes)
-        self.pending: dict[tuple, tuple[Future, int]] = {}  # (topology version, round id, shape) -> (draw, bytes)
+        self.stale_after = int(stale_after)
+        self.closed = 0  # rounds taken so far
+        # (topology version, round id, shape) -> (draw, bytes, self.closed when submitted)
+        self.pending: dict[tuple, tuple[Future, int, int]] = {}
         self.layout: dict[tuple[int, int], tuple[int, int]] = {}  # (layer, shift) -> shape last seen
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="emulator-draws")
         self.counters = {"drawn_ahead": 0, "drawn_at_close": 0, "draws_wasted": 0}
@@ -225,10 +229,13 @@ class RoundDraws:
         n_bytes = 8 * (n_values + b * topo.graph.n_edges * fg)
         if n_bytes > self.max_bytes:
             return
-        while self.pending and sum(nb for _, nb in self.pending.values()) + n_bytes > self.max_bytes:
-            self.pending.pop(next(iter(self.pending)))[0].cancel()  # the oldest: likely a guess gone stale
-            self.counters["draws_wasted"] += 1
-        self.pending[key] = (self.pool.submit(draw_round, topo, round_id, shape), n_bytes)
+        while self.pending and sum(p[1] for p in self.pending.values()) + n_bytes > self.max_bytes:
+            self._drop(next(iter(self.pending)))  # the oldest: likely a guess gone stale
+        self.pending[key] = (self.pool.submit(draw_round, topo, round_id, shape), n_bytes, self.closed)
+
+    def _drop(self, key: tuple) -> None:
+        self.pending.pop(key)[0].cancel()
+        self.counters["draws_wasted"] += 1
 
     def opened(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> None:
         """Round ``round_id`` got its first frame, of ``shape``."""
@@ -239,9 +246,10 @@ class RoundDraws:
     def take(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
         """The realization of a closing round; starts drawing the round predicted to come next."""
         got = self.pending.pop((topo.version, round_id, shape), None)
-        for key in [k for k in self.pending if k[1] == round_id]:  # drawn for a shape it did not have
-            self.pending.pop(key)[0].cancel()
-            self.counters["draws_wasted"] += 1
+        self.closed += 1
+        for key, (_, _, since) in list(self.pending.items()):
+            if key[1] == round_id or self.closed - since > self.stale_after:  # a wrong shape, or unused
+                self._drop(key)
         inf, layer, shift = round_id
         nxt = next((ls for ls in ((layer, shift + 1), (layer + 1, 0)) if ls in self.layout), None)
         if nxt is not None:
@@ -253,7 +261,7 @@ class RoundDraws:
         return got[0].result(timeout=60.0)  # CPU only, no I/O: 60 s would mean a broken worker
 
     def close(self) -> None:
-        for fut, _ in self.pending.values():
+        for fut, _, _ in self.pending.values():
             fut.cancel()
         self.pending.clear()
         self.pool.shutdown(wait=True, cancel_futures=True)
