@@ -39,6 +39,24 @@ def test_deploy_has_the_configs_of_the_issue():
     assert (DEPLOY / "README.md").is_file()
 
 
+def test_routers_get_a_deeper_tx_queue_unless_their_file_sets_one(tmp_path):
+    import argparse
+
+    from airgnn_mesh import zenoh_config
+
+    key = "transport/link/tx/queue/size/data"
+    parser = argparse.ArgumentParser()
+    zenoh_config.add_arguments(parser)
+    depth = lambda argv, mode: int(zenoh_config.from_args(parser.parse_args(argv), mode).get_json(key))  # noqa: E731
+    default = int(zenoh.Config().get_json(key))
+    assert depth([], "router") == zenoh_config.ROUTER_TX_QUEUE_DATA != default
+    assert depth([], "client") == default
+    assert depth(["--zenoh-config", str(DEPLOY / "router.json5")], "router") == zenoh_config.ROUTER_TX_QUEUE_DATA
+    own = tmp_path / "own.json5"
+    own.write_text('{ mode: "router", transport: { link: { tx: { queue: { size: { data: 8 } } } } } }')
+    assert depth(["--zenoh-config", str(own)], "router") == 8  # the file's own value wins
+
+
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_config_parses(path):
     conf = zenoh.Config.from_file(str(path))
