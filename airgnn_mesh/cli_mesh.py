@@ -92,14 +92,20 @@ def _check_positive(name: str, value: Any) -> None:
 
 # ---- mesh up --------------------------------------------------------------------------------
 def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, seed: int | None = None,
-               deadline_ms: float = 1000.0, rx_timeout_s: float = 5.0, ready_timeout_s: float = 60.0, **spec_kw):
+               deadline_ms: float = 1000.0, rx_timeout_s: float = 5.0, ready_timeout_s: float = 60.0,
+               start_concurrency: int | None = None, **spec_kw):
     """Spawn and wait for a mesh. Returns (MeshProcesses, ready_seconds); stops it on failure.
 
     ``spec_kw``: more MeshSpec fields (secure_dir, roles, node_ids, listen, connect). Only a
     host that runs every role waits for readiness (a driver session: the driver's config when
-    secure); a part of a multi-host mesh is ready once spawned (and its router listens)."""
+    secure), and it paces the node agents' start (``start_concurrency`` at once, default
+    ``pacing.START_CONCURRENCY``; 0: all at once); a part of a multi-host mesh is ready once
+    spawned (and its router listens)."""
+    import contextlib
+
     from .checkpoint import load_checkpoint
     from .mesh.driver import ZenohDriver
+    from .mesh.pacing import START_CONCURRENCY, StartPacer
     from .mesh.procs import ROLES, MeshProcesses, MeshSpec
 
     ckpt = load_checkpoint(run_dir)
@@ -111,10 +117,21 @@ def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, see
                                 rx_timeout_s=rx_timeout_s, **spec_kw))
     t0 = time.monotonic()
     try:
-        mp.start(timeout_s=ready_timeout_s)
-        if set(ROLES) <= set(mp.spec.roles):
-            with _open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver")) as session:
-                ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs).wait_ready(len(mp.spec.nodes()), ready_timeout_s)
+        if not set(ROLES) <= set(mp.spec.roles):
+            mp.start(timeout_s=ready_timeout_s)
+            return mp, time.monotonic() - t0
+        with contextlib.ExitStack() as stack:
+            drivers: list = []
+
+            def driver() -> ZenohDriver:
+                if not drivers:
+                    session = stack.enter_context(_open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver")))
+                    drivers.append(ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs))
+                return drivers[0]
+
+            limit = START_CONCURRENCY if start_concurrency is None else start_concurrency
+            mp.start(timeout_s=ready_timeout_s, node_gate=StartPacer(driver, limit))
+            driver().wait_ready(len(mp.spec.nodes()), ready_timeout_s)
     except BaseException:
         mp.stop()
         raise

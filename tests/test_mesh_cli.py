@@ -155,3 +155,30 @@ def test_emulator_rejects_a_negative_draw_ahead_threshold(capsys):
         emulator_main(["--mesh", "m", "--run", "/nonexistent", "--draw-ahead-min", "-1"])
     assert exc.value.code == 2
     assert "--draw-ahead-min must be >= 0, got -1" in capsys.readouterr().err
+
+
+def test_start_pacer_waits_for_nodes_and_stops_pacing_when_they_stall():
+    from airgnn_mesh.mesh.pacing import StartPacer
+
+    class FakeDriver:
+        def __init__(self, up_until: int):
+            self.calls, self.up_until = [], up_until
+
+        def wait_nodes(self, count, timeout_s):
+            self.calls.append(count)
+            return count <= self.up_until  # nodes 1..up_until come up, then none
+
+    opened = []
+    drv = FakeDriver(up_until=10**6)
+    pacer = StartPacer(lambda: opened.append(1) or drv, limit=4)
+    for k in range(10):
+        pacer(k)
+    assert drv.calls == [1, 2, 3, 4, 5, 6] and opened == [1]  # spawn k waits for k - 3 alive; one session
+    stalled = FakeDriver(up_until=2)
+    pacer = StartPacer(lambda: stalled, limit=4, stall_s=0.01)
+    for k in range(10):
+        pacer(k)
+    assert stalled.calls == [1, 2, 3] and pacer.stalled  # the third wait fails: the rest spawn at once
+    none = StartPacer(lambda: pytest.fail("no pacing, no session"), limit=0)
+    for k in range(10):
+        none(k)

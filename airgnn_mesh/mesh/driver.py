@@ -107,6 +107,17 @@ class ZenohDriver:
                     time.sleep(0.005)
         return time.monotonic() - t0
 
+    def wait_nodes(self, count: int, timeout_s: float) -> bool:
+        """Wait until at least ``count`` nodes are alive (holding weights); False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while len(self.alive["node"]) < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(left)
+        return True
+
     def alive_nodes(self) -> set:
         """The node ids whose liveliness token is up now (they hold weights)."""
         with self._cv:

@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -176,15 +177,18 @@ class MeshProcesses:
             return self.node_args(int(name[5:]))
         raise ValueError(f"no mesh process is called {name!r}")
 
-    def start(self, timeout_s: float = 30.0) -> "MeshProcesses":
-        """Spawn everything; on any failure stop what was already spawned, then re-raise."""
+    def start(self, timeout_s: float = 30.0, node_gate: Callable[[int], None] | None = None) -> "MeshProcesses":
+        """Spawn everything; on any failure stop what was already spawned, then re-raise.
+
+        ``node_gate(k)``, if given, is called before the k-th node agent (0-based) is spawned,
+        after the emulator and the weights service: it may block to pace the start-up."""
         try:
-            return self._start(timeout_s)
+            return self._start(timeout_s, node_gate)
         except BaseException:
             self.stop()
             raise
 
-    def _start(self, timeout_s: float) -> "MeshProcesses":
+    def _start(self, timeout_s: float, node_gate: Callable[[int], None] | None = None) -> "MeshProcesses":
         s = self.spec
         unknown = set(s.roles) - set(ROLES)
         if unknown:
@@ -207,7 +211,9 @@ class MeshProcesses:
             wait_listening(s.port, timeout_s, self.procs["emulator"])
         if "weights" in s.roles:
             self._spawn("weights", self.weights_args())
-        for i in s.nodes():
+        for k, i in enumerate(s.nodes()):
+            if node_gate is not None:
+                node_gate(k)
             self._spawn(f"node-{i}", self.node_args(i))
         return self
 

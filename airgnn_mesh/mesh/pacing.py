@@ -1,0 +1,42 @@
+"""Paced start-up of a local mesh's node agents: at most a few start at once.
+
+Started all at once, 100 node agents on 2 cores spent ~12% more CPU in total to start (each
+one's imports run with caches thrashed by the others) and the mesh was ready ~8% later than
+with 2-4 starting at a time (docs/mesh.md, Run G). :class:`StartPacer` is the ``node_gate``
+of :meth:`airgnn_mesh.mesh.procs.MeshProcesses.start`: before spawning the k-th node agent it
+waits, through a driver's liveliness view, until at most ``limit`` spawned nodes are not yet
+alive with their weights.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any
+
+START_CONCURRENCY = max(2, 2 * (os.cpu_count() or 1))  # node agents starting at once
+STALL_S = 10.0  # no node came up for this long: stop pacing (the readiness wait reports why)
+
+
+class StartPacer:
+    """``node_gate(k)``: blocks until fewer than ``limit`` of the k nodes spawned so far are
+    still starting. ``open_driver()`` gives a :class:`airgnn_mesh.mesh.driver.ZenohDriver`,
+    called once, at the first gate (the emulator, the router, listens by then). If no node
+    comes up for ``stall_s`` (a broken weights service, say), pacing stops and the rest are
+    spawned at once, so a failing start fails in the readiness wait, not 100 stalls later.
+    ``limit`` <= 0: no pacing."""
+
+    def __init__(self, open_driver: Callable[[], Any], limit: int = START_CONCURRENCY, stall_s: float = STALL_S) -> None:
+        self.open_driver = open_driver
+        self.limit = int(limit)
+        self.stall_s = float(stall_s)
+        self.driver: Any = None
+        self.stalled = False
+
+    def __call__(self, k: int) -> None:
+        if self.limit <= 0 or self.stalled or k < self.limit:
+            return
+        if self.driver is None:
+            self.driver = self.open_driver()
+        if not self.driver.wait_nodes(k - self.limit + 1, self.stall_s):
+            self.stalled = True
