@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 from . import wire
 from .checkpoint import CheckpointError, digest, weights_from_arrays, weights_to_arrays
 from .local import ModelWeights
+from .zenoh_wait import wait_matching
 
 
 def weights_frame(weights: ModelWeights, version: int | None = None) -> wire.WeightsFrame:
@@ -183,10 +183,7 @@ def publish_weights(session: Any, mesh: str, weights: ModelWeights, version: int
         version = max(int(weights.version), (cur or 0) + 1)
     frame = weights_frame(weights, version)
     pub = session.declare_publisher(wire.key(mesh, "weights"), congestion_control=zenoh.CongestionControl.BLOCK)
-    deadline = time.monotonic() + timeout_s
-    while not pub.matching_status.matching:
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"no subscriber on {wire.key(mesh, 'weights')} within {timeout_s:g} s (is the mesh up?)")
-        time.sleep(0.01)
+    if not wait_matching(pub, timeout_s):
+        raise TimeoutError(f"no subscriber on {wire.key(mesh, 'weights')} within {timeout_s:g} s (is the mesh up?)")
     pub.put(wire.encode(frame))
     return frame.version

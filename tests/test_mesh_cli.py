@@ -182,3 +182,24 @@ def test_start_pacer_waits_for_nodes_and_stops_pacing_when_they_stall():
     none = StartPacer(lambda: pytest.fail("no pacing, no session"), limit=0)
     for k in range(10):
         none(k)
+
+
+def test_wait_matching_wakes_on_the_first_subscriber_and_times_out_without_one():
+    import threading
+
+    import zenoh
+
+    from airgnn_mesh.zenoh_config import build_config
+    from airgnn_mesh.zenoh_wait import wait_matching
+
+    with zenoh.open(build_config("peer", listen=["tcp/127.0.0.1:0"])) as s:  # loopback only
+        pub = s.declare_publisher("airgnn-test/matching/x")
+        assert wait_matching(pub, 0.05) is False  # nobody subscribes: False after the timeout
+        subs = []
+        t = threading.Timer(0.05, lambda: subs.append(s.declare_subscriber("airgnn-test/matching/x", lambda smp: None)))
+        t.start()
+        try:
+            assert wait_matching(pub, 10.0) is True  # woken by the match, long before 10 s
+        finally:
+            t.join()
+        assert pub.matching_status.matching and wait_matching(pub, 0.0) is True

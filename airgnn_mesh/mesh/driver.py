@@ -20,6 +20,7 @@ import numpy as np
 import zenoh
 
 from .. import wire
+from ..zenoh_wait import wait_matching
 
 
 class MeshTimeoutError(TimeoutError):
@@ -100,11 +101,8 @@ class ZenohDriver:
                 self._cv.wait(left)
             nodes = sorted(self.alive["node"])
         for i in nodes:
-            if i in self._pubs:
-                while not self._pubs[i].matching_status.matching:
-                    if time.monotonic() > deadline:
-                        raise MeshTimeoutError(f"input publisher of node {i} matched no subscriber in {timeout_s:g} s")
-                    time.sleep(0.005)
+            if i in self._pubs and not wait_matching(self._pubs[i], deadline - time.monotonic()):
+                raise MeshTimeoutError(f"input publisher of node {i} matched no subscriber in {timeout_s:g} s")
         return time.monotonic() - t0
 
     def wait_nodes(self, count: int, timeout_s: float) -> bool:

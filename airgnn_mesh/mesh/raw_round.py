@@ -50,15 +50,14 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
     import zenoh
 
     from ..zenoh_config import build_config
+    from ..zenoh_wait import wait_matching
 
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(build_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(f"rawbench/rx/{i}", lambda smp: q.put(smp.payload.to_bytes()))
         pub = s.declare_publisher(f"rawbench/tx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-        deadline = time.monotonic() + 60
-        while not pub.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.005)
-        # the relay's rx publisher must see our subscriber before round 1: wait for one echo
+        if not wait_matching(pub, 60.0):  # a put before the relay subscribes is lost
+            return 1
         payload = b"\x00" * size
         for _ in range(n_rounds):
             pub.put(payload)
