@@ -46,11 +46,13 @@ def wait_for(predicate, timeout_s=10.0, what="condition"):
         time.sleep(0.02)
 
 
-@pytest.mark.parametrize("n_inferences,kill_at", [
-    (20, 6), pytest.param(200, 60, marks=pytest.mark.slow)])
-def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at):
+@pytest.mark.parametrize("n_inferences,kill_at,draw_ahead_min", [
+    (20, 6, 1), pytest.param(200, 60, None, marks=pytest.mark.slow)])
+def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at, draw_ahead_min):
+    """The fast case has the emulator draw every round ahead (``RoundDraws``), the slow one
+    draws each round when it closes (the default for rounds this small)."""
     deadline_ms = 1000.0
-    zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms)
+    zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms, draw_ahead_min=draw_ahead_min)
     ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
     survivors = [i for i in range(12) if i != DEAD]
     n_rounds = sum(l.n_shifts for l in zm.ckpt.weights.layers)
@@ -73,6 +75,7 @@ def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, 
     emu = next(s for s in zm.driver.stats() if s["role"] == "emulator")
     assert emu["rounds"] == n_inferences * n_rounds
     assert emu["missing"] == (n_inferences - kill_at) * n_rounds
+    assert (emu["drawn_ahead"] > 0) == (draw_ahead_min is not None)
 
 
 def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
