@@ -33,6 +33,7 @@ from ..wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 MAX_OPEN_ROUNDS = 4096
 PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)
 PREFETCH_MAX_BYTES = 512 * 2**20  # realizations drawn ahead and not yet used, at most
+LAYOUT_MAX = 1024  # (layer, shift) -> shape entries RoundDraws remembers (bogus round ids cannot grow it)
 CLOSED_MEMORY = 65536
 WARM_ROUNDS = 3  # rounds not counted in the timing counters
 
@@ -239,7 +240,7 @@ class RoundDraws:
 
     def opened(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> None:
         """Round ``round_id`` got its first frame, of ``shape``."""
-        if round_id[1:] in self.layout or len(self.layout) < MAX_OPEN_ROUNDS:
+        if round_id[1:] in self.layout or len(self.layout) < LAYOUT_MAX:
             self.layout[round_id[1:]] = shape
         self._submit(topo, round_id, shape)
 
