@@ -27,6 +27,7 @@ Frames (shapes per node; B = samples in the frame, F = values per sample):
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -183,6 +184,13 @@ def _ids_ok(*ids: Any) -> bool:
     return True
 
 
+def _ids_below(values: list, bound: int) -> bool:
+    for v in values:
+        if type(v) is not int or not 0 <= v < bound:
+            return False
+    return True
+
+
 def _fast_round(d: dict, t: str) -> Any:
     """tx / rx frames without a Python call per field, or None (then the full path runs)."""
     i, n = d.get("i"), d.get("n")
@@ -202,6 +210,85 @@ def _fast_round(d: dict, t: str) -> Any:
     if type(miss) is not list:
         return None
     return RxFrame(i, d["l"], d["k"], n, ver, x, tuple(miss) if not miss else _node_list(d, "miss"))
+
+
+# ---- the round frames' canonical layout (a node's and the emulator's per-round cost) ------
+def _fixstr(text: str) -> bytes:
+    return bytes([0xA0 | len(text)]) + text.encode()
+
+
+def _round_layout(t: str, version_key: str) -> tuple[struct.Struct, tuple[bytes, ...]]:
+    """(struct, constants) of a tx/rx frame as :func:`encode` writes it: the msgpack map
+    ``{"v", "t", "i", "l", "k", "n", <version_key>, "x": {"dt": "f8", "sh": [B, F], "b": ...}}``
+    (rx: then ``"miss"``) with every integer at a fixed width (uint64 ``i`` and the version,
+    uint16 ``l`` / ``k``, uint32 ``n``, ``B``, ``F``, bin32 ``b``). Any msgpack reader reads
+    it as the same map; :func:`_canonical_round` reads it with one ``struct`` call."""
+    consts = (bytes([0x88 if t == "tx" else 0x89]) + _fixstr("v") + bytes([WIRE_VERSION]) + _fixstr("t") + _fixstr(t)
+              + _fixstr("i") + b"\xcf",
+              _fixstr("l") + b"\xcd", _fixstr("k") + b"\xcd", _fixstr("n") + b"\xce", _fixstr(version_key) + b"\xcf",
+              _fixstr("x") + b"\x83" + _fixstr("dt") + _fixstr("f8") + _fixstr("sh") + b"\x92\xce", b"\xce",
+              _fixstr("b") + b"\xc6")
+    return struct.Struct(">" + "".join(f"{len(c)}s{code}" for c, code in zip(consts, "QHHIQIII"))), consts
+
+
+_TX_LAYOUT, _TX_CONSTS = _round_layout("tx", "w")
+_RX_LAYOUT, _RX_CONSTS = _round_layout("rx", "tv")
+_MISS_KEY = _fixstr("miss")
+_NO_MISSING = _MISS_KEY + b"\x90"  # "miss": []
+
+
+def _encode_round(layout: struct.Struct, c: tuple, frame: Any, version: int, tail: bytes) -> bytes:
+    x = frame.values
+    b, f = x.shape
+    data = x.tobytes()
+    body = layout.pack(c[0], frame.inference, c[1], frame.layer, c[2], frame.shift, c[3], frame.node, c[4], version,
+                       c[5], b, c[6], f, c[7], len(data)) + data + tail
+    return body + _crc32(body).to_bytes(4, "little")
+
+
+def _canonical_round(body: memoryview, expect: str | None) -> Any:
+    """A tx/rx frame in the canonical layout, validated as :func:`_fast_round` validates it;
+    None for anything else (the msgpack path then accepts it or says why not)."""
+    if not body:
+        return None
+    head = body[0]
+    if head == 0x88:
+        t, layout, consts = "tx", _TX_LAYOUT, _TX_CONSTS
+    elif head == 0x89:
+        t, layout, consts = "rx", _RX_LAYOUT, _RX_CONSTS
+    else:
+        return None
+    size = layout.size
+    if (expect is not None and expect != t) or len(body) < size:
+        return None
+    h = layout.unpack_from(body)
+    if h[0::2] != consts:
+        return None
+    i, l, k, n, ver, b, f, nb = h[1::2]
+    end = size + nb
+    if (i > MAX_ID or l > 1024 or k > 1024 or n >= MAX_NODES or ver > MAX_ID or not 1 <= b <= MAX_BATCH
+            or not 1 <= f <= MAX_FEATURES or b * f > MAX_ELEMENTS or nb != 8 * b * f or len(body) < end):
+        return None
+    missing: tuple = ()
+    if t == "tx":
+        if len(body) != end:
+            return None
+    elif body[end:] != _NO_MISSING:
+        if body[end:end + 5] != _MISS_KEY:
+            return None
+        try:  # the map's last value
+            miss = msgpack.unpackb(body[end + 5:])
+        except Exception:  # noqa: BLE001 - any msgpack error: the full path says what is wrong
+            return None
+        if type(miss) is not list or not miss or len(miss) > MAX_NODES or not _ids_below(miss, MAX_NODES):
+            return None
+        missing = tuple(miss)
+    data = body[size:end]
+    total = sum(data.cast("d")) if nb <= 2048 else _add_reduce(np.frombuffer(data, _F8), None)
+    if not math.isfinite(total):
+        return None
+    x = np.ndarray((b, f), _F8, data)  # read-only view of the payload
+    return TxFrame(i, l, k, n, ver, x) if t == "tx" else RxFrame(i, l, k, n, ver, x, missing)
 
 
 # ---- frames ------------------------------------------------------------------------------
@@ -348,14 +435,19 @@ def unseal(payload: bytes) -> bytes:
 def encode(frame: Any) -> bytes:
     """Frame -> wire bytes (msgpack + CRC-32)."""
     cls = type(frame)
-    if cls is RxFrame:  # the hot frames first, as one literal each
-        return seal(msgpack.packb({"v": WIRE_VERSION, "t": "rx", "i": frame.inference, "l": frame.layer, "k": frame.shift,
-                                   "n": frame.node, "tv": frame.topology_version, "x": pack_array(frame.values),
-                                   "miss": [int(m) for m in frame.missing]}, use_bin_type=True))
-    if cls is TxFrame:
+    if cls is RxFrame or cls is TxFrame:  # the hot frames first: canonical layout when float64 (B, F)
+        x = frame.values
+        if type(x) is np.ndarray and x.dtype is _F8 and x.ndim == 2:
+            if cls is TxFrame:
+                return _encode_round(_TX_LAYOUT, _TX_CONSTS, frame, frame.weights_version, b"")
+            tail = _NO_MISSING if not frame.missing else _MISS_KEY + msgpack.packb([int(m) for m in frame.missing])
+            return _encode_round(_RX_LAYOUT, _RX_CONSTS, frame, frame.topology_version, tail)
+        if cls is RxFrame:
+            return seal(msgpack.packb({"v": WIRE_VERSION, "t": "rx", "i": frame.inference, "l": frame.layer,
+                                       "k": frame.shift, "n": frame.node, "tv": frame.topology_version,
+                                       "x": pack_array(x), "miss": [int(m) for m in frame.missing]}, use_bin_type=True))
         return seal(msgpack.packb({"v": WIRE_VERSION, "t": "tx", "i": frame.inference, "l": frame.layer, "k": frame.shift,
-                                   "n": frame.node, "w": frame.weights_version, "x": pack_array(frame.values)},
-                                  use_bin_type=True))
+                                   "n": frame.node, "w": frame.weights_version, "x": pack_array(x)}, use_bin_type=True))
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
         d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
@@ -380,8 +472,9 @@ def encode(frame: Any) -> bytes:
 def decode(payload: bytes, expect: str | None = None, fast: bool = True) -> Any:
     """msgpack bytes -> validated frame. Raises FrameError (never anything else).
 
-    ``fast=False`` skips the flat validator of tx/rx frames (:func:`_fast_round`) and runs the
-    per-field ones only: both accept the same frames (tests/test_fuzz.py checks it).
+    ``fast=False`` skips the canonical-layout reader of tx/rx frames (:func:`_canonical_round`)
+    and their flat validator (:func:`_fast_round`) and runs the per-field validators only: all
+    three accept the same frames (tests/test_fuzz.py checks it).
     """
     try:
         return _decode(payload, expect, fast)
@@ -394,7 +487,12 @@ def decode(payload: bytes, expect: str | None = None, fast: bool = True) -> Any:
 def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
     if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > (1 << 30):
         raise FrameError("payload is not bytes")
-    d = msgpack.unpackb(unseal(payload), raw=False, strict_map_key=True, max_bin_len=1 << 30)
+    body = unseal(payload)
+    if fast:
+        frame = _canonical_round(body, expect)
+        if frame is not None:
+            return frame
+    d = msgpack.unpackb(body, raw=False, strict_map_key=True, max_bin_len=1 << 30)
     if not isinstance(d, dict):
         raise FrameError("frame is not a map")
     if d.get("v") != WIRE_VERSION:

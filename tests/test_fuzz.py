@@ -228,6 +228,70 @@ def test_fast_round_validator_accepts_what_the_full_one_does(t):
 
 
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
+@given(st.sampled_from(["tx", "rx"]), st.sampled_from([(1, 1), (1, 32), (3, 2), (40, 9)]), st.sampled_from([(), (0, 3)]),
+       st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308]), st.data())
+def test_canonical_round_layout_reads_what_msgpack_reads(t, shape, missing, fill, data):
+    """float64 tx/rx frames are written with fixed-width integers and read with one ``struct``
+    call (``wire._canonical_round``); byte mutations of such frames (sealed afresh, so the
+    body itself is judged) must decode to exactly what the msgpack path gives, frame for
+    frame, rejection for rejection."""
+    x = np.full(shape, fill)
+    ints = st.sampled_from([0, 1, 1024, wire.MAX_NODES - 1, wire.MAX_ID])
+    ids = [data.draw(ints) for _ in range(5)]
+    ids[1], ids[2], ids[3] = ids[1] % 1025, ids[2] % 1025, ids[3] % wire.MAX_NODES
+    frame = (wire.TxFrame(*ids[:5], x) if t == "tx" else wire.RxFrame(*ids[:5], x, missing))
+    buf = bytearray(wire.unseal(wire.encode(frame)))
+    for _ in range(data.draw(st.integers(0, 3))):
+        op = data.draw(st.sampled_from(["flip", "set", "cut", "insert", "delete"]))
+        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
+        if op == "flip" and buf:
+            buf[i] ^= 1 << data.draw(st.integers(0, 7))
+        elif op == "set" and buf:
+            buf[i] = data.draw(st.integers(0, 255))
+        elif op == "cut":
+            del buf[i:]
+        elif op == "insert":
+            buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+        elif op == "delete" and buf:
+            del buf[i:i + data.draw(st.integers(1, 8))]
+    payload = wire.seal(bytes(buf))
+    assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
+
+
+CANONICAL_EDGES = {  # field -> values at and past its bound (the fixed widths allow all of these)
+    "i": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1], "ver": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1],
+    "l": [0, 1024, 1025, 2**16 - 1], "k": [0, 1024, 1025, 2**16 - 1],
+    "n": [0, wire.MAX_NODES - 1, wire.MAX_NODES, 2**32 - 1],
+    "b": [0, 1, 2, wire.MAX_BATCH + 1], "f": [0, 1, 64, wire.MAX_FEATURES + 1],
+    "nb": [-8, -1, 1, 8], "fill": [np.nan, np.inf, -np.inf, 1e308],
+    "tail": [b"", b"\x90", b"\xa4miss\x91\x07", b"\xa4miss\x03", b"\xa4miss\x91\xc3"],  # rx: "miss" and its list
+}
+
+
+@settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
+@given(st.sampled_from(["tx", "rx"]), st.lists(st.sampled_from(sorted(CANONICAL_EDGES)), max_size=2, unique=True),
+       st.data())
+def test_canonical_round_layout_bounds_are_the_validators_bounds(t, fields, data):
+    """One or two fixed-width fields of a canonical tx/rx frame at or past their bound (ids,
+    batch, width, byte count, values, the rx tail): the ``struct`` reader must accept and
+    reject exactly as msgpack + the per-field validators do."""
+    v = {"i": 7, "ver": 3, "l": 1, "k": 2, "n": 5, "b": 2, "f": 3, "nb": 0, "fill": 0.25,
+         "tail": b"" if t == "tx" else wire._NO_MISSING}
+    for name in fields:
+        v[name] = data.draw(st.sampled_from(CANONICAL_EDGES[name]), label=name)
+    if t == "rx" and "tail" in fields and v["tail"] == b"":
+        v["tail"] = wire._MISS_KEY + msgpack.packb([wire.MAX_NODES])
+    layout, c = (wire._TX_LAYOUT, wire._TX_CONSTS) if t == "tx" else (wire._RX_LAYOUT, wire._RX_CONSTS)
+    count = v["b"] * v["f"] if v["b"] * v["f"] <= 1 << 14 else 1  # no 2**26-element payloads
+    values = np.full(count, v["fill"]).tobytes()
+    values = (values + b"\0" * 8)[:max(0, len(values) + v["nb"])]
+    body = layout.pack(c[0], v["i"], c[1], v["l"], c[2], v["k"], c[3], v["n"], c[4], v["ver"], c[5], v["b"], c[6], v["f"],
+                       c[7], len(values)) + values + v["tail"]
+    payload = wire.seal(body)
+    assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
+
+
+@settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
 @given(st.sampled_from(TYPES), st.data())
 def test_byte_mutations_of_valid_frames(t, data):
     buf = bytearray(VALID_BYTES[t])

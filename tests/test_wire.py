@@ -16,7 +16,9 @@ def frames():
     x = np.arange(6, dtype=np.float64).reshape(3, 2) / 7
     yield wire.InputFrame(4, 2, x)
     yield wire.TxFrame(4, 1, 2, 3, 5, x.astype(np.float32))
+    yield wire.TxFrame(4, 1, 2, 3, 5, x)  # float64 tx / rx: the canonical layout
     yield wire.RxFrame(4, 1, 2, 3, 9, x, (0, 7))
+    yield wire.RxFrame(wire.MAX_ID, 1024, 0, wire.MAX_NODES - 1, 0, x)
     yield wire.OutFrame(4, 3, 5, x, (1,))
     yield wire.OutFrame(4, 3, 5, None, (), "timeout: something")
     yield wire.TopologyFrame(2, {"n_nodes": np.array(3), "senders": np.array([0, 1]), "receivers": np.array([1, 0]),
@@ -35,6 +37,27 @@ def test_round_trip(frame):
             assert set(have) == set(want)
         else:
             assert have == want
+
+
+@pytest.mark.parametrize("frame", [f for f in frames() if f.TYPE in ("tx", "rx") and f.values.dtype == np.float64],
+                         ids=lambda f: f"{f.TYPE}-{len(f.missing) if f.TYPE == 'rx' else ''}")
+def test_round_frames_are_plain_msgpack_maps(frame):
+    """The canonical layout of float64 tx / rx frames (fixed-width integers, read with one
+    ``struct`` call) is still the documented msgpack map: any msgpack reader reads the same
+    fields, and the per-field validators (``fast=False``) give the same frame."""
+    payload = wire.encode(frame)
+    d = msgpack.unpackb(wire.unseal(payload), raw=False)
+    ver = "w" if frame.TYPE == "tx" else "tv"
+    want = {"v": wire.WIRE_VERSION, "t": frame.TYPE, "i": frame.inference, "l": frame.layer, "k": frame.shift,
+            "n": frame.node, ver: getattr(frame, "weights_version" if ver == "w" else "topology_version"),
+            "x": {"dt": "f8", "sh": list(frame.values.shape), "b": frame.values.tobytes()}}
+    if frame.TYPE == "rx":
+        want["miss"] = list(frame.missing)
+    assert d == want and list(d) == list(want)
+    fast, full = wire.decode(payload), wire.decode(payload, fast=False)
+    for got in (fast, full):
+        assert type(got) is type(frame) and got.round_id == frame.round_id and np.array_equal(got.values, frame.values)
+    assert wire.decode(wire.seal(msgpack.packb(d, use_bin_type=True))).round_id == frame.round_id  # smallest ints too
 
 
 def test_weights_blob_round_trip():
