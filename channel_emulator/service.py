@@ -53,16 +53,16 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
     rounds_pub = session.declare_publisher(wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def publish(frames: list) -> None:
-        if core.reports:
-            for r in core.reports:
-                rounds_pub.put(wire.encode(r))
-            core.reports.clear()
-        for f in frames:
+        for f in frames:  # the nodes wait for these: before the round reports
             pub = pubs.get(f.node)
             if pub is None:
                 pub = pubs[f.node] = session.declare_publisher(
                     wire.key(mesh, "rx", f.node), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
             pub.put(wire.encode(f))
+        if core.reports:
+            for r in core.reports:
+                rounds_pub.put(wire.encode(r))
+            core.reports.clear()
 
     def topology(payload: bytes) -> str | None:
         try:
