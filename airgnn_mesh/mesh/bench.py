@@ -13,6 +13,9 @@ Measured in one run, medians (issue "Performance"):
 * ``samples_per_s`` / ``centralized_samples_per_s`` / ``throughput_ratio`` on the largest N, B
   samples per frame, for ``fading_block`` frame (and ``samples_per_s_by_fading_block``),
   the centralized figure being the float64 torch model in one process on the same keyed draws.
+* ``floor_round_ms[N]`` / ``floor_to_raw_ratio[N]`` (first block): the real emulator with N
+  nodes that cost nothing (:func:`airgnn_mesh.mesh.raw_round.node`), against that block's raw
+  round: the part of ``latency_to_raw_ratio`` no node implementation can remove.
 * ``ready_seconds`` (spawn to ready, largest N), ``node_rss_mb`` (largest node agent RSS),
   ``emulator_round_ms`` (``apply_round`` at ``emulator_nodes`` nodes, F = 32, B = 1 and 100).
 """
@@ -88,6 +91,32 @@ def raw_round_ms(n: int, rounds: int, size: int) -> float:
             p.wait()
 
 
+def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shifts: int) -> float:
+    """The round period of the real ``channel_emulator`` with N nodes that cost nothing
+    (:func:`airgnn_mesh.mesh.raw_round.node`): what the emulator alone adds to a raw round."""
+    from .procs import MeshProcesses, MeshSpec
+
+    mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round", "node", "--n", str(n), "--rounds", str(rounds),
+           "--mesh", f"floor{n}", "--features", ",".join(map(str, features)), "--shifts", str(shifts)]
+    with tempfile.TemporaryDirectory(prefix="airgnn-floor-") as logs, \
+            MeshProcesses(MeshSpec(run_dir, n, mesh=f"floor{n}", roles=("emulator",), log_dir=Path(logs))) as mp:
+        mp.start(timeout_s=30)
+        ep = mp.spec.endpoint
+        clients = [subprocess.Popen(mod + ["--endpoint", ep, "--id", str(i)] + (["--report"] if i == 0 else []),
+                                    stdout=subprocess.PIPE if i == 0 else subprocess.DEVNULL, text=True,
+                                    process_group=mp.pgid) for i in range(n)]
+        try:
+            out, _ = clients[0].communicate(timeout=300)
+            if clients[0].returncode != 0:
+                raise RuntimeError(f"floor node 0 exited with {clients[0].returncode}")
+            return float(np.median(__import__("json").loads(out.strip().splitlines()[-1])) * 1e3)
+        finally:
+            for p in clients:
+                if p.poll() is None:
+                    p.kill()
+                p.wait()
+
+
 def emulator_round_ms(n: int, f: int = 32, batch: int = 1, repeats: int = 5) -> float:
     from .emulation import Topology, apply_round
 
@@ -147,8 +176,14 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                 # idle mesh (timers only) stays up while the raw round runs
                 raws, lats, ratios, inf = [], [], [], 3
                 per_block = max(1, repeats // pairs)
-                for _ in range(pairs):
+                for block_no in range(pairs):
                     raws.append(raw_round_ms(n, rounds, size))
+                    air = [l for l in w.layers if l.n_shifts]  # layers that use the air
+                    if block_no == 0 and air and len({l.n_shifts for l in air}) == 1:
+                        # the emulator with nodes that cost nothing, next to this raw round
+                        floor = floor_round_ms(d, n, rounds, [l.in_features for l in air], air[0].n_shifts)
+                        res.setdefault("floor_round_ms", {})[n] = floor
+                        res.setdefault("floor_to_raw_ratio", {})[n] = floor / raws[-1]
                     block = []
                     for _ in range(per_block):
                         t0 = time.perf_counter()
@@ -220,6 +255,9 @@ def format_bench(r: dict) -> str:
         lines.append(f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
                      f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f}"
                      + (f", blocks {' '.join(f'{b:.2f}' for b in blocks)})" if blocks else ")"))
+        if n in r.get("floor_round_ms", {}):
+            lines.append(f"          floor (the real emulator, nodes that cost nothing): {r['floor_round_ms'][n]:.2f} ms per round, "
+                         f"{r['floor_to_raw_ratio'][n]:.2f} x the raw round next to it")
         live = r.get("emulator_live_ms_per_round", {}).get(n)
         if live:
             lines.append(f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply {live['apply']:.2f} ms")

@@ -6,6 +6,14 @@ next. This is the mesh's round with no protocol, no channel math and no decoding
 per-message cost of Zenoh + Python on this machine, received the way the mesh's processes
 receive (callback -> queue -> main thread). The relay prints the per-round seconds
 (JSON) on stdout. ``python -m airgnn_mesh.mesh.raw_round relay|client ...``.
+
+``node``: the *floor* of a mesh round -- a node agent that costs nothing, against the real
+``channel_emulator``. It declares the node's liveliness token, waits until all N tokens are
+up, then per round puts the mesh's own tx frame for that round (encoded before the run, the
+shapes of the model's layers) on ``airgnn/<mesh>/tx/<i>`` and takes its rx frame the way a
+node agent does, without decoding it (except in the warm-up rounds, see :func:`node`). With
+``--report`` it prints the seconds between its timed rounds (JSON). The round period of N such nodes is what the emulator's work (decode, draw,
+channel, encode) alone adds to the raw round: no node implementation can go below it.
 """
 
 from __future__ import annotations
@@ -15,6 +23,8 @@ import json
 import queue
 import sys
 import time
+
+WARM_ROUNDS = 5  # rounds not timed
 
 
 def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
@@ -69,16 +79,78 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
     return 0
 
 
+def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list[int], shifts: int,
+         report: bool) -> int:
+    import threading
+
+    import numpy as np
+    import zenoh
+
+    from .. import wire
+    from ..zenoh_config import build_config
+    from ..zenoh_wait import wait_matching
+
+    lk = len(features) * shifts
+    round_ids = [(r // lk, (r % lk) // shifts, r % shifts) for r in range(n_rounds)]
+    frames = [wire.encode(wire.TxFrame(*rid, i, 1, np.full((1, features[rid[1]]), 0.01)))  # (1, F_in of the layer)
+              for rid in round_ids]
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    alive: set = set()
+    all_alive = threading.Event()
+
+    def on_alive(smp) -> None:
+        if smp.kind == zenoh.SampleKind.PUT:
+            alive.add(str(smp.key_expr))
+            if len(alive) >= n:
+                all_alive.set()
+
+    with zenoh.open(build_config("client", connect=[endpoint])) as s:
+        sub = s.declare_subscriber(wire.key(mesh, "rx", i), lambda smp: q.put(smp.payload.to_bytes()))
+        pub = s.declare_publisher(wire.key(mesh, "tx", i), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        token = s.liveliness().declare_token(wire.alive_key(mesh, "node", i))
+        watch = s.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), on_alive, history=True)
+        if not all_alive.wait(60.0) or not wait_matching(pub, 60.0):
+            return 1
+        # the emulator may learn of the last tokens after this node did: a round opened before
+        # then closes without them, and whoever missed it would stay a round behind for good.
+        # So in the warm-up rounds each node reads which round its rx closed and goes on from
+        # there; once every node is in step (every token known), the timed rounds read nothing.
+        index = {f: r for r, f in enumerate(round_ids)}
+        times, r = [], 0
+        while r < len(frames):
+            pub.put(frames[r])
+            try:
+                payload = q.get(timeout=60)
+                while r < WARM_ROUNDS and index.get(wire.decode(payload, expect="rx").round_id, -1) < r:
+                    payload = q.get(timeout=60)  # an rx of an earlier round: not the one awaited
+            except (queue.Empty, wire.FrameError):
+                return 1
+            r = index[wire.decode(payload).round_id] + 1 if r < WARM_ROUNDS else r + 1
+            if r > WARM_ROUNDS:
+                times.append(time.perf_counter())
+        if report:
+            print(json.dumps([b - a for a, b in zip(times, times[1:])]), flush=True)
+        del sub, token, watch
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("role", choices=("relay", "client"))
+    p.add_argument("role", choices=("relay", "client", "node"))
     p.add_argument("--endpoint", required=True)
     p.add_argument("--n", type=int, default=1)
     p.add_argument("--id", type=int, default=0)
     p.add_argument("--rounds", type=int, default=50)
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--size", type=int, default=300)
+    p.add_argument("--mesh", default="floor")
+    p.add_argument("--features", default="1,32", help="node: F_in of each layer, comma-separated")
+    p.add_argument("--shifts", type=int, default=5, help="node: rounds per layer")
+    p.add_argument("--report", action="store_true", help="node: print the round periods")
     a = p.parse_args(argv)
+    if a.role == "node":
+        return node(a.endpoint, a.mesh, a.id, a.n, a.rounds + WARM_ROUNDS + 1, [int(f) for f in a.features.split(",")], a.shifts,
+                    a.report)
     if a.role == "relay":
         return relay(a.endpoint, a.n, a.rounds, a.warmup)
     return client(a.endpoint, a.id, a.rounds + a.warmup, a.size)

@@ -1,0 +1,23 @@
+"""The bench's baselines run and clean up: the raw-Zenoh round and the floor round (the real
+channel emulator with nodes that cost nothing). Small N and few rounds: this checks that they
+work, not how fast they are (``airgnn-mesh bench mesh`` measures that)."""
+
+import math
+
+import psutil
+
+from airgnn_mesh.mesh.bench import floor_round_ms, raw_round_ms
+from mesh_fixtures import make_run_dir
+
+
+def _children() -> set:
+    return {p.pid for p in psutil.Process().children(recursive=True)}
+
+
+def test_raw_and_floor_rounds_measure_and_leave_no_process(tmp_path):
+    before = _children()
+    raw = raw_round_ms(4, 20, 200)
+    floor = floor_round_ms(make_run_dir(tmp_path / "run", n_nodes=4), 4, 20, [1, 4], 2)
+    assert math.isfinite(raw) and raw > 0
+    assert math.isfinite(floor) and floor > 0
+    assert _children() <= before
