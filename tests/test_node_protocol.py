@@ -145,6 +145,30 @@ def test_dead_and_late_senders_are_missing_and_silenced():
     assert emu.on_tx(wire.TxFrame(0, 0, 0, 7, 1, x[:, 7, :]), 0.8) == [] and emu.counters["late"] == 1
 
 
+def test_a_node_the_emulator_had_not_seen_alive_gets_the_closed_rounds_rx():
+    """Its token still on its way when the round opened and closed without it: its late frame
+    gets it that round's rx, itself silenced (not a stall until its rx timeout), once only."""
+    g, emu = core()
+    emu.on_alive(3, False, 0.0)  # not known alive yet
+    x = np.random.default_rng(2).normal(size=(1, g.n_nodes, 2))
+    out = []
+    for i in range(g.n_nodes):
+        if i != 3:
+            out += emu.on_tx(wire.TxFrame(0, 0, 0, i, 1, x[:, i, :]), 0.0)
+    assert len(out) == g.n_nodes - 1 and 3 not in {f.node for f in out}  # closed without node 3
+    emu.on_alive(3, True, 0.0)
+    late = emu.on_tx(wire.TxFrame(0, 0, 0, 3, 1, x[:, 3, :]), 0.1)
+    assert [(f.node, f.round_id, f.missing) for f in late] == [(3, (0, 0, 0), (3,))]
+    mask = np.ones(g.n_nodes)
+    mask[3] = 0
+    y = ch.apply(x, ch.draw_realization(ch.round_rng(5, 0, 0, 0), g, CHANNELS["nocsi"], 1, 2), g, mask)
+    assert np.array_equal(late[0].values, y[:, 3, :])
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 3, 1, x[:, 3, :]), 0.2) == []  # once only
+    assert emu.counters["late"] == 2
+    # a node that got the rx (alive, or it sent) gets none for a late duplicate
+    assert emu.on_tx(wire.TxFrame(0, 0, 0, 5, 1, x[:, 5, :]), 0.2) == []
+
+
 def test_death_completes_waiting_round_and_bad_tx_rejected():
     g, emu = core()
     x = np.zeros((1, g.n_nodes, 2))

@@ -7,7 +7,10 @@ deadline (``deadline_s`` after opening). Senders that sent nothing contribute no
 that missed a round's deadline while alive (hung, or too slow) becomes *suspect*: later
 rounds do not wait for it (they would each cost a full deadline) until a transmission of it
 arrives again, late or not, or it rejoins; a suspect's frame that arrives while a round is
-open still counts. The round's
+open still counts. A round's rx goes to the nodes alive or heard in it; a node that was
+neither (its liveliness token was still on its way when the round closed -- right after it
+joined) and whose frame then arrives late is sent that round's rx, with itself missing, so it
+goes on instead of stalling for a round that is over. The round's
 realization is drawn from ``channel.round_rng(seed, inference, layer, shift)`` per sample
 and applied with ``channel.apply`` -- the very functions the centralized model uses
 (``filters.keyed_realizations``), so there is no second copy of the channel math
@@ -35,6 +38,8 @@ PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread han
 PREFETCH_MAX_BYTES = 512 * 2**20  # realizations drawn ahead and not yet used, at most
 LAYOUT_MAX = 1024  # (layer, shift) -> shape entries RoundDraws remembers (bogus round ids cannot grow it)
 CLOSED_MEMORY = 65536
+UNHEARD_ROUNDS = 64  # closed rounds whose rx rows are kept for nodes they were not sent to
+UNHEARD_MAX_BYTES = 64 * 2**20  # and at most this many bytes of those rows
 WARM_ROUNDS = 3  # rounds not counted in the timing counters
 
 
@@ -75,6 +80,9 @@ class EmulatorCore:
         self.reports: list[RoundFrame] = []  # with report_rounds: one per closed round, drained by the caller
         self.rounds: dict[tuple, Round] = {}
         self.closed: OrderedDict = OrderedDict()
+        # round id -> (topology version, rows (N, B, F), missing, nodes not sent to): see the module doc
+        self.unheard: OrderedDict = OrderedDict()
+        self._unheard_bytes = 0
         self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1,
                          "collect_s": 0.0, "apply_s": 0.0}
         self.draws: RoundDraws | None = None  # set: large rounds are drawn ahead, while they collect
@@ -116,7 +124,7 @@ class EmulatorCore:
         if rnd is None:
             if rid in self.closed:
                 self.counters["late"] += 1
-                return []
+                return self._rx_of_closed(rid, frame.node)
             if len(self.rounds) >= MAX_OPEN_ROUNDS:
                 self.counters["rejected"] += 1
                 return []
@@ -179,7 +187,27 @@ class EmulatorCore:
         if self.report_rounds:
             self.reports.append(RoundFrame(inf, layer, shift, rnd.topology.version, missing,
                                            tuple(sorted(rnd.weights_versions))))
+        if len(receivers) < rnd.topology.graph.n_nodes:
+            self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers))
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
+
+    def _keep_unheard(self, rid: tuple, version: int, rows: np.ndarray, missing: tuple, receivers: set) -> None:
+        if rows.nbytes > UNHEARD_MAX_BYTES:
+            return
+        left_out = set(range(rows.shape[0])) - receivers
+        self.unheard[rid] = (version, rows, missing, left_out)
+        self._unheard_bytes += rows.nbytes
+        while len(self.unheard) > UNHEARD_ROUNDS or self._unheard_bytes > UNHEARD_MAX_BYTES:
+            self._unheard_bytes -= self.unheard.popitem(last=False)[1][1].nbytes
+
+    def _rx_of_closed(self, rid: tuple, node: int) -> list[RxFrame]:
+        """The rx of closed round ``rid`` for ``node``, if it was not sent one (else [])."""
+        kept = self.unheard.get(rid)
+        if kept is None or node not in kept[3]:
+            return []
+        version, rows, missing, left_out = kept
+        left_out.discard(node)
+        return [RxFrame(*rid, node, version, rows[node], missing)]
 
 
 def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
@@ -278,13 +306,18 @@ def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, sh
     """
     graph = topo.graph
     b, f = shape
-    x = np.zeros((b, graph.n_nodes, f))  # (B, N, F)
-    for i, v in values.items():
-        x[:, i, :] = v
-    missing = tuple(i for i in range(graph.n_nodes) if i not in values)
+    n = graph.n_nodes
+    if len(values) == n:  # every sender: one concatenation, (B, N F) -> (B, N, F)
+        x = np.concatenate([values[i] for i in range(n)], axis=1).reshape(b, n, f)
+        missing: tuple = ()
+    else:
+        x = np.zeros((b, n, f))  # (B, N, F)
+        for i, v in values.items():
+            x[:, i, :] = v
+        missing = tuple(i for i in range(n) if i not in values)
     mask = None
     if missing:
-        mask = np.ones(graph.n_nodes)
+        mask = np.ones(n)
         mask[list(missing)] = 0.0
     real = draw_round(topo, round_id, shape) if realization is None else realization
     return ch.apply(x, real, graph, mask), missing
