@@ -72,12 +72,17 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             counters["topology_rejected"] += 1
             return str(exc)
 
+    tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
+
     def handle(kind: str, k: Any, item: Any, now: float) -> None:
         if kind == "tx":
             try:
                 frame = wire.decode(item, expect="tx")
-                if frame.node != wire.node_of_key(k):
-                    raise wire.FrameError("tx frame node differs from its key")
+                if tx_keys.get(frame.node) != k:
+                    if frame.node != wire.node_of_key(k):
+                        raise wire.FrameError("tx frame node differs from its key")
+                    if frame.node < core.topology.graph.n_nodes:  # bounded by the graph
+                        tx_keys[frame.node] = k
             except wire.FrameError:
                 counters["decode_rejected"] += 1
             else:

@@ -75,10 +75,13 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     proto.step(state, proto.NewWeights(got[1]), time.monotonic())
     import gc; gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "node", node))
+    parent_check = 0.0  # when to look at the parent next (a syscall: not on every frame)
     try:
         while not stop.is_set():
-            if parent_pid is not None and os.getppid() != parent_pid:
-                break
+            if parent_pid is not None and time.monotonic() >= parent_check:
+                if os.getppid() != parent_pid:
+                    break
+                parent_check = time.monotonic() + 0.1
             run = state.running
             wait = 0.2 if run is None else max(0.0, min(0.2, run.deadline - time.monotonic()))
             try:
