@@ -556,7 +556,7 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
         bench_subparsers = bench.add_subparsers(dest="bench", metavar="WHAT", parser_class=type(bench))
     p = bench_subparsers.add_parser("mesh", help="mesh latency/throughput vs raw Zenoh rounds and the centralized model")
     p.add_argument("--nodes", type=int, nargs="+", default=[20, 100], help="mesh sizes N (default 20 100)")
-    p.add_argument("--rounds", type=int, default=50, help="raw rounds per repeat (default 50)")
+    p.add_argument("--rounds", type=int, default=200, help="raw and floor rounds per block (default 200)")
     p.add_argument("--repeats", type=int, default=30, help="single-sample inferences per size (default 30)")
     p.add_argument("--blocks", type=int, default=3,
                    help="alternating raw-round / mesh-inference blocks per size; ratios are the median over blocks (default 3)")

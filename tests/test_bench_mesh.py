@@ -17,7 +17,9 @@ def _children() -> set:
 def test_raw_and_floor_rounds_measure_and_leave_no_process(tmp_path):
     before = _children()
     raw = raw_round_ms(4, 20, 200)
-    floor = floor_round_ms(make_run_dir(tmp_path / "run", n_nodes=4), 4, 20, [1, 4], 2)
-    assert math.isfinite(raw) and raw > 0
-    assert math.isfinite(floor) and floor > 0
+    run = make_run_dir(tmp_path / "run", n_nodes=4)
+    floor = floor_round_ms(run, 4, 20, [1, 4], 2)
+    decoding = floor_round_ms(run, 4, 20, [4, 4], 2, decode=True)
+    for ms in (raw, floor, decoding):
+        assert math.isfinite(ms) and ms > 0
     assert _children() <= before

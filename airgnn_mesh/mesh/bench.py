@@ -13,9 +13,11 @@ Measured in one run, medians (issue "Performance"):
 * ``samples_per_s`` / ``centralized_samples_per_s`` / ``throughput_ratio`` on the largest N, B
   samples per frame, for ``fading_block`` frame (and ``samples_per_s_by_fading_block``),
   the centralized figure being the float64 torch model in one process on the same keyed draws.
-* ``floor_round_ms[N]`` / ``floor_to_raw_ratio[N]`` (first block): the real emulator with N
-  nodes that cost nothing (:func:`airgnn_mesh.mesh.raw_round.node`), against that block's raw
-  round: the part of ``latency_to_raw_ratio`` no node implementation can remove.
+* ``floor_to_raw_ratio[N]``: the real emulator with N nodes that cost nothing
+  (:func:`airgnn_mesh.mesh.raw_round.node`; frames as large as the raw round's) against the
+  raw round of the same block, median over blocks (``floor_to_raw_ratio_blocks``); the part
+  of ``latency_to_raw_ratio`` no node implementation can remove. ``floor_round_ms[N]`` =
+  that ratio x ``raw_round_ms[N]``.
 * ``ready_seconds`` (spawn to ready, largest N), ``node_rss_mb`` (largest node agent RSS),
   ``emulator_round_ms`` (``apply_round`` at ``emulator_nodes`` nodes, F = 32, B = 1 and 100).
 """
@@ -91,13 +93,15 @@ def raw_round_ms(n: int, rounds: int, size: int) -> float:
             p.wait()
 
 
-def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shifts: int) -> float:
+def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shifts: int, decode: bool = False) -> float:
     """The round period of the real ``channel_emulator`` with N nodes that cost nothing
-    (:func:`airgnn_mesh.mesh.raw_round.node`): what the emulator alone adds to a raw round."""
+    (:func:`airgnn_mesh.mesh.raw_round.node`): what the emulator alone adds to a raw round.
+    ``decode``: the nodes also decode each rx and encode the next tx from it (no protocol)."""
     from .procs import MeshProcesses, MeshSpec
 
     mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round", "node", "--n", str(n), "--rounds", str(rounds),
-           "--mesh", f"floor{n}", "--features", ",".join(map(str, features)), "--shifts", str(shifts)]
+           "--mesh", f"floor{n}", "--features", ",".join(map(str, features)), "--shifts", str(shifts)] + \
+        (["--decode"] if decode else [])
     with tempfile.TemporaryDirectory(prefix="airgnn-floor-") as logs, \
             MeshProcesses(MeshSpec(run_dir, n, mesh=f"floor{n}", roles=("emulator",), log_dir=Path(logs))) as mp:
         mp.start(timeout_s=30)
@@ -144,7 +148,7 @@ def _node_rss_mb(pids) -> float:
     return float(max(rss, default=float("nan")))
 
 
-def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int = 500, emulator_nodes: int = 1000,
+def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int = 500, emulator_nodes: int = 1000,
               run_dir: str | None = None, throughput_inferences: int = 4, pairs: int = 3) -> dict:
     from ..checkpoint import load_checkpoint
     from ..cli_mesh import _open_client, start_mesh
@@ -174,16 +178,15 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                 # raw rounds and mesh inferences alternate in `pairs` blocks, so that a slower or
                 # faster spell of a shared machine moves both sides of each ratio alike; the
                 # idle mesh (timers only) stays up while the raw round runs
-                raws, lats, ratios, inf = [], [], [], 3
+                raws, lats, ratios, floors, inf = [], [], [], [], 3
                 per_block = max(1, repeats // pairs)
-                for block_no in range(pairs):
+                air = [l for l in w.layers if l.n_shifts]  # layers that use the air
+                for _ in range(pairs):
                     raws.append(raw_round_ms(n, rounds, size))
-                    air = [l for l in w.layers if l.n_shifts]  # layers that use the air
-                    if block_no == 0 and air and len({l.n_shifts for l in air}) == 1:
-                        # the emulator with nodes that cost nothing, next to this raw round
-                        floor = floor_round_ms(d, n, rounds, [l.in_features for l in air], air[0].n_shifts)
-                        res.setdefault("floor_round_ms", {})[n] = floor
-                        res.setdefault("floor_to_raw_ratio", {})[n] = floor / raws[-1]
+                    if air and len({l.n_shifts for l in air}) == 1:
+                        # the emulator with nodes that cost nothing, frames as large as the raw
+                        # round's, next to it: what the emulator's work adds to a raw round
+                        floors.append(floor_round_ms(d, n, rounds, [f_max] * len(air), air[0].n_shifts) / raws[-1])
                     block = []
                     for _ in range(per_block):
                         t0 = time.perf_counter()
@@ -193,6 +196,10 @@ def run_bench(nodes=(20, 100), rounds: int = 50, repeats: int = 30, batch: int =
                     lats.append(float(np.median(block) * 1e3))
                     ratios.append(lats[-1] / (lk * raws[-1]))
                 res["raw_round_ms"][n] = float(np.median(raws))
+                if floors:
+                    res.setdefault("floor_to_raw_ratio", {})[n] = float(np.median(floors))
+                    res.setdefault("floor_to_raw_ratio_blocks", {})[n] = floors
+                    res.setdefault("floor_round_ms", {})[n] = float(np.median(floors)) * res["raw_round_ms"][n]
                 res["latency_ms"][n] = float(np.median(lats))
                 res["latency_to_raw_ratio"][n] = float(np.median(ratios))
                 res.setdefault("latency_to_raw_ratio_blocks", {})[n] = ratios
@@ -256,8 +263,8 @@ def format_bench(r: dict) -> str:
                      f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f}"
                      + (f", blocks {' '.join(f'{b:.2f}' for b in blocks)})" if blocks else ")"))
         if n in r.get("floor_round_ms", {}):
-            lines.append(f"          floor (the real emulator, nodes that cost nothing): {r['floor_round_ms'][n]:.2f} ms per round, "
-                         f"{r['floor_to_raw_ratio'][n]:.2f} x the raw round next to it")
+            lines.append(f"          floor (the real emulator, nodes that cost nothing): {r['floor_to_raw_ratio'][n]:.2f} x the raw "
+                         f"round (blocks {' '.join(f'{b:.2f}' for b in r['floor_to_raw_ratio_blocks'][n])})")
         live = r.get("emulator_live_ms_per_round", {}).get(n)
         if live:
             lines.append(f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply {live['apply']:.2f} ms")

@@ -80,7 +80,9 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
 
 
 def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list[int], shifts: int,
-         report: bool) -> int:
+         report: bool, decode: bool = False) -> int:
+    """One floor node (module doc). ``decode``: also decode every rx (``wire.decode``, all its
+    checks) and encode the next tx from its values, the least a real node does per round."""
     import threading
 
     import numpy as np
@@ -128,6 +130,10 @@ def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list
             r = index[wire.decode(payload).round_id] + 1 if r < WARM_ROUNDS else r + 1
             if r > WARM_ROUNDS:
                 times.append(time.perf_counter())
+            if decode and r < len(frames):  # the next tx carries what this rx brought, if it fits
+                rx = wire.decode(payload, expect="rx")
+                if rx.values.shape[1] == features[round_ids[r][1]]:
+                    frames[r] = wire.encode(wire.TxFrame(*round_ids[r], i, 1, rx.values))
         if report:
             print(json.dumps([b - a for a, b in zip(times, times[1:])]), flush=True)
         del sub, token, watch
@@ -147,10 +153,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--features", default="1,32", help="node: F_in of each layer, comma-separated")
     p.add_argument("--shifts", type=int, default=5, help="node: rounds per layer")
     p.add_argument("--report", action="store_true", help="node: print the round periods")
+    p.add_argument("--decode", action="store_true", help="node: decode each rx, encode the next tx from it")
     a = p.parse_args(argv)
     if a.role == "node":
         return node(a.endpoint, a.mesh, a.id, a.n, a.rounds + WARM_ROUNDS + 1, [int(f) for f in a.features.split(",")], a.shifts,
-                    a.report)
+                    a.report, a.decode)
     if a.role == "relay":
         return relay(a.endpoint, a.n, a.rounds, a.warmup)
     return client(a.endpoint, a.id, a.rounds + a.warmup, a.size)
