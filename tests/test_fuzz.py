@@ -227,6 +227,24 @@ def test_fast_round_validator_accepts_what_the_full_one_does(t):
     prop()
 
 
+def mutate_bytes(data, buf: bytearray, lo: int, hi: int) -> bytearray:
+    """``buf`` with ``lo``..``hi`` random flips, sets, cuts, insertions or deletions."""
+    for _ in range(data.draw(st.integers(lo, hi))):
+        op = data.draw(st.sampled_from(["flip", "set", "cut", "insert", "delete"]))
+        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
+        if op == "flip" and buf:
+            buf[i] ^= 1 << data.draw(st.integers(0, 7))
+        elif op == "set" and buf:
+            buf[i] = data.draw(st.integers(0, 255))
+        elif op == "cut":
+            del buf[i:]
+        elif op == "insert":
+            buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+        elif op == "delete" and buf:
+            del buf[i:i + data.draw(st.integers(1, 8))]
+    return buf
+
+
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
 @given(st.sampled_from(["tx", "rx"]), st.sampled_from([(1, 1), (1, 32), (3, 2), (40, 9)]), st.sampled_from([(), (0, 3)]),
        st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308]), st.data())
@@ -240,20 +258,7 @@ def test_canonical_round_layout_reads_what_msgpack_reads(t, shape, missing, fill
     ids = [data.draw(ints) for _ in range(5)]
     ids[1], ids[2], ids[3] = ids[1] % 1025, ids[2] % 1025, ids[3] % wire.MAX_NODES
     frame = (wire.TxFrame(*ids[:5], x) if t == "tx" else wire.RxFrame(*ids[:5], x, missing))
-    buf = bytearray(wire.unseal(wire.encode(frame)))
-    for _ in range(data.draw(st.integers(0, 3))):
-        op = data.draw(st.sampled_from(["flip", "set", "cut", "insert", "delete"]))
-        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
-        if op == "flip" and buf:
-            buf[i] ^= 1 << data.draw(st.integers(0, 7))
-        elif op == "set" and buf:
-            buf[i] = data.draw(st.integers(0, 255))
-        elif op == "cut":
-            del buf[i:]
-        elif op == "insert":
-            buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
-        elif op == "delete" and buf:
-            del buf[i:i + data.draw(st.integers(1, 8))]
+    buf = mutate_bytes(data, bytearray(wire.unseal(wire.encode(frame))), 0, 3)
     payload = wire.seal(bytes(buf))
     assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
 
@@ -294,20 +299,7 @@ def test_canonical_round_layout_bounds_are_the_validators_bounds(t, fields, data
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
 @given(st.sampled_from(TYPES), st.data())
 def test_byte_mutations_of_valid_frames(t, data):
-    buf = bytearray(VALID_BYTES[t])
-    for _ in range(data.draw(st.integers(1, 4))):
-        op = data.draw(st.sampled_from(["flip", "set", "cut", "insert", "delete"]))
-        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
-        if op == "flip" and buf:
-            buf[i] ^= 1 << data.draw(st.integers(0, 7))
-        elif op == "set" and buf:
-            buf[i] = data.draw(st.integers(0, 255))
-        elif op == "cut":
-            del buf[i:]
-        elif op == "insert":
-            buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
-        elif op == "delete" and buf:
-            del buf[i:i + data.draw(st.integers(1, 8))]
+    buf = mutate_bytes(data, bytearray(VALID_BYTES[t]), 1, 4)
     try:  # sealed with a fresh CRC: the mutated body itself must be validated
         frame = wire.decode(wire.seal(bytes(buf)))
     except wire.FrameError:
