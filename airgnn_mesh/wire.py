@@ -487,6 +487,8 @@ def decode(payload: bytes, expect: str | None = None, fast: bool = True) -> Any:
 def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
     if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > (1 << 30):
         raise FrameError("payload is not bytes")
+    if type(payload) is not bytes:  # decoded arrays may be views of the payload: never of a mutable one
+        payload = bytes(payload)
     body = unseal(payload)
     if fast:
         frame = _canonical_round(body, expect)

@@ -147,3 +147,14 @@ def test_node_of_key():
     assert wire.node_of_key("airgnn/m/tx/17") == 17
     with pytest.raises(wire.FrameError):
         wire.node_of_key("airgnn/m/tx/x")
+
+
+def test_decoded_values_do_not_alias_a_mutable_payload():
+    """Round frames' values are views of the payload (no copy); a bytearray payload is copied
+    first, so changing it afterwards cannot change a decoded frame."""
+    x = np.arange(4, dtype=np.float64).reshape(1, 4)
+    for frame in (wire.TxFrame(1, 0, 0, 2, 1, x), wire.RxFrame(1, 0, 0, 2, 1, x)):
+        buf = bytearray(wire.encode(frame))
+        got = wire.decode(buf)
+        buf[-12:-4] = np.float64(99.0).tobytes()
+        assert np.array_equal(got.values, x) and not got.values.flags.writeable
