@@ -459,6 +459,10 @@ def cmd_bench_mesh(args: Any) -> int:
     for n in args.nodes:
         _check_positive("--nodes", n)
     _check_positive("--blocks", args.blocks)
+    for flag, value in (("--repeats", args.repeats), ("--batch", args.batch), ("--emulator-nodes", args.emulator_nodes)):
+        _check_positive(flag, value)
+    if args.rounds < 2:  # a round period needs two rounds
+        _usage(f"--rounds must be >= 2, got {args.rounds}")
     result = run_bench(nodes=args.nodes, rounds=args.rounds, repeats=args.repeats, batch=args.batch,
                        emulator_nodes=args.emulator_nodes, run_dir=args.run, pairs=args.blocks)
     _print_json(result) if args.json else print(format_bench(result))

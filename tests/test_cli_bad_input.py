@@ -92,6 +92,8 @@ CASES = [
     ("bench-mesh-flag", C("bench", "mesh", "--bogus"), "--bogus"),
     ("bench-mesh-value", C("bench", "mesh", "--nodes", "0"), "--nodes"),
     ("bench-mesh-blocks", C("bench", "mesh", "--nodes", "4", "--blocks", "0"), "--blocks"),
+    ("bench-mesh-rounds", C("bench", "mesh", "--nodes", "4", "--rounds", "1"), "--rounds"),
+    ("bench-mesh-repeats", C("bench", "mesh", "--nodes", "4", "--repeats", "0"), "--repeats"),
     ("bench-mesh-missing", C("bench", "mesh", "--nodes", "4", "--run", "{missing}"), "no checkpoint"),
     ("bench-mesh-corrupt", C("bench", "mesh", "--nodes", "4", "--run", "{corrupt}"), "not a readable checkpoint"),
     # mesh up
