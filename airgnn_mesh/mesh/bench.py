@@ -183,10 +183,13 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
                 air = [l for l in w.layers if l.n_shifts]  # layers that use the air
                 for _ in range(pairs):
                     raws.append(raw_round_ms(n, rounds, size))
-                    if air and len({l.n_shifts for l in air}) == 1:
+                    if air and len({l.n_shifts for l in air}) == 1 and "floor_error" not in res:
                         # the emulator with nodes that cost nothing, frames as large as the raw
                         # round's, next to it: what the emulator's work adds to a raw round
-                        floors.append(floor_round_ms(d, n, rounds, [f_max] * len(air), air[0].n_shifts) / raws[-1])
+                        try:
+                            floors.append(floor_round_ms(d, n, rounds, [f_max] * len(air), air[0].n_shifts) / raws[-1])
+                        except Exception as exc:  # noqa: BLE001 - a reference figure: keep the others
+                            res["floor_error"] = f"{type(exc).__name__}: {exc}"
                     block = []
                     for _ in range(per_block):
                         t0 = time.perf_counter()
@@ -274,6 +277,9 @@ def format_bench(r: dict) -> str:
             lines.append(f"  throughput N={r['nodes_throughput']}, B={r['batch']}, fading_block={b}: mesh {v:.0f} samples/s, "
                          f"centralized {c:.0f} samples/s (ratio {v / c:.2f})")
         lines.append(f"  ready {r['ready_seconds']:.1f} s for N={r['nodes_throughput']}; largest node agent RSS {r['node_rss_mb']:.1f} MB")
+    for key in ("floor_error", "throughput_error"):
+        if key in r:
+            lines.append(f"  {key.replace('_', ' ')}: {r[key]}")
     lines.append(f"  emulator compute per round at {r['emulator_nodes']} nodes, F=32: "
                  + ", ".join(f"{k} {v:.1f} ms" for k, v in r["emulator_round_ms"].items()))
     return "\n".join(lines)
