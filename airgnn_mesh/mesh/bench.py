@@ -276,6 +276,7 @@ def format_bench(r: dict) -> str:
             c = r["centralized_samples_per_s_by_fading_block"][b]
             lines.append(f"  throughput N={r['nodes_throughput']}, B={r['batch']}, fading_block={b}: mesh {v:.0f} samples/s, "
                          f"centralized {c:.0f} samples/s (ratio {v / c:.2f})")
+    if "ready_seconds" in r:
         lines.append(f"  ready {r['ready_seconds']:.1f} s for N={r['nodes_throughput']}; largest node agent RSS {r['node_rss_mb']:.1f} MB")
     for key in ("floor_error", "throughput_error"):
         if key in r:
