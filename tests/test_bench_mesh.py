@@ -22,4 +22,6 @@ def test_raw_and_floor_rounds_measure_and_leave_no_process(tmp_path):
     decoding = floor_round_ms(run, 4, 20, [4, 4], 2, decode=True)
     for ms in (raw, floor, decoding):
         assert math.isfinite(ms) and ms > 0
+    # nodes out of step would make every round wait out the emulator's 1 s deadline
+    assert floor < 500 and decoding < 500
     assert _children() <= before

@@ -25,6 +25,7 @@ Measured in one run, medians (issue "Performance"):
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 import subprocess
@@ -84,13 +85,21 @@ def raw_round_ms(n: int, rounds: int, size: int) -> float:
         clients = [subprocess.Popen(mod + ["client", "--endpoint", ep, "--id", str(i), "--rounds", str(rounds),
                                            "--size", str(size)], process_group=relay.pid) for i in range(n)]
         out, _ = relay.communicate(timeout=300)
-        times = np.array(__import__("json").loads(out.strip().splitlines()[-1]))
-        return float(np.median(times) * 1e3)
+        return _median_ms(out)
     finally:
-        for p in [relay, *clients]:
-            if p.poll() is None:
-                p.kill()
-            p.wait()
+        _reap([relay, *clients])
+
+
+def _median_ms(stdout: str) -> float:
+    """The median of the JSON list of seconds on the last line of ``stdout``, in ms."""
+    return float(np.median(json.loads(stdout.strip().splitlines()[-1])) * 1e3)
+
+
+def _reap(procs: list) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
 
 
 def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shifts: int, decode: bool = False) -> float:
@@ -113,12 +122,9 @@ def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shif
             out, _ = clients[0].communicate(timeout=300)
             if clients[0].returncode != 0:
                 raise RuntimeError(f"floor node 0 exited with {clients[0].returncode}")
-            return float(np.median(__import__("json").loads(out.strip().splitlines()[-1])) * 1e3)
+            return _median_ms(out)
         finally:
-            for p in clients:
-                if p.poll() is None:
-                    p.kill()
-                p.wait()
+            _reap(clients)
 
 
 def emulator_round_ms(n: int, f: int = 32, batch: int = 1, repeats: int = 5) -> float:

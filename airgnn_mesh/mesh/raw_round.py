@@ -11,8 +11,8 @@ receive (callback -> queue -> main thread). The relay prints the per-round secon
 ``channel_emulator``. It declares the node's liveliness token, waits until all N tokens are
 up, then per round puts the mesh's own tx frame for that round (encoded before the run, the
 shapes of the model's layers) on ``airgnn/<mesh>/tx/<i>`` and takes its rx frame the way a
-node agent does, without decoding it (except in the warm-up rounds, see :func:`node`). With
-``--report`` it prints the seconds between its timed rounds (JSON). The round period of N such nodes is what the emulator's work (decode, draw,
+node agent does, without decoding it. With ``--report`` it prints the seconds between its
+timed rounds (JSON). The round period of N such nodes is what the emulator's work (decode, draw,
 channel, encode) alone adds to the raw round: no node implementation can go below it.
 """
 
@@ -113,27 +113,21 @@ def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list
         watch = s.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), on_alive, history=True)
         if not all_alive.wait(60.0) or not wait_matching(pub, 60.0):
             return 1
-        # the emulator may learn of the last tokens after this node did: a round opened before
-        # then closes without them, and whoever missed it would stay a round behind for good.
-        # So in the warm-up rounds each node reads which round its rx closed and goes on from
-        # there; once every node is in step (every token known), the timed rounds read nothing.
-        index = {f: r for r, f in enumerate(round_ids)}
-        times, r = [], 0
-        while r < len(frames):
-            pub.put(frames[r])
+        # a node the emulator had not yet seen alive when a round closed gets that round's rx
+        # in answer to its late frame (EmulatorCore), so all nodes stay in step from round 0
+        times = []
+        for r, frame in enumerate(frames):
+            pub.put(frame)
             try:
                 payload = q.get(timeout=60)
-                while r < WARM_ROUNDS and index.get(wire.decode(payload, expect="rx").round_id, -1) < r:
-                    payload = q.get(timeout=60)  # an rx of an earlier round: not the one awaited
+                if decode and r + 1 < len(frames):  # the next tx carries what this rx brought, if it fits
+                    rx = wire.decode(payload, expect="rx")
+                    if rx.values.shape[1] == features[round_ids[r + 1][1]]:
+                        frames[r + 1] = wire.encode(wire.TxFrame(*round_ids[r + 1], i, 1, rx.values))
             except (queue.Empty, wire.FrameError):
                 return 1
-            r = index[wire.decode(payload).round_id] + 1 if r < WARM_ROUNDS else r + 1
-            if r > WARM_ROUNDS:
+            if r >= WARM_ROUNDS:
                 times.append(time.perf_counter())
-            if decode and r < len(frames):  # the next tx carries what this rx brought, if it fits
-                rx = wire.decode(payload, expect="rx")
-                if rx.values.shape[1] == features[round_ids[r][1]]:
-                    frames[r] = wire.encode(wire.TxFrame(*round_ids[r], i, 1, rx.values))
         if report:
             print(json.dumps([b - a for a, b in zip(times, times[1:])]), flush=True)
         del sub, token, watch
