@@ -142,13 +142,17 @@ def _str(d: dict, name: str, max_len: int = 4096, optional: bool = False) -> str
     return v
 
 
+def _ids_below(values: list, bound: int) -> bool:
+    for v in values:
+        if type(v) is not int or not 0 <= v < bound:
+            return False
+    return True
+
+
 def _node_list(d: dict, name: str) -> tuple[int, ...]:
     v = d.get(name, [])
-    if type(v) is not list or len(v) > MAX_NODES:
+    if type(v) is not list or len(v) > MAX_NODES or not _ids_below(v, MAX_NODES):
         raise FrameError(f"field {name!r} must be a list of node ids")
-    for x in v:
-        if type(x) is not int or not 0 <= x < MAX_NODES:
-            raise FrameError(f"field {name!r} must be a list of node ids")
     return tuple(v)
 
 
@@ -180,13 +184,6 @@ def _hot_values(obj: Any) -> np.ndarray | None:
 def _ids_ok(*ids: Any) -> bool:
     for v in ids:
         if type(v) is not int or not 0 <= v <= 1024:
-            return False
-    return True
-
-
-def _ids_below(values: list, bound: int) -> bool:
-    for v in values:
-        if type(v) is not int or not 0 <= v < bound:
             return False
     return True
 
