@@ -234,6 +234,37 @@ def _noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
         return base * np.sqrt(cfg.power / p0_recv)
 
 
+def mean_effective_gain(cfg: ChannelConfig, graph: Any = None) -> float:
+    """E[g]: the mean effective gain of one link in one channel use (a channel statistic, no CSI).
+
+    * ideal: 1 (with truncation, ``1{1 >= gamma}``);
+    * rayleigh(b), no CSI: ``E[h] = b sqrt(pi/2)`` (the Rayleigh mean);
+    * rayleigh(b), truncated inversion: ``E[1{h^2 >= gamma}] = rho = exp(-gamma / (2 b^2))`` (eq. 14);
+    * gaussian(mu, delta): ``mu``.
+
+    With path loss each link has its own scale ``b_e`` (:func:`link_scale`), and the result is
+    the mean over the graph's links weighted by the shift weights ``|w_e|`` (``graph`` is then
+    required). A k-shifted signal ``z^(k)`` has on average about ``E[g]^k`` times the size of the
+    ideal ``S^k x``; the trainer divides tap k by this power (``filters.AirGF``'s ``tap_gain``).
+    Returns a float > 0 (1.0 when the mean is 0, e.g. a threshold that cuts every link).
+    """
+    if cfg.fading == "gaussian":
+        mean = float(cfg.mu)
+    elif cfg.fading == "ideal":
+        mean = float(1.0 >= cfg.gamma) if cfg.csi else 1.0
+    else:
+        if cfg.path_loss:
+            if graph is None:
+                raise ValueError("mean_effective_gain with channel.path_loss=true needs the graph")
+            scale = link_scale(graph, cfg)
+            weight = np.abs(np.asarray(graph.weights, dtype=np.float64))
+        else:
+            scale, weight = np.array([cfg.beta]), np.ones(1)
+        per_link = non_truncation_probability(cfg.gamma, scale) if cfg.csi else scale * math.sqrt(math.pi / 2.0)
+        mean = float(np.sum(weight * per_link) / np.sum(weight)) if np.sum(weight) > 0 else 1.0
+    return mean if mean > 0 and math.isfinite(mean) else 1.0
+
+
 # --------------------------------------------------------------------------------------------
 # Realizations
 # --------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ else:  # pragma: no cover
 MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
 TASKS = ("source-localization", "flocking")
 PRESETS = ("quick", "paper")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 class ConfigError(ValueError):
@@ -41,12 +42,16 @@ class TrainConfig:
     lr: float = 1e-3  # paper: 1e-3 (source localization), 5e-4 (flocking)
     batch_size: int = 50  # paper: 50 (source localization), 20 (flocking)
     weight_decay: float = 0.0
+    lr_schedule: str = "constant"  # "constant" | "cosine": lr * (1 + cos(pi t / T)) / 2 over the T steps
     train_draws: str = "batch"  # "batch": one channel draw per minibatch (paper, Alg. 4); "sample"
     eval_draws: str = "sample"  # evaluation draws the channel per sample
     eval_batch_size: int = 500  # samples per evaluation forward (memory only)
     val_every: int = 1  # validate (and keep the best model) every this many epochs
     device: str = "cpu"  # "cpu" | "cuda"
     progress: bool = True  # show a progress bar on stderr
+    # divide tap k by E[g]^k of the training channel (filters.AirGF tap_gain): the same model
+    # class, better-conditioned optimization; exported taps are plain (no effect on the mesh)
+    precondition: bool = True
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "eval_batch_size", "val_every"):
@@ -54,6 +59,8 @@ class TrainConfig:
                 raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)!r}")
         if not self.lr > 0:
             raise ConfigError(f"train.lr must be > 0, got {self.lr!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         for name in ("train_draws", "eval_draws"):
             if getattr(self, name) not in ("batch", "sample"):
                 raise ConfigError(f"train.{name} must be 'batch' or 'sample', got {getattr(self, name)!r}")
@@ -254,6 +261,8 @@ def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
         train=_build(TrainConfig, sections["train"], "train"),
         data=_build(data_config_type(task), sections["data"], "data"),
     )
+    if task == "flocking" and run.train.lr_schedule != "constant":  # said, not silently ignored
+        raise ConfigError(f"flocking trains with train.lr_schedule='constant' only, got {run.train.lr_schedule!r}")
     if task == "flocking" and run.train.device != "cpu":  # said, not silently ignored
         raise ConfigError(f"flocking trains on the CPU only (its expert and rollouts are numpy); "
                           f"got train.device={run.train.device!r}")

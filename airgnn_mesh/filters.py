@@ -8,6 +8,20 @@ alpha_k^{fg} z_g^(k) + b_f``, ``x_f = sigma(u_f)`` (eq. 6-7). With truncated inv
 same code is the noisy stochastic GNN over RES(G, rho) (eq. 22-24), since the realization's
 gains are then 0/1.
 
+Preconditioning by channel statistics (``tap_gain``; an optimization device, not a model
+change). Over a channel whose links have mean effective gain ``c = E[g]``
+(:func:`airgnn_mesh.channel.mean_effective_gain`: ``beta sqrt(pi/2)`` for Rayleigh without CSI,
+``rho`` with truncated inversion, ``mu`` for Gaussian fading), the k-th shift ``z^(k)`` is on
+average ``c^k`` times ``S^k x``: about 99x at k = 5 for beta = 2 and 0.007x with CSI at
+beta = 0.5, gamma = 0.5. Adam's steps have about the same size for every parameter, so the
+taps that must be ``c^-k`` times smaller are badly conditioned. A layer built with
+``tap_gain = c`` therefore trains ``theta_k`` and uses ``alpha_k = theta_k / c^k``: the set of
+functions it can represent is the same (any alpha is some theta), only the optimization
+changes. Without noise, Rayleigh(beta) is exactly beta x Rayleigh(1), so with this
+parametrization the beta = 0.5, 1 and 2 trainings of a seed are the same computation up to
+powers of 2 (bitwise equal forward passes). Exported weights hold the plain taps ``alpha``:
+node agents, the emulator and checkpoints never see ``theta``.
+
 The layers work on an edge list (gather/scatter), O(|E| F B) per shift, on any device, in
 float32 by default or float64. A shift uses either a realization drawn here from a
 ``torch.Generator`` (training; one draw per minibatch or per sample) or an explicit
@@ -70,29 +84,59 @@ def realization_to_torch(real: ch.Realization, device: Any, dtype: torch.dtype) 
     return ch.Realization(conv(real.edge_gain), conv(real.noise), conv(real.noise_scale))
 
 
+def tap_divisors(tap_gain: float, n_shifts: int) -> np.ndarray:
+    """``[1, c, c^2, ..., c^K]`` (float64) by repeated multiplication, so that doubling c
+    multiplies entry k by exactly 2^k (the bitwise beta-invariance of the module doc)."""
+    if not (tap_gain > 0 and np.isfinite(tap_gain)):
+        raise ValueError(f"tap_gain must be a finite number > 0, got {tap_gain!r}")
+    out = np.ones(n_shifts + 1)
+    for k in range(1, n_shifts + 1):
+        out[k] = out[k - 1] * float(tap_gain)
+    return out
+
+
 class AirGF(nn.Module):
     """A bank of AirGFs with a pointwise nonlinearity: one AirGNN layer (eq. 7).
 
     Args:
         in_features: F_in. out_features: F_out. n_shifts: K. nonlinearity: "relu" | "tanh" | "identity".
+        tap_gain: c > 0, the training channel's mean effective gain; the trained parameter
+            ``taps`` is theta and the filter uses ``alpha_k = theta_k / c^k`` (module doc).
     Shapes:
         input (B, N, F_in) -> output (B, N, F_out); taps (K+1, F_in, F_out); bias (F_out,).
     """
 
     def __init__(self, in_features: int, out_features: int, n_shifts: int, nonlinearity: str = "relu",
-                 dtype: torch.dtype = torch.float32) -> None:
+                 dtype: torch.dtype = torch.float32, tap_gain: float = 1.0) -> None:
         super().__init__()
         self.nonlinearity = nonlinearity
         bound = 1.0 / np.sqrt(in_features * (n_shifts + 1))
         self.taps = nn.Parameter(torch.empty(n_shifts + 1, in_features, out_features, dtype=dtype).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.zeros(out_features, dtype=dtype))
+        self.tap_gain = float(tap_gain)
+        self.register_buffer("tap_divisor", torch.as_tensor(tap_divisors(self.tap_gain, n_shifts), dtype=dtype)[:, None, None],
+                             persistent=False)  # (K+1, 1, 1): c^k
+
+    @property
+    def effective_taps(self) -> torch.Tensor:
+        """alpha = theta / c^k, shape (K+1, F_in, F_out): the filter taps the layer computes with."""
+        return self.taps if self.tap_gain == 1.0 else self.taps / self.tap_divisor
+
+    def set_effective_taps(self, alpha: Any) -> None:
+        """Set theta so that :attr:`effective_taps` equals ``alpha`` (K+1, F_in, F_out)."""
+        theta = np.array(alpha, dtype=np.float64)  # a copy: blob arrays are read-only buffers
+        if self.tap_gain != 1.0:
+            theta = theta * tap_divisors(self.tap_gain, self.n_shifts)[:, None, None]
+        with torch.no_grad():
+            self.taps.copy_(torch.from_numpy(theta))
 
     @property
     def n_shifts(self) -> int:
         return self.taps.shape[0] - 1
 
     def __repr__(self) -> str:
-        return f"AirGF({self.taps.shape[1]}, {self.taps.shape[2]}, K={self.n_shifts}, {self.nonlinearity})"
+        gain = "" if self.tap_gain == 1.0 else f", tap_gain={self.tap_gain:.4g}"
+        return f"AirGF({self.taps.shape[1]}, {self.taps.shape[2]}, K={self.n_shifts}, {self.nonlinearity}{gain})"
 
     def shifted(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
                 tx_mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -112,7 +156,8 @@ class AirGF(nn.Module):
 
     def forward(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
                 tx_mask: torch.Tensor | None = None) -> torch.Tensor:
-        return local.finish_layer(self.shifted(x, graph, realizations, tx_mask), self)  # (B, N, F_out)
+        alpha = local.LayerWeights(self.effective_taps, self.bias, self.nonlinearity)
+        return local.finish_layer(self.shifted(x, graph, realizations, tx_mask), alpha)  # (B, N, F_out)
 
 
 @dataclass
@@ -135,15 +180,17 @@ class AirGNN(nn.Module):
     (``channel.apply``) or local to a node (``airgnn_mesh.local``).
 
     Shapes: input (B, N, F0) raw node values -> output (B, N, C) (C = readout or F_L).
+    ``tap_gain``: every layer's preconditioning constant c (see :class:`AirGF`; 1 = none).
     """
 
-    def __init__(self, cfg: ModelConfig, input_scale: float = 1.0, output_scale: float = 1.0) -> None:
+    def __init__(self, cfg: ModelConfig, input_scale: float = 1.0, output_scale: float = 1.0,
+                 tap_gain: float = 1.0) -> None:
         super().__init__()
         self.cfg = cfg
         dt = cfg.torch_dtype
         sizes = [cfg.in_features, *cfg.hidden]
         self.layers = nn.ModuleList(
-            AirGF(sizes[i], sizes[i + 1], cfg.n_shifts, cfg.nonlinearity, dt) for i in range(len(cfg.hidden))
+            AirGF(sizes[i], sizes[i + 1], cfg.n_shifts, cfg.nonlinearity, dt, tap_gain) for i in range(len(cfg.hidden))
         )
         if cfg.readout is not None:
             bound = 1.0 / np.sqrt(sizes[-1])
@@ -197,7 +244,7 @@ class AirGNN(nn.Module):
     # ---- export to the numpy form the nodes run -----------------------------------------
     def export_weights(self, version: int = 1, meta: dict | None = None) -> local.ModelWeights:
         arr = lambda t: t.detach().cpu().numpy().astype(np.float64)  # noqa: E731
-        layers = [local.LayerWeights(arr(l.taps), arr(l.bias), l.nonlinearity) for l in self.layers]
+        layers = [local.LayerWeights(arr(l.effective_taps), arr(l.bias), l.nonlinearity) for l in self.layers]
         return local.ModelWeights(
             layers=layers,
             readout_weight=None if self.readout_weight is None else arr(self.readout_weight),
@@ -239,14 +286,18 @@ def keyed_realizations(cfg: ModelConfig, graph: Graph, channel: ch.ChannelConfig
     return out
 
 
-def model_from_weights(cfg: ModelConfig, weights: local.ModelWeights) -> AirGNN:
-    """Rebuild an :class:`AirGNN` from exported numpy weights (checkpoint or weights blob)."""
-    model = AirGNN(cfg, weights.input_scale, weights.output_scale)
+def model_from_weights(cfg: ModelConfig, weights: local.ModelWeights, tap_gain: float = 1.0) -> AirGNN:
+    """Rebuild an :class:`AirGNN` from exported numpy weights (checkpoint or weights blob).
+
+    ``tap_gain``: the preconditioning of the rebuilt model (for training on from the
+    weights); its effective taps equal the weights' taps whatever the value.
+    """
+    model = AirGNN(cfg, weights.input_scale, weights.output_scale, tap_gain)
     with torch.no_grad():
         for layer, lw in zip(model.layers, weights.layers):
             if tuple(layer.taps.shape) != lw.taps.shape:
                 raise ValueError(f"weights taps shape {lw.taps.shape} does not fit {layer!r}")
-            layer.taps.copy_(torch.tensor(np.array(lw.taps)))  # a copy: blob arrays are read-only buffers
+            layer.set_effective_taps(lw.taps)
             layer.bias.copy_(torch.from_numpy(np.array(lw.bias)))
         if model.readout_weight is not None:
             if weights.readout_weight is None or tuple(model.readout_weight.shape) != weights.readout_weight.shape:

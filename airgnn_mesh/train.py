@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from . import checkpoint as ckpt
-from .channel import ChannelConfig
+from .channel import ChannelConfig, mean_effective_gain
 from .config import ConfigError, RunConfig, channels_for_mode
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights
 from .graph import Graph
@@ -51,12 +51,32 @@ def make_generator(device: torch.device, *key: int) -> torch.Generator:
 
 
 def build_model(model_cfg: ModelConfig, seed: int, input_scale: float = 1.0, output_scale: float = 1.0,
-                device: Any = "cpu") -> AirGNN:
-    """A freshly initialized AirGNN; init draws from a forked RNG seeded by ``seed`` only."""
+                device: Any = "cpu", tap_gain: float = 1.0) -> AirGNN:
+    """A freshly initialized AirGNN; init draws from a forked RNG seeded by ``seed`` only.
+
+    ``tap_gain``: the preconditioning constant c (:func:`tap_gain_for`); the init draws
+    theta, the same numbers whatever c.
+    """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(np.random.SeedSequence([int(seed), 7]).generate_state(1)[0]))
-        model = AirGNN(model_cfg, input_scale, output_scale)
+        model = AirGNN(model_cfg, input_scale, output_scale, tap_gain)
     return model.to(device)
+
+
+def lr_schedule(opt: torch.optim.Optimizer, name: str, total_steps: int) -> torch.optim.lr_scheduler.LRScheduler | None:
+    """``train.lr_schedule``: None for "constant"; "cosine" scales the lr by
+    ``(1 + cos(pi t / T)) / 2`` after step t of T (call ``.step()`` after each optimizer step)."""
+    if name == "constant":
+        return None
+    if name == "cosine":
+        return torch.optim.lr_scheduler.LambdaLR(opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, total_steps) / total_steps)))
+    raise ConfigError(f"train.lr_schedule must be 'constant' or 'cosine', got {name!r}")
+
+
+def tap_gain_for(cfg: RunConfig, train_channel: ChannelConfig, graph: Graph | None = None) -> float:
+    """The preconditioning constant of a training: the training channel's mean effective gain
+    E[g] (``channel.mean_effective_gain``) with ``train.precondition``, else 1."""
+    return mean_effective_gain(train_channel, graph) if cfg.train.precondition else 1.0
 
 
 def write_json(path: Path, obj: dict) -> None:
@@ -127,17 +147,19 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     cfg = source_localization_config(cfg)
     train_channel, test_channel = channels_for_mode(cfg)
     input_scale = data.input_scale() if cfg.data.normalize_input else 1.0
-    model = build_model(cfg.model, cfg.seed, input_scale, device=device)
+    tap_gain = tap_gain_for(cfg, train_channel, data.graph)
+    model = build_model(cfg.model, cfg.seed, input_scale, device=device, tap_gain=tap_gain)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999),
                            weight_decay=cfg.train.weight_decay)
     gen_train = make_generator(device, cfg.seed, 1)
     shuffle_rng = np.random.default_rng([cfg.seed, 2])
+    steps_per_epoch = math.ceil(data.x_train.shape[0] / cfg.train.batch_size)
+    sched = lr_schedule(opt, cfg.train.lr_schedule, steps_per_epoch * cfg.train.epochs)
     x_train = torch.as_tensor(data.x_train, device=device, dtype=model.dtype)
     y_train = torch.as_tensor(data.y_train, device=device)
     n_nodes = data.graph.n_nodes
     per_sample_train = cfg.train.train_draws == "sample"
     draw = ChannelDraw(train_channel, gen_train, per_sample_train)
-    steps_per_epoch = math.ceil(data.x_train.shape[0] / cfg.train.batch_size)
     history: dict[str, list] = {"iteration": [], "train_loss": [], "val_iteration": [], "val_loss": [],
                                 "val_accuracy": []}
     best = {"val_accuracy": -1.0, "epoch": 0, "state": None}
@@ -157,6 +179,8 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if sched is not None:
+                sched.step()
             step += 1
             loss_value = loss.item()
             running += loss_value
@@ -189,7 +213,7 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
         "draws": {"train": cfg.train.train_draws, "eval": cfg.train.eval_draws,
                   "fading_block": cfg.channel.fading_block},
         "train_seconds": train_seconds, "loop_seconds": loop_seconds, "steps": step,
-        "seconds_per_step": loop_seconds / max(step, 1), "input_scale": input_scale,
+        "seconds_per_step": loop_seconds / max(step, 1), "input_scale": input_scale, "tap_gain": tap_gain,
         "n_edges": data.graph.n_edges, "history": history,
         "environment": {"torch": torch.__version__, "device": str(device), "python": platform.python_version(),
                         "threads": torch.get_num_threads()},
