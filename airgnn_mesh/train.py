@@ -118,13 +118,47 @@ def predict(model: AirGNN, graph: Graph, x: np.ndarray, channel: ChannelConfig, 
 
 
 def classification_metrics(logits: np.ndarray, labels: np.ndarray) -> dict:
-    """Per-node accuracy, majority-vote accuracy and mean per-node cross-entropy."""
+    """Per-node accuracy, majority-vote accuracy, mean per-node cross-entropy, and the
+    normalized entropy of the predicted classes (:func:`prediction_entropy`)."""
     t = torch.as_tensor(logits, dtype=torch.float64)
     n = logits.shape[1]
     loss = F.cross_entropy(t.reshape(-1, logits.shape[-1]),
                            torch.as_tensor(labels).repeat_interleave(n)).item()
     return {"accuracy": sl.per_node_accuracy(logits, labels), "accuracy_majority": sl.majority_accuracy(logits, labels),
-            "loss": loss}
+            "loss": loss, "prediction_entropy": prediction_entropy(logits)}
+
+
+def prediction_entropy(logits: np.ndarray) -> float:
+    """Entropy of the histogram of predicted classes over all (sample, node) pairs, divided by
+    log C: 1 when every class is predicted equally often, 0 for a model that predicts one class
+    (a degenerate classifier whose accuracy is the frequency of that class). logits (M, N, C)."""
+    c = logits.shape[-1]
+    counts = np.bincount(np.asarray(logits).argmax(-1).ravel(), minlength=c).astype(np.float64)
+    p = counts[counts > 0] / counts.sum()
+    return float(-(p * np.log(p)).sum() / math.log(c)) if c > 1 else 0.0
+
+
+CONVERGED_WINDOW = 0.2  # the last 20% of the training steps
+CONVERGED_TOL = 0.01  # ... stay within 1 accuracy point of the best validation accuracy
+
+
+def convergence(history: dict, window: float = CONVERGED_WINDOW, tol: float = CONVERGED_TOL) -> dict:
+    """Convergence criterion of a training: every validation accuracy measured in the last
+    ``window`` of the steps is within ``tol`` of the best validation accuracy of the run.
+
+    Returns ``{"converged", "best", "worst_late", "gap", "late_points", "window", "tol"}``
+    (``gap`` = best - worst late value; ``converged`` False with fewer than one late point).
+    """
+    its, acc = np.asarray(history["val_iteration"], dtype=float), np.asarray(history["val_accuracy"], dtype=float)
+    if acc.size == 0:
+        return {"converged": False, "best": None, "worst_late": None, "gap": None, "late_points": 0,
+                "window": window, "tol": tol}
+    late = acc[its > (1.0 - window) * its.max()]
+    if late.size == 0:
+        late = acc[-1:]
+    best, worst = float(acc.max()), float(late.min())
+    return {"converged": bool(best - worst <= tol), "best": best, "worst_late": worst, "gap": best - worst,
+            "late_points": int(late.size), "window": window, "tol": tol}
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,7 +242,9 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     metrics = {
         "task": cfg.task, "mode": cfg.mode, "seed": cfg.seed, "config": cfg.to_dict(),
         "test_accuracy": test["accuracy"], "test_accuracy_majority": test["accuracy_majority"],
-        "test_loss": test["loss"], "val_accuracy_best": best["val_accuracy"], "best_epoch": best["epoch"],
+        "test_loss": test["loss"], "test_prediction_entropy": test["prediction_entropy"],
+        "val_accuracy_best": best["val_accuracy"], "best_epoch": best["epoch"],
+        "convergence": convergence(history),
         "train_channel": channel_record(train_channel), "test_channel": channel_record(test_channel),
         "draws": {"train": cfg.train.train_draws, "eval": cfg.train.eval_draws,
                   "fading_block": cfg.channel.fading_block},
@@ -298,4 +334,4 @@ def evaluate_run(run_dir: Path | str, overrides: dict[str, dict[str, Any]] | Non
     return {"run": str(run_dir), "task": run_cfg.task, "mode": run_cfg.mode, "seed": run_cfg.seed,
             "eval_seed": eval_seed, "test_channel": channel_record(channel), "test_accuracy": m["accuracy"],
             "test_accuracy_majority": m["accuracy_majority"], "test_loss": m["loss"],
-            "config": run_cfg.to_dict()}
+            "test_prediction_entropy": m["prediction_entropy"], "config": run_cfg.to_dict()}

@@ -245,7 +245,8 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
         assert (out / f"{slug}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader(open(out / "fig10_stability.csv")))
     assert {r["method"] for r in rows} == {"ideal", "gnn-air", "gnn-air delta=0", "gnn-air mu=1", "gnn-air mu=1,delta=0"}
-    assert {r["panel"] for r in rows} == {"mu", "delta", "snr_db"}
+    assert {r["panel"] for r in rows} == {"mu", "delta", "snr_db", "mu:entropy", "delta:entropy", "snr_db:entropy"}
+    assert all(0.0 <= float(r["mean"]) <= 1.0 for r in rows if r["panel"].endswith(":entropy"))
     assert all(r["n_seeds"] == "2" and r["seed_0"] and r["seed_1"] for r in rows)
     for r in rows:
         vals = [float(r["seed_0"]), float(r["seed_1"])]

@@ -31,13 +31,32 @@ def register(sub: Any) -> None:
     p.add_argument("figures", nargs="*", default=["all"], metavar="FIGURE",
                    help=f"figures to reproduce: {', '.join(F.FIGURE_NAMES)} (or 1..11), or all (default)")
     p.add_argument("--scale", default="quick", choices=tuple(F.SCALES),
-                   help="quick (minutes on a CPU; default), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
+                   help="quick (smoke scale, minutes on a CPU; default), standard (converged trainings, the "
+                        "committed reference results), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
     p.set_defaults(func=handler)
+
+
+def command_line() -> str:
+    """The reproduce command as typed (``airgnn-mesh reproduce ...``)."""
+    return " ".join(["airgnn-mesh", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("airgnn-mesh") else \
+        " ".join(["airgnn-mesh", "reproduce", *(a for a in sys.argv[1:] if a != "reproduce")])
+
+
+def code_revision() -> str:
+    """``git describe --always --dirty`` of the package's checkout, or "unknown" outside git."""
+    import subprocess
+
+    try:
+        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], cwd=Path(__file__).parent,
+                           capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
 
 
 def handler(args: Any) -> int:
@@ -110,9 +129,13 @@ def handler(args: Any) -> int:
             print(f"reproduce: {fig} has no finished units; no CSV/PNG", file=sys.stderr)
             continue
         summary = summarize(rows)
-        compute = sum(read_result(out, k).get("seconds", 0.0) for k in keys if is_done(out, k))
+        done = [read_result(out, k) for k in keys if is_done(out, k)]
+        compute = sum(r.get("seconds", 0.0) for r in done)
+        trainings = [r for r in done if "convergence" in r]
         meta = {"scale": scale.name, "n_seeds": n_seeds, "units": len(keys), "compute_seconds": compute,
-                "units_done": sum(is_done(out, k) for k in keys), "device": args.device}
+                "units_done": len(done), "device": args.device, "command": command_line(),
+                "revision": code_revision(), "wall_seconds": wall, "units_computed_by_call": res.computed,
+                "trainings_converged": [sum(bool(r["convergence"]["converged"]) for r in trainings), len(trainings)]}
         write_csv(out / f"{spec.slug}.csv", fig, summary)
         write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
         plot_figure(out / f"{spec.slug}.png", spec, summary,

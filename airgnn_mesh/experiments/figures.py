@@ -86,6 +86,24 @@ SCALES = {
         stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
         stab_snrs_db=(10.0, 20.0, 30.0, 40.0, 50.0),
         theory_values=_logspace(-3, -1, 5), theory_draws=500),
+    # Standard: the scale of the committed reference results (docs/reproduce/). The quick
+    # preset's data (1e4 / 2.5e3 / 2.5e3 samples, the paper's sizes) and model; Adam lr 3e-3 with a
+    # cosine decay over 10 epochs (2000 steps), chosen by measurement so that the trainings meet
+    # the convergence criterion (train.convergence); grids that contain the paper's effects:
+    # beta = 0.8 (E[h] = beta sqrt(pi/2) = 1) with points on both sides, gamma = 0.4, SNR to 0 dB.
+    # Flocking: behaviour cloning + 2 DAgger rounds (docs/flocking.md).
+    "standard": Scale(
+        name="standard", preset="quick", seeds=10,
+        sl={"train": {"epochs": 10, "lr": 3e-3, "lr_schedule": "cosine"}},
+        fl={"data": {"n_train": 100, "n_val": 10, "n_test": 25, "eval_trajectories": 10, "dagger_rounds": 2,
+                     "dagger_trajectories": 50, "dagger_epochs": 1},
+            "train": {"epochs": 4}},
+        betas=(0.5, 0.65, 0.8, 1.0, 1.5, 2.0), snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.4, 0.5, 0.6, 0.7),
+        gamma_betas=(0.5, 1.0, 1.5), filters=(8, 16, 32, 64), nodes=(50, 100, 150),
+        fl_betas=(0.5, 0.8, 1.0, 1.5), fl_snrs_db=(0.0, 10.0, 20.0, 40.0), fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
+        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
+        stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
+        theory_values=_logspace(-3, -1, 5), theory_draws=2000),
     # Paper: Sec. VII sizes (the paper presets), 10 seeds; grids where the paper gives none.
     "paper": Scale(
         name="paper", preset="paper", seeds=10, sl={}, fl={},
@@ -132,7 +150,8 @@ class FigureSpec:
 
 FIGURES = {
     "fig1": FigureSpec("fig1", "fig1_convergence", "Convergence of AirGNN training (beta = 1)", SL,
-                       (("train cost", "iteration t"), ("validation cost", "iteration t")), "cross-entropy cost"),
+                       (("train cost", "iteration t"), ("validation cost", "iteration t"),
+                        ("validation accuracy", "iteration t")), "cost / accuracy"),
     "fig2": FigureSpec("fig2", "fig2_accuracy_vs_beta", "Source localization vs Rayleigh scale", SL,
                        (("beta", "Rayleigh scale beta"),), "accuracy"),
     "fig3": FigureSpec("fig3", "fig3_accuracy_vs_snr", "Source localization vs SNR", SL,
@@ -157,6 +176,12 @@ FIGURES = {
                         "output deviation", loglog=True),
 }
 FIGURE_NAMES = tuple(FIGURES)
+ENTROPY_SUFFIX = ":entropy"
+
+
+def entropy_panel(panel: str) -> str:
+    """The (unplotted) panel that holds the prediction entropy of a source-localization panel's points."""
+    return panel + ENTROPY_SUFFIX
 
 
 def flocking_available() -> bool:
@@ -225,6 +250,10 @@ class Builder:
 
     def point(self, figure: str, panel: str, x: float, method: str, seed: int, key: str, metric: str = "value"):
         self.points.append(Point(figure, panel, float(x), method, int(seed), key, metric))
+        if figure in FIGURES and FIGURES[figure].task == SL and metric == "value":
+            # source localization: also the entropy of the predicted classes (degenerate baselines)
+            self.points.append(Point(figure, entropy_panel(panel), float(x), method, int(seed), key,
+                                     "prediction_entropy"))
 
     # ---- figures ---------------------------------------------------------------------------
     def four_methods(self, fig: str, task: str, panel: str, param: str, grid: tuple) -> None:
@@ -256,6 +285,7 @@ class Builder:
                     key = self.train(SL, mode, s, {"beta": 1.0})
                     self.point(fig, "train cost", 0, mode, s, key, "series:train_cost")
                     self.point(fig, "validation cost", 0, mode, s, key, "series:val_cost")
+                    self.point(fig, "validation accuracy", 0, mode, s, key, "series:val_accuracy")
         elif fig == "fig2":
             self.four_methods(fig, SL, "beta", "beta", sc.betas)
         elif fig == "fig3":

@@ -130,10 +130,14 @@ def _compute_train(root: Path, d: Path, spec: dict) -> dict:
         out["velocity_variance_expert"] = m.get("velocity_variance_expert")
         return out
     out["value"] = float(m["test_accuracy"])
+    out["prediction_entropy"] = float(m["test_prediction_entropy"])
+    out["convergence"] = m["convergence"]
+    out["converged"] = float(m["convergence"]["converged"])
     h = m["history"]
-    out["series"] = {  # convergence (Fig. 1): train cost averaged per epoch, validation cost
+    out["series"] = {  # convergence (Fig. 1): train cost averaged per epoch, validation cost and accuracy
         "train_cost": epoch_means(h["iteration"], h["train_loss"], len(h["val_iteration"])),
         "val_cost": {"x": list(h["val_iteration"]), "y": list(h["val_loss"])},
+        "val_accuracy": {"x": list(h["val_iteration"]), "y": list(h["val_accuracy"])},
     }
     return out
 
@@ -160,7 +164,8 @@ def _compute_eval(root: Path, d: Path, spec: dict) -> dict:
     from ..train import evaluate_run
 
     r = evaluate_run(run_dir, overrides, test_channel=spec["test_channel"])
-    return {"value": float(r["test_accuracy"]), "test_channel": r["test_channel"]["label"]}
+    return {"value": float(r["test_accuracy"]), "test_channel": r["test_channel"]["label"],
+            "prediction_entropy": float(r["test_prediction_entropy"])}
 
 
 def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
