@@ -16,7 +16,7 @@ from typing import Any
 from ..config import ConfigError
 from . import figures as F
 from .plots import plot_figure
-from .report_md import SKIPPED_NAME, write_report
+from .report_md import CALLS_NAME, SKIPPED_NAME, write_report
 from .runner import kind_of, prior_seconds, run_sweep
 from .tables import collect, summarize, write_csv, write_summary_json
 from .units import is_done, read_result
@@ -39,6 +39,22 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
     p.set_defaults(func=handler)
+
+
+def log_call(out: Path, call: dict, index: int | None = None) -> int:
+    """Append (or, with ``index``, replace) one call's record in ``DIR/calls.json``: its command,
+    code revision, start, wall seconds, units computed and status. Returns the record's index."""
+    path = out / CALLS_NAME
+    calls = json.loads(path.read_text()) if path.is_file() else []
+    if index is None:
+        calls.append(call)
+        index = len(calls) - 1
+    else:
+        calls[index] = call
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(calls, indent=1))
+    tmp.replace(path)
+    return index
 
 
 def command_line() -> str:
@@ -116,9 +132,18 @@ def handler(args: Any) -> int:
         import torch
 
         torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
+    call = {"command": command_line(), "revision": code_revision(), "figures": figures, "scale": scale.name,
+            "seeds": n_seeds, "jobs": args.jobs, "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "status": "running"}
+    index = log_call(out, call)
     t0 = time.perf_counter()
-    res = run_sweep(b.units, out, jobs=args.jobs)
+    try:
+        res = run_sweep(b.units, out, jobs=args.jobs)
+    except BaseException:
+        log_call(out, {**call, "status": "interrupted", "wall_seconds": time.perf_counter() - t0}, index)
+        raise
     wall = time.perf_counter() - t0
+    log_call(out, {**call, "status": "failed" if (res.failed or res.blocked) else "finished", "wall_seconds": wall,
+                   "units_computed": res.computed, "units_cached": res.cached, "units_failed": len(res.failed)}, index)
     for fig in figures:
         spec = F.FIGURES[fig]
         pts = [p for p in b.points if p.figure == fig]
@@ -133,9 +158,13 @@ def handler(args: Any) -> int:
         compute = sum(r.get("seconds", 0.0) for r in done)
         trainings = [r for r in done if "convergence" in r]
         meta = {"scale": scale.name, "n_seeds": n_seeds, "units": len(keys), "compute_seconds": compute,
-                "units_done": len(done), "device": args.device, "command": command_line(),
-                "revision": code_revision(), "wall_seconds": wall, "units_computed_by_call": res.computed,
+                "units_done": len(done), "device": args.device, "command": call["command"],
+                "revision": call["revision"],
                 "trainings_converged": [sum(bool(r["convergence"]["converged"]) for r in trainings), len(trainings)]}
+        theory = [r for r in done if "constants" in r]
+        if theory:
+            unique = {json.dumps(r["constants"], sort_keys=True) for r in theory}  # one per seed (its graph)
+            meta["theory_constants"] = [json.loads(c) for c in sorted(unique)]
         write_csv(out / f"{spec.slug}.csv", fig, summary)
         write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
         plot_figure(out / f"{spec.slug}.png", spec, summary,

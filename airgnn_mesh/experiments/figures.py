@@ -29,6 +29,8 @@ METHOD_LABELS = {
     "gnn-air": "GNN over the channel",
     "airgnn-nocsi": "AirGNN without CSI",
     "airgnn-csi": "AirGNN with CSI",
+    "measured": "measured E||H_air x - H x||^2",
+    "bound": "Theorem 1 bound (leading terms)",
 }
 
 
@@ -322,9 +324,11 @@ class Builder:
             for s in self.seeds:
                 for panel in ("mu", "delta", "noise"):
                     spec = {"sweep": panel, "values": list(sc.theory_values), "seed": int(s),
-                            "n_nodes": sc.stab_nodes, "n_shifts": 5, "n_draws": sc.theory_draws}
+                            "n_nodes": sc.stab_nodes, "n_shifts": 5, "n_draws": sc.theory_draws,
+                            "filter": "alpha_k = 2^-(k+1)", "fading": "reciprocal"}  # theory.py's setting
                     key = self._add(Unit("theory", spec, label=f"theory {panel} seed={s}"))
                     self.point(fig, panel, 0, "measured", s, key, "series:deviation")
+                    self.point(fig, panel, 0, "bound", s, key, "series:bound")
         else:
             raise ValueError(f"unknown figure {fig!r}")
 

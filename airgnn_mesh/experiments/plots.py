@@ -14,7 +14,7 @@ from .figures import METHOD_LABELS, FigureSpec
 from .theory import PREDICTED_SLOPE, fit_loglog_slope
 
 COLORS = {"ideal": "k", "gnn-air": "tab:red", "airgnn-nocsi": "tab:blue", "airgnn-csi": "tab:green",
-          "measured": "tab:purple"}
+          "measured": "tab:purple", "bound": "tab:gray"}
 BETA_COLORS = ["tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple"]
 
 
@@ -47,7 +47,7 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
             std = np.array([r["std"] for r in pts])
             st = _style(m, methods)
             label = st["label"]
-            if spec.loglog and np.all(x > 0) and np.all(mean > 0) and x.size >= 2:
+            if spec.loglog and m == "measured" and np.all(x > 0) and np.all(mean > 0) and x.size >= 2:
                 slope, _ = fit_loglog_slope(x, mean)
                 label += f" (slope {slope:.2f})"
                 guide = mean[0] * (x / x[0]) ** PREDICTED_SLOPE

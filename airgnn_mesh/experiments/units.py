@@ -169,11 +169,13 @@ def _compute_eval(root: Path, d: Path, spec: dict) -> dict:
 
 
 def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
-    from .theory import deviation_sweep
+    from .theory import bound_sweep, deviation_sweep
 
     xs, ys = deviation_sweep(spec["sweep"], spec["values"], seed=spec["seed"], n_nodes=spec["n_nodes"],
                              n_shifts=spec["n_shifts"], n_draws=spec["n_draws"])
-    return {"series": {"deviation": {"x": xs, "y": ys}}}
+    b = bound_sweep(spec["sweep"], spec["values"], seed=spec["seed"], n_nodes=spec["n_nodes"], n_shifts=spec["n_shifts"])
+    constants = {k: v for k, v in b.items() if k != "bound"}
+    return {"series": {"deviation": {"x": xs, "y": ys}, "bound": {"x": xs, "y": b["bound"]}}, "constants": constants}
 
 
 def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
