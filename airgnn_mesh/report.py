@@ -36,6 +36,12 @@ def format_run(metrics: dict, out_dir: Path) -> str:
         lines.append(f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
                      f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
                      f"at epoch {metrics['best_epoch']})")
+    if metrics.get("convergence", {}).get("best") is not None:
+        c = metrics["convergence"]
+        lines.append(f"  converged: {'yes' if c['converged'] else 'no'} (validation accuracy over the last "
+                     f"{c['window']:.0%} of the steps at most {c['gap']:.4f} below its best; criterion {c['tol']:g})")
+    if metrics.get("tap_gain", 1.0) != 1.0:
+        lines.append(f"  preconditioned: tap k trained as alpha_k * {metrics['tap_gain']:.4g}^k (train.precondition)")
     for key in ("velocity_variance", "velocity_variance_expert", "min_distance"):
         if key in metrics:
             lines.append(f"  {key}: {metrics[key]:.4g}")

@@ -190,6 +190,103 @@ def test_convergence_claim_needs_a_drop_and_a_flat_end():
     assert C._cost_decreases(conv(flat, flat[::-1])).status == C.FAILS  # cost grows
 
 
+def with_entropy(summary_rows: list[dict], entropies: dict[str, float], panel: str = "beta") -> list[dict]:
+    """Add a prediction-entropy row per (x, method) of a panel (as source-localization figures have)."""
+    extra = [{**r, "panel": panel + ":entropy", "mean": entropies[r["method"]],
+              "values": {s: entropies[r["method"]] for s in r["values"]}}
+             for r in summary_rows if r["panel"] == panel and r["method"] in entropies]
+    return summary_rows + extra
+
+
+def test_a_win_over_a_degenerate_baseline_is_not_counted():
+    s = table({"a": {0.5: [0.60, 0.62, 0.61], 1.0: [0.55, 0.56, 0.57]}, "b": {0.5: [0.10, 0.10, 0.10], 1.0: [0.30, 0.31, 0.29]}})
+    assert C.better(s, "beta", "a", "b").status == C.HOLDS  # no entropies: a plain comparison
+    # b predicts one class everywhere: nothing is left to count
+    v = C.better(with_entropy(s, {"a": 0.9, "b": 0.05}), "beta", "a", "b")
+    assert v.status == C.UNTESTABLE and "[d]" in v.evidence
+    # b degenerate at beta = 0.5 only: the claim rests on beta = 1
+    rows = with_entropy(s, {"a": 0.9, "b": 0.9})
+    for r in rows:
+        if r["panel"] == "beta:entropy" and r["method"] == "b" and r["x"] == 0.5:
+            r["mean"] = 0.1
+    v = C.better(rows, "beta", "a", "b")
+    assert v.status == C.HOLDS and "1+ / 0- of 1 counted" in v.evidence
+
+
+def test_both_sides_at_chance_and_flat_chance_curves_are_untestable():
+    s = with_entropy(table({"a": {0.5: [0.10, 0.11, 0.09], 1.0: [0.12, 0.10, 0.11]},
+                            "b": {0.5: [0.09, 0.10, 0.10], 1.0: [0.10, 0.10, 0.11]}}), {"a": 0.8, "b": 0.8})
+    assert C.better(s, "beta", "a", "b").status == C.UNTESTABLE
+    assert C.trend(s, "beta", "b", +1).status == C.UNTESTABLE  # nothing to degrade
+    hump = with_entropy(table({"m": {0.5: [0.1, 0.1], 0.8: [0.12, 0.11], 2.0: [0.1, 0.09]}}), {"m": 0.5})
+    assert C.peak(hump, "beta", "m").status == C.UNTESTABLE
+    real = with_entropy(table({"m": {0.5: [0.3, 0.32], 0.8: [0.66, 0.65], 2.0: [0.1, 0.09]}}), {"m": 0.5})
+    assert C.peak(real, "beta", "m").status == C.HOLDS
+    # flocking panels carry no entropies: the same numbers are compared as they are
+    assert C.trend(table({"m": {0.5: [0.10, 0.11], 1.0: [0.12, 0.13]}}), "beta", "m", +1).status == C.HOLDS
+
+
+def test_every_claim_names_its_source_and_the_paper_claims_quote_it():
+    cs = C.claims()
+    assert {c.source for c in cs} == {"paper", "added"}
+    assert all(c.quote for c in cs)
+    added = [c for c in cs if c.source == "added"]
+    assert len(added) == 6  # convergence audit, two mild-channel stability checks, three slope checks
+    assert all(c.figure in ("fig1", "fig10", "fig11") for c in added)
+
+
+def test_bound_claim_compares_measured_with_bound():
+    def theory(scale):
+        rows = []
+        for panel in ("mu", "delta", "noise"):
+            for x in (1e-3, 1e-2):
+                for s in (0, 1):
+                    rows += [{"figure": "fig11", "panel": panel, "x": x, "method": "measured", "seed": s,
+                              "value": scale * x**2},
+                             {"figure": "fig11", "panel": panel, "x": x, "method": "bound", "seed": s, "value": x**2}]
+        return summarize(rows)
+    assert C._bound_holds(theory(0.3)).status == C.HOLDS
+    assert C._bound_holds(theory(1.5)).status == C.FAILS
+
+
+def test_theorem1_bound_holds_for_the_filter_and_exceeds_the_measurement():
+    """The paper's constants for alpha_k = 2^-(k+1): the measured deviation stays below them."""
+    from airgnn_mesh.experiments.theory import bound_sweep, filter_taps, lipschitz_constant
+
+    taps = filter_taps(5)
+    assert np.sum(np.abs(taps)) < 1.0  # |f| <= 1 on [-1, 1]^K
+    assert lipschitz_constant(np.array([1.0, 0.5])) == pytest.approx(0.5)
+    # C_L bounds the partial derivatives at random points of [-1, 1]^K (Def. 4, first norm)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        lam = rng.uniform(-1, 1, size=5)
+        grad = [sum(taps[j] * np.prod([lam[q] for q in range(j) if q != k]) for j in range(k + 1, 6)) for k in range(5)]
+        assert np.linalg.norm(grad) <= lipschitz_constant(taps) + 1e-12
+    for sweep in ("mu", "delta", "noise"):
+        xs, measured = deviation_sweep(sweep, [1e-3, 1e-2, 1e-1], seed=0, n_nodes=30, n_draws=200)
+        b = bound_sweep(sweep, [1e-3, 1e-2, 1e-1], seed=0, n_nodes=30)
+        assert b["C1"] == pytest.approx((30 + 4) * b["C_L"] ** 2)
+        assert all(0 < m < bound for m, bound in zip(measured, b["bound"])), (sweep, measured, b["bound"])
+
+
+def test_convergence_criterion_and_prediction_entropy():
+    from airgnn_mesh.convergence import convergence
+    from airgnn_mesh.train import prediction_entropy
+
+    its = list(range(100, 1100, 100))
+    flat = convergence({"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.66, 0.658]})
+    assert flat["converged"] and flat["late_points"] == 2 and flat["best"] == 0.66
+    falling = convergence({"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.62, 0.60]})
+    assert not falling["converged"] and falling["gap"] == pytest.approx(0.06)
+    rising = convergence({"val_iteration": its, "val_accuracy": [0.1 * k for k in range(10)]})
+    assert not rising["converged"]
+    one_class = np.zeros((5, 4, 10))
+    one_class[..., 3] = 1.0
+    assert prediction_entropy(one_class) == 0.0
+    uniform = np.eye(10)[np.arange(40) % 10].reshape(4, 10, 10)
+    assert prediction_entropy(uniform) == pytest.approx(1.0)
+
+
 def test_evaluate_claims_marks_missing_figures_not_run():
     out = C.evaluate_claims({})
     assert len(out) >= 25 and all(v.status == C.NOT_RUN for _, v in out)

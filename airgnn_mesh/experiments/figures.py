@@ -76,13 +76,14 @@ SCALES = {
         nodes=(20, 40), fl_betas=(0.5, 1.5), fl_snrs_db=(10.0, 40.0), fl_gammas=(0.3, 0.7),
         stab_mu=(0.7, 1.0), stab_delta=(0.0, 0.3), stab_snrs_db=(10.0, 50.0),
         theory_values=_logspace(-3, -1, 3), theory_draws=50, stab_nodes=20),
-    # Quick: the paper's task and model; fewer samples, epochs, grid points and seeds, and a
-    # larger learning rate (5e-3) so that 240 steps train (docs/reproduce.md).
+    # Quick: the smoke scale (CI, docs examples; its trainings are NOT converged and its verdicts
+    # are not results). The paper's task and model; fewer samples, epochs, grid points and seeds,
+    # and a larger learning rate (5e-3) so that 240 steps learn something (docs/reproduce.md).
     "quick": Scale(
         name="quick", preset="quick", seeds=2,
         sl={"data": {"n_train": 2000, "n_val": 250, "n_test": 500}, "train": {"epochs": 6, "lr": 5e-3}},
         fl={"data": {"n_train": 15, "n_val": 5, "n_test": 5, "eval_trajectories": 5}, "train": {"epochs": 2}},
-        betas=(0.5, 1.0, 1.5, 2.0), snrs_db=(10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.5, 0.7),
+        betas=(0.5, 0.8, 1.0, 2.0), snrs_db=(0.0, 20.0, 40.0), gammas=(0.3, 0.4, 0.5, 0.7),
         gamma_betas=(0.5, 1.0, 1.5), filters=(8, 32, 64), nodes=(50, 100, 150),
         fl_betas=(0.5, 1.0, 1.5), fl_snrs_db=(10.0, 20.0, 40.0), fl_gammas=(0.3, 0.5, 0.7),
         stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),

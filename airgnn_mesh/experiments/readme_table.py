@@ -1,0 +1,77 @@
+"""The README's results block, generated from a committed reproduction directory.
+
+``python -m airgnn_mesh.experiments.readme_table docs/reproduce README.md`` rewrites the text
+between ``<!-- results:begin -->`` and ``<!-- results:end -->`` in README.md from the figure
+summaries (``figN.json``) and verdicts of that directory, so the README's numbers are never
+copied by hand; ``tests/test_readme_results.py`` fails when they differ.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .claims import STATUSES, evaluate_claims
+from .figures import METHOD_LABELS
+from .report_md import load_summaries
+
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+METHODS = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
+
+
+def _curve_table(summary: list[dict], panel: str, xlabel: str) -> list[str]:
+    xs = sorted({r["x"] for r in summary if r["panel"] == panel})
+    cell = {(r["method"], r["x"]): r for r in summary if r["panel"] == panel}
+    lines = [f"| method \\ {xlabel} | " + " | ".join(f"{x:g}" for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+    for m in METHODS:
+        vals = [cell.get((m, x)) for x in xs]
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(f"{r['mean']:.3f} ± {r['std']:.3f}" if r else "-"
+                                                            for r in vals) + " |")
+    return lines
+
+
+def results_block(report_dir: Path, link: str) -> str:
+    """Markdown: per-node test accuracy vs beta (Fig. 2) and vs SNR (Fig. 3), and the verdict counts."""
+    summaries, metas = load_summaries(Path(report_dir))
+    lines = [BEGIN]
+    for fig, panel, xlabel, setting in (("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
+                                        ("fig3", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5")):
+        if fig not in summaries:
+            continue
+        m = metas[fig]
+        lines += ["", f"Source localization, per-node test accuracy (mean ± std over {m['n_seeds']} seeds, "
+                      f"{m['scale']} scale; {setting}; chance is 0.1):", ""]
+        lines += _curve_table(summaries[fig], panel, xlabel)
+    verdicts = evaluate_claims(summaries)
+    paper = [v for c, v in verdicts if c.source == "paper"]
+    counts = ", ".join(f"{sum(v.status == s for v in paper)} {s}" for s in STATUSES)
+    lines += ["", f"The paper's {len(paper)} claims of Sec. VII on these outputs: {counts} "
+                  f"([REPORT.md]({link}), generated with the figures).", "", END]
+    return "\n".join(lines)
+
+
+def update_readme(report_dir: Path, readme: Path, link: str = "docs/reproduce/REPORT.md") -> bool:
+    """Replace the results block of ``readme``; returns True when the file changed."""
+    text = Path(readme).read_text()
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"{readme} has no {BEGIN} ... {END} block")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = head + results_block(report_dir, link) + tail
+    if new == text:
+        return False
+    Path(readme).write_text(new)
+    return True
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print("usage: python -m airgnn_mesh.experiments.readme_table REPORT_DIR README.md", file=sys.stderr)
+        return 2
+    changed = update_readme(Path(argv[0]), Path(argv[1]))
+    print(f"{argv[1]}: results block {'updated' if changed else 'already up to date'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
