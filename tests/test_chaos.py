@@ -162,7 +162,10 @@ def _check_report(rep: dict, nodes: int) -> None:
     assert sc["weights-service-restart"]["notes"]["version_before_after"] == [2, 2], why
     assert sc["weights-service-restart"]["notes"]["late_node_alive_while_service_down"] is False, why
     assert sc["emulator-restart"]["failed_clean"] >= 1, why  # the inference in flight when it died
-    assert "emulator is gone" in sc["emulator-restart"]["notes"]["inflight_error"], why
+    # the inference in flight when the emulator died fails cleanly with a reason, by either path
+    # (the driver's timeout naming the emulator, or the nodes' own rx timeouts reported first)
+    inflight = sc["emulator-restart"]["notes"]
+    assert inflight["inflight_outcome"] == "failed_clean" and inflight["inflight_error"], why
 
 
 @pytest.mark.mesh

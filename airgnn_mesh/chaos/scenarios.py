@@ -373,12 +373,14 @@ def emulator_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     from ..mesh.driver import MeshTimeoutError
 
     t0 = time.monotonic()
-    try:
+    try:  # the driver times out ("the emulator is gone"), or nodes report their own rx timeouts first
         result = cm.driver.collect_result(inf, cm.batch, targets, timeout_s=3.0)
-        t.add(judge(result, x, cm.rounds.wait(inf, cm.n_rounds, 3.0), cm.references, cm.driver.weights_version))
+        verdict = judge(result, x, cm.rounds.wait(inf, cm.n_rounds, 3.0), cm.references, cm.driver.weights_version)
     except MeshTimeoutError as exc:
-        t.add(Verdict("failed_clean", str(exc)))
-        t.notes["inflight_error"] = str(exc)
+        verdict = Verdict("failed_clean", str(exc))
+    t.add(verdict)
+    t.notes["inflight_outcome"] = verdict.outcome
+    t.notes["inflight_error"] = verdict.detail
     t.notes["inflight_failed_after_s"] = round(time.monotonic() - t0, 3)
     t1 = time.monotonic()
     cm.procs.restart("emulator")
