@@ -32,7 +32,8 @@ def register(sub: Any) -> None:
                    help=f"figures to reproduce: {', '.join(F.FIGURE_NAMES)} (or 1..11), or all (default)")
     p.add_argument("--scale", default="quick", choices=tuple(F.SCALES),
                    help="quick (smoke scale, minutes on a CPU; default), standard (converged trainings, the "
-                        "committed reference results), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
+                        "committed reference results), long (standard with twice the steps: the check of a "
+                        "verdict against the training budget), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")

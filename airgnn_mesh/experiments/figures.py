@@ -12,6 +12,7 @@ GNN re-evaluated over the channel without CSI: it trains exactly like ``ideal``)
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import importlib.util
 from dataclasses import dataclass, field
@@ -107,6 +108,14 @@ SCALES = {
         stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
         stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
         theory_values=_logspace(-3, -1, 5), theory_draws=2000),
+}
+# Long: the standard scale with twice the steps (20 epochs, the same lr and cosine decay): the
+# check that a standard-scale verdict is not an artifact of the training budget.
+SCALES["long"] = dataclasses.replace(
+    SCALES["standard"], name="long", seeds=2,
+    sl={"train": {**SCALES["standard"].sl["train"], "epochs": 20}},
+    fl={**SCALES["standard"].fl, "train": {**SCALES["standard"].fl["train"], "epochs": 8}})
+SCALES |= {
     # Paper: Sec. VII sizes (the paper presets), 10 seeds; grids where the paper gives none.
     "paper": Scale(
         name="paper", preset="paper", seeds=10, sl={}, fl={},
