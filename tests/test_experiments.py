@@ -222,6 +222,14 @@ def test_both_sides_at_chance_and_flat_chance_curves_are_untestable():
     assert C.peak(hump, "beta", "m").status == C.UNTESTABLE
     real = with_entropy(table({"m": {0.5: [0.3, 0.32], 0.8: [0.66, 0.65], 2.0: [0.1, 0.09]}}), {"m": 0.5})
     assert C.peak(real, "beta", "m").status == C.HOLDS
+    # "degrades as the SNR decreases" from a degenerate high-SNR end: noise that scrambles a one-class
+    # predictor lifts it above chance, which is no evidence either way
+    snr = table({"m": {0.0: [0.16, 0.15, 0.16], 50.0: [0.104, 0.10, 0.105]}}, "snr_db")
+    assert C.trend(snr, "snr_db", "m", +1).status == C.FAILS  # without entropies: read as it is
+    snr_ent = with_entropy(snr, {"m": 0.05}, "snr_db")
+    assert C.trend(snr_ent, "snr_db", "m", +1).status == C.UNTESTABLE
+    drop = with_entropy(table({"m": {0.6: [0.10, 0.11], 1.0: [0.8, 0.82]}}, "mu"), {"m": 0.9}, "mu")
+    assert C.trend(drop, "mu", "m", +1).status == C.HOLDS  # degraded from a working end to chance: a real trend
     # flocking panels carry no entropies: the same numbers are compared as they are
     assert C.trend(table({"m": {0.5: [0.10, 0.11], 1.0: [0.12, 0.13]}}), "beta", "m", +1).status == C.HOLDS
 

@@ -18,8 +18,9 @@ what the claim says. With mean m and standard error se = std(d, ddof=1) / sqrt(S
   predicted classes have a normalized entropy below ``DEGENERATE_ENTROPY``, fewer than two
   effective classes of ten: it predicts about one class) or where both sides are at chance
   (within ``NEAR_CHANCE`` of 0.1) is marked ``d`` resp. ``c`` and not counted: a win there only
-  shows that a model beats chance. A claim none of whose points count, a trend whose both ends
-  are at chance, or an optimum over a curve that is at chance everywhere is ``untestable``.
+  shows that a model beats chance. A claim none of whose points count, a trend whose better end
+  (by the claim) is at chance or degenerate, or an optimum over a curve that is at chance
+  everywhere is ``untestable``.
 """
 
 from __future__ import annotations
@@ -158,8 +159,12 @@ def trend(summary: list[dict], panel: str, method: str, direction: int) -> Verdi
     status = {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign]
     curve = ", ".join(f"{xi:g}: {_ms(yi)}" for xi, yi in zip(x, y))
     note = ""
-    if is_classification(summary, panel) and at_chance(y[0]) and at_chance(y[-1]):
-        status, note = UNTESTABLE, " (both ends at chance: nothing to degrade)"
+    if is_classification(summary, panel):
+        good = -1 if direction > 0 else 0  # the end the claim says is better
+        if at_chance(y[good]) or mean_entropy(summary, panel, method).get(x[good], 1.0) < DEGENERATE_ENTROPY:
+            status = UNTESTABLE
+            note = (f" (at the end the claim says is better, {panel}={x[good]:g}, {method} is "
+                    f"{'at chance' if at_chance(y[good]) else 'degenerate'}: nothing to degrade)")
     return Verdict(status, f"{method} over {panel} [{curve}]; last - first = {_diff(direction * m, se)} "
                            f"in the claimed direction [{_mark(sign)}]{note}")
 

@@ -44,7 +44,7 @@ def _theory_section(summary: list[dict], meta: dict) -> list[str]:
     lines = ["## Theory check (Fig. 11)", "",
              "Theorem 1's right side (leading terms, the paper's constants) against the measured left side, for "
              "the filter alpha_k = 2^-(k+1) (|f| <= 1 - 2^-6 on [-1, 1]^5; C_L on that domain) and symmetric fading "
-             "(`airgnn_mesh/experiments/theory.py`). Constants per seed (each seed has its own SBM graph, n = 50):", ""]
+             "(`airgnn_mesh/experiments/theory.py`). Constants (each seed has its own SBM graph, n = 50; one row per distinct set):", ""]
     consts = meta.get("theory_constants") or []
     if consts:
         lines += ["| C_L | C1 = (n+K-1) C_L^2 | C2 = n d C_L^2 | C3 = n C_L^2 | max degree d | eps_abs / eps |",
@@ -128,7 +128,8 @@ def write_report(out: Path) -> Path:
         f"degenerate (normalized entropy of its predicted classes below {DEGENERATE_ENTROPY:.2f}: fewer than two "
         f"effective classes of ten) is marked `d`, one where both sides are within {NEAR_CHANCE:g} of chance `c`; "
         "neither counts (a win there only shows that a model beats chance), and a claim with no point left, a trend "
-        "with both ends at chance or an optimum of a curve at chance everywhere is **untestable**. Values are "
+        "whose better end (by the claim) is at chance or degenerate, or an optimum of a curve at chance everywhere "
+        "is **untestable**. Values are "
         "mean±std over seeds. *Source*: `paper` claims quote Sec. VII (the sentence is under Evidence); `added` "
         "checks are this project's.",
         "",
