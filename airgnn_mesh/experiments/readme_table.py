@@ -44,7 +44,8 @@ def results_block(report_dir: Path, link: str) -> str:
         lines += _curve_table(summaries[fig], panel, xlabel)
     verdicts = evaluate_claims(summaries)
     paper = [v for c, v in verdicts if c.source == "paper"]
-    counts = ", ".join(f"{sum(v.status == s for v in paper)} {s}" for s in STATUSES)
+    plural = {"holds": "hold", "does not hold": "do not hold"}
+    counts = ", ".join(f"{sum(v.status == s for v in paper)} {plural.get(s, s)}" for s in STATUSES)
     lines += ["", f"The paper's {len(paper)} claims of Sec. VII on these outputs: {counts} "
                   f"([REPORT.md]({link}), generated with the figures).", "", END]
     return "\n".join(lines)
