@@ -84,6 +84,12 @@ def realization_to_torch(real: ch.Realization, device: Any, dtype: torch.dtype) 
     return ch.Realization(conv(real.edge_gain), conv(real.noise), conv(real.noise_scale))
 
 
+def precondition_gain(train_channel: ch.ChannelConfig, precondition: bool = True, graph: Graph | None = None) -> float:
+    """The ``tap_gain`` of a training: the training channel's mean effective gain E[g]
+    (:func:`airgnn_mesh.channel.mean_effective_gain`) with ``train.precondition``, else 1."""
+    return ch.mean_effective_gain(train_channel, graph) if precondition else 1.0
+
+
 def tap_divisors(tap_gain: float, n_shifts: int) -> np.ndarray:
     """``[1, c, c^2, ..., c^K]`` (float64) by repeated multiplication, so that doubling c
     multiplies entry k by exactly 2^k (the bitwise beta-invariance of the module doc)."""

@@ -26,10 +26,10 @@ import torch
 import torch.nn.functional as F
 
 from . import checkpoint as ckpt
-from .convergence import convergence
-from .channel import ChannelConfig, mean_effective_gain
+from .channel import ChannelConfig
 from .config import ConfigError, RunConfig, channels_for_mode
-from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights
+from .convergence import convergence
+from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
 from .graph import Graph
 from .tasks import source_localization as sl
 
@@ -55,7 +55,7 @@ def build_model(model_cfg: ModelConfig, seed: int, input_scale: float = 1.0, out
                 device: Any = "cpu", tap_gain: float = 1.0) -> AirGNN:
     """A freshly initialized AirGNN; init draws from a forked RNG seeded by ``seed`` only.
 
-    ``tap_gain``: the preconditioning constant c (:func:`tap_gain_for`); the init draws
+    ``tap_gain``: the preconditioning constant c (``filters.precondition_gain``); the init draws
     theta, the same numbers whatever c.
     """
     with torch.random.fork_rng(devices=[]):
@@ -73,11 +73,6 @@ def lr_schedule(opt: torch.optim.Optimizer, name: str, total_steps: int) -> torc
         return torch.optim.lr_scheduler.LambdaLR(opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, total_steps) / total_steps)))
     raise ConfigError(f"train.lr_schedule must be 'constant' or 'cosine', got {name!r}")
 
-
-def tap_gain_for(cfg: RunConfig, train_channel: ChannelConfig, graph: Graph | None = None) -> float:
-    """The preconditioning constant of a training: the training channel's mean effective gain
-    E[g] (``channel.mean_effective_gain``) with ``train.precondition``, else 1."""
-    return mean_effective_gain(train_channel, graph) if cfg.train.precondition else 1.0
 
 
 def write_json(path: Path, obj: dict) -> None:
@@ -160,7 +155,7 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     cfg = source_localization_config(cfg)
     train_channel, test_channel = channels_for_mode(cfg)
     input_scale = data.input_scale() if cfg.data.normalize_input else 1.0
-    tap_gain = tap_gain_for(cfg, train_channel, data.graph)
+    tap_gain = precondition_gain(train_channel, cfg.train.precondition, data.graph)
     model = build_model(cfg.model, cfg.seed, input_scale, device=device, tap_gain=tap_gain)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999),
                            weight_decay=cfg.train.weight_decay)

@@ -40,10 +40,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..channel import mean_effective_gain
 from ..checkpoint import save_checkpoint, load_checkpoint
 from ..config import RunConfig, channels_for_mode
-from ..filters import AirGNN, ChannelDraw, model_from_weights
+from ..filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
 from ..graph import Graph
 from . import flocking as fl
 
@@ -236,7 +235,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
 
     # ---- model
     gen = torch.Generator().manual_seed(seed)
-    model = AirGNN(mcfg, tap_gain=mean_effective_gain(train_ch) if tcfg.precondition else 1.0)
+    model = AirGNN(mcfg, tap_gain=precondition_gain(train_ch, tcfg.precondition))
     init_model(model, gen)
     scale_t = torch.as_tensor(scale, dtype=model.dtype)
     opt = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=(0.9, 0.999), weight_decay=tcfg.weight_decay)
