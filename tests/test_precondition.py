@@ -129,3 +129,11 @@ def test_preconditioned_checkpoint_on_the_mesh_equals_the_centralized_model(tmp_
     want = ref.outputs(0, x)
     assert missing == set() and np.max(np.abs(want)) > 1e-3
     assert np.max(np.abs(out - want)) < 1e-9
+
+
+def test_the_ideal_gnn_is_untouched_by_preconditioning(tmp_path):
+    """Its training channel is ideal (E[g] = 1): the same computation with the option on or off."""
+    on = train_run(tiny_cfg("ideal"), tmp_path / "on", progress=False)
+    off = train_run(tiny_cfg("ideal", train={"precondition": False}), tmp_path / "off", progress=False)
+    assert on["tap_gain"] == off["tap_gain"] == 1.0
+    assert on["history"]["train_loss"] == off["history"]["train_loss"] and on["test_accuracy"] == off["test_accuracy"]
