@@ -1,6 +1,6 @@
 """Shared helpers of the mesh tests: a tiny float64 model on a 12-node graph, checkpointed.
 
-Imported by tests/test_mesh_*.py (not a conftest: the lead owns tests/conftest.py).
+Imported by tests/test_mesh_*.py (a plain module beside the tests, not a conftest).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Fault semantics and ``airgnn-mesh chaos`` (issue 6, "Faults").
+"""Fault semantics and ``airgnn-mesh chaos``.
 
 Pure parts without a network: the tx fault injector, the checker (it must flag a wrong output
 and mixed versions, not only pass good ones), the emulator's suspect senders, the nodes'

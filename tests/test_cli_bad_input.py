@@ -1,5 +1,5 @@
-"""Every ``airgnn-mesh`` command with a bad flag, a missing file and a corrupt checkpoint
-(issue 6, "Bad input"): one line ``airgnn-mesh: error: ...`` on stderr, a non-zero exit, no
+"""Every ``airgnn-mesh`` command with a bad flag, a missing file and a corrupt checkpoint:
+one line ``airgnn-mesh: error: ...`` on stderr, a non-zero exit, no
 traceback, and nothing started (each case fails before any training, process or network wait).
 
 The matrix (``CASES``): every command x {bad flag, missing file, corrupt checkpoint}, plus

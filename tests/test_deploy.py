@@ -1,5 +1,5 @@
 """deploy/: every Zenoh config parses, and on loopback the mTLS + ACL router config keeps an
-intruder from speaking on keys it does not own (issue 6, "Security").
+intruder from speaking on keys it does not own.
 
 The ACL test runs the router of ``deploy/acl-router.json5`` and clients of
 ``deploy/tls-client.json5`` as Zenoh sessions in this process (only the certificate paths and

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of everything that reads untrusted input (issue 6, "Bad input").
+"""Property-based fuzzing of everything that reads untrusted input.
 
 tests/test_wire.py already throws random bytes (300 cases) and random small maps (200) at
 ``wire.decode``; this file goes further, per decoder and per loader:

@@ -1,4 +1,4 @@
-"""Single-machine rehearsal of a multi-host mesh (issue 6, "Multi-host"; deploy/README.md).
+"""Single-machine rehearsal of a multi-host mesh (deploy/README.md).
 
 Four separate ``airgnn-mesh mesh up`` supervisors, each with its own copy of the run
 directory, that meet only through the router's endpoint on 127.0.0.1:

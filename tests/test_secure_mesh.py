@@ -1,4 +1,4 @@
-"""The mesh's own processes over mutual TLS with access control at the router (issue 6, "Security").
+"""The mesh's own processes over mutual TLS with access control at the router.
 
 One 12-node mesh started by ``MeshProcesses`` with ``secure_dir`` (a CA, one certificate per
 identity and one Zenoh config per process from ``airgnn_mesh.mesh.secure``) serves every

@@ -1,1 +1,1 @@
-"""Fault injection and checked fault scenarios of the mesh (``airgnn-mesh chaos``, issue 6)."""
+"""Fault injection and checked fault scenarios of the mesh (``airgnn-mesh chaos``)."""
