@@ -391,6 +391,22 @@ def test_reproduce_flocking_figure_tiny(tmp_path):
     assert all(float(r["mean"]) > 0 for r in rows)  # velocity variance
 
 
+def test_flocking_figures_carry_the_expert_reference_and_the_report_states_the_gap():
+    from airgnn_mesh.experiments.report_md import _expert_section
+
+    b = build(["fig7"], SCALES["tiny"], [0])
+    ideal = next(k for k, u in b.units.items() if u.kind == "train" and u.spec["mode"] == "ideal")
+    expert = [p for p in b.points if p.method == "expert"]
+    assert {p.x for p in expert} == set(SCALES["tiny"].fl_betas)
+    assert all(p.key == ideal and p.metric == "velocity_variance_expert" for p in expert)
+    rows = summarize([{"panel": "beta", "x": x, "method": m, "seed": s, "value": v}
+                      for x in (0.5, 1.5) for m, vals in (("ideal", (0.25, 0.27)), ("expert", (0.2, 0.18)))
+                      for s, v in enumerate(vals)])
+    text = "\n".join(_expert_section({"fig7": rows}))
+    assert "learned / expert per seed: 1.250, 1.500 (mean 1.375)" in text
+    assert _expert_section({"fig2": rows}) == []  # no flocking figure, no section
+
+
 def test_flocking_figures_skipped_with_a_message_when_the_module_is_missing(tmp_path, monkeypatch, capsys):
     from airgnn_mesh.experiments import figures as F
 

@@ -30,6 +30,7 @@ METHOD_LABELS = {
     "gnn-air": "GNN over the channel",
     "airgnn-nocsi": "AirGNN without CSI",
     "airgnn-csi": "AirGNN with CSI",
+    "expert": "expert (global information)",
     "measured": "measured E||H_air x - H x||^2",
     "bound": "Theorem 1 bound (leading terms)",
 }
@@ -158,6 +159,7 @@ class FigureSpec:
     ylabel: str
     loglog: bool = False
     xlog: tuple = ()  # panels with a log x axis
+    ylog: bool = False  # log y axis (flocking: a diverging controller is 100x the others)
 
 
 FIGURES = {
@@ -175,11 +177,11 @@ FIGURES = {
     "fig6": FigureSpec("fig6", "fig6_accuracy_vs_nodes", "AirGNN vs number of nodes n", SL,
                        (("n", "nodes n"),), "accuracy"),
     "fig7": FigureSpec("fig7", "fig7_flocking_vs_beta", "Flocking vs Rayleigh scale", FL,
-                       (("beta", "Rayleigh scale beta"),), "velocity variance (m^2/s^2)"),
+                       (("beta", "Rayleigh scale beta"),), "velocity variance (m^2/s^2)", ylog=True),
     "fig8": FigureSpec("fig8", "fig8_flocking_vs_snr", "Flocking vs SNR", FL,
-                       (("snr_db", "SNR (dB)"),), "velocity variance (m^2/s^2)"),
+                       (("snr_db", "SNR (dB)"),), "velocity variance (m^2/s^2)", ylog=True),
     "fig9": FigureSpec("fig9", "fig9_flocking_vs_gamma", "Flocking, AirGNN with CSI vs gamma", FL,
-                       (("gamma", "cut-off threshold gamma"),), "velocity variance (m^2/s^2)"),
+                       (("gamma", "cut-off threshold gamma"),), "velocity variance (m^2/s^2)", ylog=True),
     "fig10": FigureSpec("fig10", "fig10_stability", "GNN trained ideal over a Gaussian channel (Sec. VII-C, n = 50)", SL,
                         (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
                         "accuracy"),
@@ -278,6 +280,8 @@ class Builder:
                 self.point(fig, panel, v, "gnn-air", s, self.evaluate(task, ideal, ch))
                 self.point(fig, panel, v, "airgnn-nocsi", s, self.train(task, "airgnn-nocsi", s, ch))
                 self.point(fig, panel, v, "airgnn-csi", s, self.train(task, "airgnn-csi", s, ch))
+                if task == FL:  # the expert, rolled out from the same test states (no channel): the reference
+                    self.point(fig, panel, v, "expert", s, ideal, "velocity_variance_expert")
 
     def thresholds(self, fig: str, task: str, gammas: tuple) -> None:
         """Figs. 4, 9: AirGNN with CSI vs gamma for each beta; the no-CSI line for reference."""

@@ -14,7 +14,7 @@ from .figures import METHOD_LABELS, FigureSpec
 from .theory import PREDICTED_SLOPE, fit_loglog_slope
 
 COLORS = {"ideal": "k", "gnn-air": "tab:red", "airgnn-nocsi": "tab:blue", "airgnn-csi": "tab:green",
-          "measured": "tab:purple", "bound": "tab:gray"}
+          "measured": "tab:purple", "bound": "tab:gray", "expert": "0.45"}
 BETA_COLORS = ["tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple"]
 
 
@@ -53,13 +53,15 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
                 guide = mean[0] * (x / x[0]) ** PREDICTED_SLOPE
                 ax.plot(x, guide, color="0.6", ls=":", label=f"slope {PREDICTED_SLOPE:g} (Theorem 1)")
             ax.plot(x, mean, color=st["color"], ls=st["ls"], marker="o" if x.size < 30 else None, ms=3, label=label)
-            lo = np.maximum(mean - std, mean * 1e-3) if spec.loglog else mean - std
+            lo = np.maximum(mean - std, mean * 1e-3) if spec.loglog or spec.ylog else mean - std
             ax.fill_between(x, lo, mean + std, color=st["color"], alpha=0.18 if st["ls"] == "-" else 0.06, lw=0)
         if spec.loglog:
             ax.set_xscale("log")
             ax.set_yscale("log")
         elif panel in spec.xlog:
             ax.set_xscale("log", base=2)
+        if spec.ylog and not spec.loglog:
+            ax.set_yscale("log")
         ax.set_xlabel(xlabel)
         ax.set_ylabel(spec.ylabel)
         ax.set_title(panel, fontsize=9)

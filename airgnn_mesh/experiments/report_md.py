@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from .claims import (DEGENERATE_ENTROPY, FAILS, HOLDS, INCONCLUSIVE, NEAR_CHANCE, NOT_RUN, STATUSES, THEORY_PANELS,
                      UNTESTABLE, Z, bound_ratios, evaluate_claims, theory_slopes)
 from .figures import FIGURE_NAMES, FIGURES
@@ -66,6 +68,33 @@ def _theory_section(summary: list[dict], meta: dict) -> list[str]:
     return lines + [""]
 
 
+def _expert_section(summaries: dict[str, list[dict]]) -> list[str]:
+    """Flocking: the ideal-trained controller on the ideal channel against the expert, per seed.
+
+    Both are rolled out from the same test states; the expert uses every robot's velocity (global
+    information), the controller only its K-hop neighbourhood, so a gap remains by construction.
+    """
+    rows = next((summaries[f] for f in ("fig7", "fig8") if f in summaries), None)
+    if not rows:
+        return []
+    by_method = {}
+    for r in rows:  # the same per-seed values at every x: take the first point of each
+        by_method.setdefault(r["method"], r["values"])
+    learned, expert = by_method.get("ideal"), by_method.get("expert")
+    if not learned or not expert:
+        return []
+    seeds = sorted(set(learned) & set(expert))
+    ratio = np.array([learned[s] / expert[s] for s in seeds])
+    lv, ev = np.array([learned[s] for s in seeds]), np.array([expert[s] for s in seeds])
+    return ["## Flocking: the learned controller against the expert", "",
+            "Velocity variance (m^2/s^2, mean over the trajectory and the test trajectories) of the GNN trained and "
+            "tested on the ideal channel, and of the expert rolled out from the same test states (the expert sees every "
+            f"robot, the GNN its K-hop neighbourhood), over {len(seeds)} seed(s):", "",
+            f"* learned: {lv.mean():.4f} ± {lv.std(ddof=1) if lv.size > 1 else 0.0:.4f}; expert: {ev.mean():.4f} ± "
+            f"{ev.std(ddof=1) if ev.size > 1 else 0.0:.4f}; learned / expert per seed: "
+            + ", ".join(f"{v:.3f}" for v in ratio) + f" (mean {ratio.mean():.3f})", ""]
+
+
 def _calls_section(out: Path) -> list[str]:
     path = out / CALLS_NAME
     if not path.is_file():
@@ -117,6 +146,7 @@ def write_report(out: Path) -> Path:
     lines += _calls_section(out)
     if "fig11" in summaries:
         lines += _theory_section(summaries["fig11"], metas.get("fig11", {}))
+    lines += _expert_section(summaries)
     lines += [
         "## Claims",
         "",
