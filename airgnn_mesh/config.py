@@ -263,9 +263,6 @@ def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
     )
     if task == "flocking" and run.train.lr_schedule != "constant":  # said, not silently ignored
         raise ConfigError(f"flocking trains with train.lr_schedule='constant' only, got {run.train.lr_schedule!r}")
-    if task == "flocking" and run.train.device != "cpu":  # said, not silently ignored
-        raise ConfigError(f"flocking trains on the CPU only (its expert and rollouts are numpy); "
-                          f"got train.device={run.train.device!r}")
     return run
 
 

@@ -101,11 +101,17 @@ def test_torch_is_not_imported_by_the_light_modules():
     assert out.stdout.strip() == "False"
 
 
-def test_flocking_refuses_a_device_it_would_ignore():
+def test_both_tasks_accept_cuda_and_a_missing_gpu_is_named_before_training(tmp_path):
     import pytest
+    import torch
 
     from airgnn_mesh.config import ConfigError, resolve
+    from airgnn_mesh.train import train_run
 
-    with pytest.raises(ConfigError, match="flocking trains on the CPU only"):
-        resolve("flocking", "ideal", overrides={"train": {"device": "cuda"}})
-    assert resolve("source-localization", "ideal", overrides={"train": {"device": "cuda"}}).train.device == "cuda"
+    for task in ("flocking", "source-localization"):
+        cfg = resolve(task, "ideal", overrides={"train": {"device": "cuda"}})
+        assert cfg.train.device == "cuda"
+        if not torch.cuda.is_available():
+            with pytest.raises(ConfigError, match="no CUDA device is available"):
+                train_run(cfg, tmp_path / task, progress=False)
+            assert not (tmp_path / task / "model.npz").exists()

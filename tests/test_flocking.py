@@ -243,3 +243,17 @@ def test_plots_write_png_and_gif(tmp_path):
                                   tmp_path / "v.png")
     gif = fp.animate_swarm(traj.pos[0], traj.vel[0], SMALL.comm_radius_m, SMALL.sampling_time_s, tmp_path / "s.gif")
     assert png.read_bytes()[:4] == b"\x89PNG" and gif.read_bytes()[:3] == b"GIF"
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_flocking_trains_on_cuda_and_its_checkpoint_runs_on_the_cpu(tmp_path):
+    cfg = small_run("airgnn-nocsi", train={"device": "cuda"}, data={"dagger_rounds": 1, "dagger_trajectories": 2})
+    m = ft.train_flocking(cfg, tmp_path, progress=False)
+    assert math.isfinite(m["velocity_variance"]) and m["config"]["train"]["device"] == "cuda"
+    cpu = ft.train_flocking(small_run("airgnn-nocsi", data={"dagger_rounds": 1, "dagger_trajectories": 2}),
+                            tmp_path / "cpu", progress=False)
+    # other draws on the GPU, the same task: both controllers shrink the velocity variance alike
+    assert m["velocity_variance"] == pytest.approx(cpu["velocity_variance"], rel=0.5)
+    ev = ft.evaluate_flocking(tmp_path)  # the exported controller is a CPU model
+    assert ev["velocity_variance"] == pytest.approx(m["velocity_variance"])

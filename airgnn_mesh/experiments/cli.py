@@ -1,4 +1,4 @@
-"""``airgnn-mesh reproduce [FIGURE ...|all] [--scale quick|paper] [--seeds N] [--jobs J] [--device D] --out DIR``.
+"""``airgnn-mesh reproduce [FIGURE ...|all] [--scale S] [--seeds N] [--jobs J] [--executor local|ray] --out DIR``.
 
 Registered by ``airgnn_mesh.cli`` when this module exists. Writes per figure
 ``DIR/<slug>.csv`` (per seed, mean, std), ``DIR/<slug>.png`` and ``DIR/<slug>.json``, then
@@ -15,6 +15,8 @@ from typing import Any
 
 from ..config import ConfigError
 from . import figures as F
+from .bench import register_bench
+from .executors import EXECUTORS, RAY_EXTRA, ray_available
 from .plots import plot_figure
 from .report_md import CALLS_NAME, SKIPPED_NAME, write_report
 from .runner import kind_of, prior_seconds, run_sweep
@@ -24,7 +26,8 @@ from .units import is_done, read_result
 FLOCKING_FIGURES = ("fig7", "fig8", "fig9")
 
 
-def register(sub: Any) -> None:
+def register(sub: Any, bench_sub: Any) -> None:
+    register_bench(bench_sub)
     p = sub.add_parser("reproduce", help="run the paper's experiments (Sec. VII): sweeps, figures, REPORT.md",
                        description="Reproduce the figures of Sec. VII as cached units; writes CSV + PNG per figure "
                                    "and DIR/REPORT.md. A rerun skips done units; an interrupted run resumes.")
@@ -35,7 +38,14 @@ def register(sub: Any) -> None:
                         "committed reference results), long (standard with twice the steps: the check of a "
                         "verdict against the training budget), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="units in flight: worker processes of the local pool, or Ray tasks (default 1)")
+    p.add_argument("--executor", default="local", choices=EXECUTORS,
+                   help="local: a pool of --jobs processes on this machine (default); ray: every unit a Ray task "
+                        f"(one CPU, one GPU with --device cuda) on a Ray cluster (needs {RAY_EXTRA})")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --executor ray: the cluster to join (auto, or HOST:PORT of the head); default: "
+                        "start a local Ray instance of --jobs CPUs")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
@@ -84,6 +94,10 @@ def handler(args: Any) -> int:
         raise ConfigError(f"--seeds must be >= 1, got {n_seeds}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.ray_address and args.executor != "ray":
+        raise ConfigError(f"--ray-address {args.ray_address} needs --executor ray")
+    if args.executor == "ray" and not ray_available():
+        raise ConfigError(f"--executor ray needs the optional ray package: {RAY_EXTRA}")
     if args.device not in ("cpu", "cuda") and not str(args.device).startswith("cuda:"):
         raise ConfigError(f"--device must be cpu or cuda, got {args.device!r}")
     if args.device.startswith("cuda"):
@@ -129,16 +143,17 @@ def handler(args: Any) -> int:
             print(f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
                   + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else ""))
         return 0
-    if args.jobs == 1:
+    if args.jobs == 1 and args.executor == "local":
         import torch
 
         torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
     call = {"command": command_line(), "revision": code_revision(), "figures": figures, "scale": scale.name,
-            "seeds": n_seeds, "jobs": args.jobs, "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "status": "running"}
+            "seeds": n_seeds, "jobs": args.jobs, "executor": args.executor, "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "status": "running"}
     index = log_call(out, call)
     t0 = time.perf_counter()
     try:
-        res = run_sweep(b.units, out, jobs=args.jobs)
+        res = run_sweep(b.units, out, jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
+                        device=args.device)
     except BaseException:
         log_call(out, {**call, "status": "interrupted", "wall_seconds": time.perf_counter() - t0}, index)
         raise

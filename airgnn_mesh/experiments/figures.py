@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import importlib.util
+import json
 from dataclasses import dataclass, field
 from typing import Any
 

@@ -1,8 +1,8 @@
 """Run the units of a sweep: skip done ones, order by dependencies, ``--jobs`` processes, ETA.
 
 Units whose ``result.json`` exists are skipped. The rest run in waves (a unit runs once all
-its ``deps`` are done): inline for ``jobs = 1``, else in a ``ProcessPoolExecutor`` with the
-*spawn* context (workers start clean, one torch thread each). A failing unit is reported and
+its ``deps`` are done): inline for ``jobs = 1``, else on a pool of :mod:`.executors` (local
+spawned processes or Ray tasks, one torch thread each). A failing unit is reported and
 the sweep goes on with every unit that does not depend on it; the failures are returned, and
 a rerun computes exactly the units that are not done (resume).
 """
@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, TextIO
 
-from .units import WORKER_ENV, Unit, is_done, read_result, run_unit
+from .executors import EXECUTORS, error_line, open_pool
+from .units import Unit, is_done, read_result, run_unit
 
 
 @dataclass
@@ -31,15 +31,6 @@ class SweepResult:
     unit_seconds: dict = field(default_factory=dict)  # key -> seconds of the units computed now
     failed: dict = field(default_factory=dict)
     blocked: list = field(default_factory=list)
-
-
-def _init_worker() -> None:
-    """Worker start: one thread per process (``run_unit`` applies it to torch when it loads)."""
-    import os
-
-    os.environ[WORKER_ENV] = "1"
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
 
 
 class Progress:
@@ -107,10 +98,18 @@ def _fmt(seconds: float) -> str:
 
 
 def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO | None = sys.stderr,
-              submit: Callable = run_unit) -> SweepResult:
-    """Compute every unit of ``units`` (key -> Unit) that is not done under ``root``."""
+              submit: Callable = run_unit, executor: str = "local", ray_address: str | None = None,
+              device: str = "cpu") -> SweepResult:
+    """Compute every unit of ``units`` (key -> Unit) that is not done under ``root``.
+
+    ``executor``: ``local`` (inline for ``jobs = 1``, else a pool of ``jobs`` processes) or
+    ``ray`` (Ray tasks, at most ``jobs`` in flight; see :mod:`.executors`). ``submit`` computes
+    one unit (``run_unit``; tests pass their own).
+    """
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if executor not in EXECUTORS:
+        raise ValueError(f"--executor must be one of {EXECUTORS}, got {executor!r}")
     root = Path(root)
     t0 = time.perf_counter()
     todo = sorted((k for k in units if not is_done(root, k)), key=lambda k: units[k].kind == "eval")  # deps first
@@ -138,7 +137,7 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
             prog.finish(key, None, error)
 
     running: dict[Future, str] = {}
-    if jobs == 1:
+    if jobs == 1 and executor == "local":
         while pending:
             k = pending.pop(0)
             if blocked(k):
@@ -149,9 +148,9 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
             try:
                 record(k, submit(str(root), u.kind, u.spec), None)
             except Exception as exc:  # noqa: BLE001 - a failed unit must not stop the sweep
-                record(k, None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                record(k, None, error_line(exc))
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+        with open_pool(executor, root, jobs, address=ray_address, device=device, compute=submit) as pool:
             while pending or running:
                 for k in list(pending):
                     if blocked(k):
@@ -160,7 +159,7 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
                         failed_or_blocked.add(k)
                     elif len(running) < jobs and ready(k):
                         pending.remove(k)
-                        running[pool.submit(submit, str(root), units[k].kind, units[k].spec)] = k
+                        running[pool.submit(units[k])] = k
                 if not running:
                     if pending:  # deps outside this sweep and not done: cannot run
                         res.blocked.extend(pending)
@@ -170,9 +169,9 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
                 for fut in done:
                     k = running.pop(fut)
                     try:
-                        record(k, fut.result(), None)
+                        record(k, pool.land(k, fut.result()), None)
                     except Exception as exc:  # noqa: BLE001
-                        record(k, None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                        record(k, None, error_line(exc))
     res.seconds = time.perf_counter() - t0
     if stream is not None:
         stream.write(f"[reproduce] sweep finished in {_fmt(res.seconds)}: {res.computed} computed, {res.cached} cached, "

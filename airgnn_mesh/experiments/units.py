@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,10 +180,16 @@ def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
 
 
 def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
-    """Tests only: the constant ``spec["value"]``; raises while ``spec["fail_if_exists"]`` exists."""
+    """Tests only: the constant ``spec["value"]``; raises while ``spec["fail_if_exists"]`` exists;
+    the first run with ``spec["sigkill_once"]`` (a flag path) creates the flag and SIGKILLs its own
+    process (a worker that dies mid-unit)."""
     flag = spec.get("fail_if_exists")
     if flag and Path(flag).exists():
         raise RuntimeError(f"synthetic failure ({flag} exists)")
+    kill_flag = spec.get("sigkill_once")
+    if kill_flag and not Path(kill_flag).exists():
+        Path(kill_flag).write_text(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
     return {"value": float(spec["value"])}
 
 

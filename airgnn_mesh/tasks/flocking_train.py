@@ -40,10 +40,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoint import save_checkpoint, load_checkpoint
+from ..checkpoint import load_checkpoint, save_checkpoint
 from ..config import RunConfig, channels_for_mode
 from ..filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
 from ..graph import Graph
+from ..train import resolve_device
 from . import flocking as fl
 
 FEATURE_NAMES = ("sum_vx", "sum_vy", "sum_r4x", "sum_r4y", "sum_r2x", "sum_r2y")
@@ -161,8 +162,9 @@ def batch_loss(model: AirGNN, data: StateSet, idx: np.ndarray, scale_t: torch.Te
     """MSE of one minibatch of states ``idx`` over the union of their graphs."""
     graph = data.union_graph(idx)
     n = data.x.shape[1]
-    x = torch.as_tensor(data.x[idx].reshape(1, len(idx) * n, 6), dtype=model.dtype) * scale_t  # (1, B*N, 6)
-    y = torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype) / accel_max  # (1, B*N, 2)
+    dev = scale_t.device  # the model's device
+    x = torch.as_tensor(data.x[idx].reshape(1, len(idx) * n, 6), dtype=model.dtype, device=dev) * scale_t  # (1, B*N, 6)
+    y = torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype, device=dev) / accel_max  # (1, B*N, 2)
     out = model(x, graph, draw=draw)  # (1, B*N, 2)
     return ((out - y) ** 2).mean()
 
@@ -226,6 +228,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
         raise ValueError(f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}")
     train_ch, test_ch = channels_for_mode(cfg)
     seed = int(cfg.seed)
+    device = resolve_device(tcfg.device)  # before any work: a missing GPU is said at once
 
     # ---- data
     train = expert_states(dcfg, seed, "train")
@@ -233,17 +236,24 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
     scale = feature_scale(train.x) if dcfg.normalize_features else np.ones(6)
     amax = float(dcfg.accel_max)
 
-    # ---- model
+    # ---- model: initialized on the CPU (the same numbers on every device), trained on train.device.
+    # The rollouts (DAgger, test) run the exported model on the CPU: each time step is one forward
+    # pass over 50 robots between numpy dynamics steps, where a GPU only adds transfers.
     gen = torch.Generator().manual_seed(seed)
     model = AirGNN(mcfg, tap_gain=precondition_gain(train_ch, tcfg.precondition))
     init_model(model, gen)
-    scale_t = torch.as_tensor(scale, dtype=model.dtype)
+    model = model.to(device)
+    # on the CPU one generator serves the training draws and the DAgger rollouts (as always);
+    # on a GPU the training draws need a generator there, seeded alike
+    gen_train = gen if device.type == "cpu" else torch.Generator(device=device).manual_seed(seed)
+    scale_t = torch.as_tensor(scale, dtype=model.dtype, device=device)
     opt = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=(0.9, 0.999), weight_decay=tcfg.weight_decay)
     per_sample = tcfg.train_draws == "sample"
-    train_draw = None if train_ch.is_ideal else ChannelDraw(train_ch, gen, per_sample)
+    train_draw = None if train_ch.is_ideal else ChannelDraw(train_ch, gen_train, per_sample)
 
     def val_draw() -> ChannelDraw | None:  # the same draws at every validation
-        return None if train_ch.is_ideal else ChannelDraw(train_ch, torch.Generator().manual_seed(seed + 7919), True)
+        return None if train_ch.is_ideal else ChannelDraw(
+            train_ch, torch.Generator(device=device).manual_seed(seed + 7919), True)
 
     history: list[dict] = []
     best = {"val_loss": math.inf, "state": None, "epoch": 0}
