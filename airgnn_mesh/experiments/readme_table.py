@@ -19,19 +19,28 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 METHODS = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
 
 
-def _curve_table(summary: list[dict], panel: str, xlabel: str) -> list[str]:
+def _curve_table(summary: list[dict], panel: str, xlabel: str, methods: tuple = METHODS) -> list[str]:
     xs = sorted({r["x"] for r in summary if r["panel"] == panel})
     cell = {(r["method"], r["x"]): r for r in summary if r["panel"] == panel}
     lines = [f"| method \\ {xlabel} | " + " | ".join(f"{x:g}" for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
-    for m in METHODS:
+    for m in methods:
         vals = [cell.get((m, x)) for x in xs]
-        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(f"{r['mean']:.3f} ± {r['std']:.3f}" if r else "-"
-                                                            for r in vals) + " |")
+        if not any(vals):
+            continue
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(_fmt(r) if r else "-" for r in vals) + " |")
     return lines
 
 
+def _fmt(row: dict) -> str:
+    """mean ± std with 3 decimals, or 3 significant digits for large values (a diverging controller)."""
+    if abs(row["mean"]) >= 10:
+        return f"{row['mean']:.3g} ± {row['std']:.3g}"
+    return f"{row['mean']:.3f} ± {row['std']:.3f}"
+
+
 def results_block(report_dir: Path, link: str) -> str:
-    """Markdown: per-node test accuracy vs beta (Fig. 2) and vs SNR (Fig. 3), and the verdict counts."""
+    """Markdown: per-node test accuracy vs beta (Fig. 2) and vs SNR (Fig. 3), flocking's velocity
+    variance vs beta and SNR (Figs. 7, 8) where they were run, and the verdict counts."""
     summaries, metas = load_summaries(Path(report_dir))
     lines = [BEGIN]
     for fig, panel, xlabel, setting in (("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
@@ -42,6 +51,14 @@ def results_block(report_dir: Path, link: str) -> str:
         lines += ["", f"Source localization, per-node test accuracy (mean ± std over {m['n_seeds']} seeds, "
                       f"{m['scale']} scale; {setting}; chance is 0.1):", ""]
         lines += _curve_table(summaries[fig], panel, xlabel)
+    for fig, panel, xlabel, setting in (("fig7", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
+                                        ("fig8", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5")):
+        if fig not in summaries:
+            continue
+        m = metas[fig]
+        lines += ["", f"Flocking, velocity variance in m^2/s^2, lower is better (mean ± std over {m['n_seeds']} seeds, "
+                      f"{m['scale']} scale; {setting}; 50 robots, mean over time and test trajectories):", ""]
+        lines += _curve_table(summaries[fig], panel, xlabel, (*METHODS, "expert"))
     verdicts = evaluate_claims(summaries)
     paper = [v for c, v in verdicts if c.source == "paper"]
     plural = {"holds": "hold", "does not hold": "do not hold"}
