@@ -17,6 +17,12 @@ from .report_md import load_summaries
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 METHODS = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
+TABLES = (  # (figure, panel, x label, the fixed setting)
+    ("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
+    ("fig3", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5"),
+    ("fig7", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
+    ("fig8", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5"),
+)
 
 
 def _curve_table(summary: list[dict], panel: str, xlabel: str, methods: tuple = METHODS) -> list[str]:
@@ -43,22 +49,16 @@ def results_block(report_dir: Path, link: str) -> str:
     variance vs beta and SNR (Figs. 7, 8) where they were run, and the verdict counts."""
     summaries, metas = load_summaries(Path(report_dir))
     lines = [BEGIN]
-    for fig, panel, xlabel, setting in (("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
-                                        ("fig3", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5")):
+    for fig, panel, xlabel, setting in TABLES:
         if fig not in summaries:
             continue
         m = metas[fig]
-        lines += ["", f"Source localization, per-node test accuracy (mean ± std over {m['n_seeds']} seeds, "
-                      f"{m['scale']} scale; {setting}; chance is 0.1):", ""]
-        lines += _curve_table(summaries[fig], panel, xlabel)
-    for fig, panel, xlabel, setting in (("fig7", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
-                                        ("fig8", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5")):
-        if fig not in summaries:
-            continue
-        m = metas[fig]
-        lines += ["", f"Flocking, velocity variance in m^2/s^2, lower is better (mean ± std over {m['n_seeds']} seeds, "
-                      f"{m['scale']} scale; {setting}; 50 robots, mean over time and test trajectories):", ""]
-        lines += _curve_table(summaries[fig], panel, xlabel, (*METHODS, "expert"))
+        what, extra, methods = (("Flocking, velocity variance in m^2/s^2, lower is better",
+                                 "50 robots, mean over time and test trajectories", (*METHODS, "expert"))
+                                if fig in ("fig7", "fig8") else
+                                ("Source localization, per-node test accuracy", "chance is 0.1", METHODS))
+        lines += ["", f"{what} (mean ± std over {m['n_seeds']} seeds, {m['scale']} scale; {setting}; {extra}):", ""]
+        lines += _curve_table(summaries[fig], panel, xlabel, methods)
     verdicts = evaluate_claims(summaries)
     paper = [v for c, v in verdicts if c.source == "paper"]
     plural = {"holds": "hold", "does not hold": "do not hold"}
