@@ -121,3 +121,52 @@ def test_bench_reproduce_times_both_executors_on_the_same_sweep(capsys):
     assert r["units"] == 3 and set(r["wall_seconds"]) == {"local", "ray"}
     assert all(len(w) == 1 and w[0] > 0 for w in r["wall_seconds"].values())
     assert r["ratio_ray_over_local"] == pytest.approx(r["median_seconds"]["ray"] / r["median_seconds"]["local"])
+
+
+SWEEP_SCRIPT = """
+import sys
+from types import SimpleNamespace
+from airgnn_mesh.cli import main
+from airgnn_mesh.experiments import figures as F
+from airgnn_mesh.experiments.units import Unit
+units = [Unit("synthetic", {"value": float(v), "sleep_s": 120.0}) for v in (1, 2)]
+F.build = lambda *a, **k: SimpleNamespace(units={u.key: u for u in units}, points=[])
+sys.exit(main(["reproduce", "fig1", "--scale", "tiny", "--jobs", "2", "--executor", sys.argv[2], "--out", sys.argv[1]]))
+"""
+
+
+@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=needs_ray)])
+def test_sigterm_stops_a_sweep_its_workers_and_logs_the_call_as_interrupted(tmp_path, executor):
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    import psutil
+
+    out = tmp_path / "o"
+    t_start = time.time()
+    proc = subprocess.Popen([sys.executable, "-c", SWEEP_SCRIPT, str(out), executor], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        # both units started in their workers: a local worker writes into DIR/units, a Ray worker into
+        # its own temporary directory (no shared filesystem)
+        started = ((lambda: list((out / "units").glob("*/unit.json"))) if executor == "local" else
+                   (lambda: [p for p in Path(tempfile.gettempdir()).glob("airgnn-unit-*/units/*/unit.json")
+                             if p.stat().st_mtime >= t_start]))
+        while len(started()) < 2:
+            assert time.monotonic() < deadline and proc.poll() is None, "the sweep did not start its units"
+            time.sleep(0.05)
+        workers = psutil.Process(proc.pid).children(recursive=True)
+        assert workers
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130
+        _, still = psutil.wait_procs(workers, timeout=10)
+        assert not still, f"orphaned workers: {still}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    calls = json.loads((out / "calls.json").read_text())
+    assert calls[-1]["status"] == "interrupted" and calls[-1]["wall_seconds"] < 60
+    assert not list((out / "units").glob(f"*/{RESULT_NAME}"))  # nothing half-done counts as done

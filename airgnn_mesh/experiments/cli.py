@@ -8,6 +8,7 @@ Registered by ``airgnn_mesh.cli`` when this module exists. Writes per figure
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -66,6 +67,12 @@ def log_call(out: Path, call: dict, index: int | None = None) -> int:
     tmp.write_text(json.dumps(calls, indent=1))
     tmp.replace(path)
     return index
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    """SIGTERM handler: raise KeyboardInterrupt in the main thread (the workers are stopped, the
+    call is logged as interrupted, done units stay cached)."""
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def command_line() -> str:
@@ -151,12 +158,15 @@ def handler(args: Any) -> int:
             "seeds": n_seeds, "jobs": args.jobs, "executor": args.executor, "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "status": "running"}
     index = log_call(out, call)
     t0 = time.perf_counter()
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the sweep like Ctrl-C
     try:
         res = run_sweep(b.units, out, jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
                         device=args.device)
     except BaseException:
         log_call(out, {**call, "status": "interrupted", "wall_seconds": time.perf_counter() - t0}, index)
         raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
     log_call(out, {**call, "status": "failed" if (res.failed or res.blocked) else "finished", "wall_seconds": wall,
                    "units_computed": res.computed, "units_cached": res.cached, "units_failed": len(res.failed)}, index)

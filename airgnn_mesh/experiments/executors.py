@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import tempfile
+import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -62,8 +64,11 @@ class LocalPool:
                                          initializer=_init_worker)
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
         assert self._pool is not None
+        if exc_type is not None:  # interrupted (Ctrl-C, SIGTERM) or failed: stop the units in flight now
+            for proc in list(getattr(self._pool, "_processes", {}).values()):
+                proc.terminate()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
     def submit(self, unit: Unit) -> Future:
@@ -128,6 +133,7 @@ class RayPool:
         import ray
 
         if not ray.is_initialized():
+            sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own; the caller's stays
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "logging_level": logging.WARNING}
             if self.address:
@@ -138,6 +144,8 @@ class RayPool:
                 # of 4 s for `import torch` next to two busy processes)
                 ray.init(num_cpus=self.jobs, _node_ip_address="127.0.0.1",
                          _system_config={"worker_niceness": 0}, **kwargs)
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, sigterm)
             self._owns_ray = True
         self._task = ray.remote(run_unit_portable).options(num_cpus=1, num_gpus=self.num_gpus,
                                                            max_retries=RAY_MAX_RETRIES, retry_exceptions=False)

@@ -180,12 +180,15 @@ def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
 
 
 def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
-    """Tests only: the constant ``spec["value"]``; raises while ``spec["fail_if_exists"]`` exists;
+    """Tests only: the constant ``spec["value"]`` after ``spec["sleep_s"]`` seconds; raises while
+    ``spec["fail_if_exists"]`` exists;
     the first run with ``spec["sigkill_once"]`` (a flag path) creates the flag and SIGKILLs its own
     process (a worker that dies mid-unit)."""
     flag = spec.get("fail_if_exists")
     if flag and Path(flag).exists():
         raise RuntimeError(f"synthetic failure ({flag} exists)")
+    if spec.get("sleep_s"):  # a unit that takes time (tests of interruption)
+        time.sleep(float(spec["sleep_s"]))
     kill_flag = spec.get("sigkill_once")
     if kill_flag and not Path(kill_flag).exists():
         Path(kill_flag).write_text(str(os.getpid()))
