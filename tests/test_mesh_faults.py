@@ -81,8 +81,10 @@ def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, 
 def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
     zm = zmesh_factory("emukill")
     zm.driver.infer(0, inputs(1), timeout_s=20)
+    emulator = zm.procs.procs["emulator"].pid
+    os.kill(emulator, signal.SIGSTOP)  # no round can complete now: the inference below stays in flight
     targets = zm.driver.submit(1, inputs(64))
-    os.kill(zm.procs.procs["emulator"].pid, signal.SIGKILL)
+    os.kill(emulator, signal.SIGKILL)
     t0 = time.monotonic()
     with pytest.raises(MeshTimeoutError, match="emulator is gone"):
         zm.driver.collect(1, 64, targets, timeout_s=2.0)
