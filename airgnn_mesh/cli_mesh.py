@@ -22,6 +22,14 @@ PROG = "airgnn-mesh"
 
 
 # ---- helpers ------------------------------------------------------------------------------
+def _single_thread() -> None:
+    """One torch thread for the demo's training: multi-threaded CPU reductions sum in another order,
+    so the seeded training would not give the same checkpoint from run to run and machine to machine."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 @contextmanager
 def _stop_on_signals():
     """An Event set by SIGINT/SIGTERM (restores the old handlers afterwards)."""
@@ -397,6 +405,7 @@ def cmd_demo_flocking(args: Any) -> int:
 
         print(f"no model in {run_dir}: training the quick flocking {args.mode} model (once; reused afterwards)",
               file=log, flush=True)
+        _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
         train_run(resolve("flocking", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet)
     else:
         print(f"reusing the model in {run_dir}", file=log, flush=True)
@@ -425,6 +434,7 @@ def _cmd_demo_source_localization(args: Any) -> int:
         from .train import train_run
 
         print(f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)", file=log, flush=True)
+        _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
         train_run(resolve("source-localization", args.mode, preset="quick", seed=args.seed), run_dir,
                   progress=not args.quiet)
     else:
