@@ -128,6 +128,7 @@ class RayPool:
         self.num_gpus = 1 if str(device).startswith("cuda") else 0
         self._owns_ray = False
         self._task: Any = None
+        self._deps: dict[tuple, Any] = {}  # deps tuple -> ObjectRef of their packed files
 
     def __enter__(self) -> RayPool:
         import ray
@@ -158,14 +159,17 @@ class RayPool:
             ray.shutdown()
 
     def submit(self, unit: Unit) -> Future:
-        deps = {d: pack_unit(self.root, d) for d in unit.deps}
-        return self._task.remote(unit.kind, unit.spec, deps, self.compute).future()
+        import ray
+
+        if unit.deps not in self._deps:  # read and put once: many evaluations share one checkpoint
+            self._deps[unit.deps] = ray.put({d: pack_unit(self.root, d) for d in unit.deps})
+        return self._task.remote(unit.kind, unit.spec, self._deps[unit.deps], self.compute).future()
 
     def land(self, key: str, outcome: dict) -> dict:
         files = outcome.pop("files")
         if outcome["key"] != key:
             raise RuntimeError(f"unit {key}: the worker returned unit {outcome['key']}")
-        if not outcome["cached"] or not (unit_dir(self.root, key) / RESULT_NAME).is_file():
+        if not (unit_dir(self.root, key) / RESULT_NAME).is_file():
             unpack_unit(self.root, key, files)
         return outcome
 
