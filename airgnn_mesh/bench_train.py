@@ -26,8 +26,17 @@ from .train import build_model, make_generator
 MODES = ("ideal", "airgnn-nocsi", "airgnn-csi")
 
 
-def _time_steps(model: Any, opt: Any, draw: ChannelDraw, graph: Graph, x: torch.Tensor, y: torch.Tensor,
-                steps: int, batch: int, rng: np.random.Generator) -> float:
+def _time_steps(
+    model: Any,
+    opt: Any,
+    draw: ChannelDraw,
+    graph: Graph,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    steps: int,
+    batch: int,
+    rng: np.random.Generator,
+) -> float:
     n = graph.n_nodes
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -61,20 +70,27 @@ def bench_steps(repeats: int, steps: int) -> dict:
         for mode, (model, opt, draw) in setups.items():
             samples[mode].append(_time_steps(model, opt, draw, data.graph, x, y, steps, base.train.batch_size, rng))
     med = {m: statistics.median(v) for m, v in samples.items()}
-    return {"step_seconds": med, "ratio_to_ideal": {m: med[m] / med["ideal"] for m in MODES},
-            "step_seconds_all": samples, "graph": {"n_nodes": data.graph.n_nodes, "n_edges": data.graph.n_edges},
-            "batch_size": base.train.batch_size}
+    return {
+        "step_seconds": med,
+        "ratio_to_ideal": {m: med[m] / med["ideal"] for m in MODES},
+        "step_seconds_all": samples,
+        "graph": {"n_nodes": data.graph.n_nodes, "n_edges": data.graph.n_edges},
+        "batch_size": base.train.batch_size,
+    }
 
 
 def _dense_shift(x: torch.Tensor, gain: torch.Tensor, graph: Graph) -> torch.Tensor:
     """Baseline only: the same S_air x with a dense (N, N) matrix (not used by the model)."""
     s_air = torch.zeros((graph.n_nodes, graph.n_nodes), dtype=x.dtype)
-    s_air[torch.as_tensor(graph.receivers), torch.as_tensor(graph.senders)] = gain.reshape(-1) * torch.as_tensor(graph.weights, dtype=x.dtype)
+    s_air[torch.as_tensor(graph.receivers), torch.as_tensor(graph.senders)] = gain.reshape(-1) * torch.as_tensor(
+        graph.weights, dtype=x.dtype
+    )
     return torch.einsum("ij,bjf->bif", s_air, x)
 
 
-def bench_edge_vs_dense(n_nodes: int, repeats: int, mean_degree: float = 25.0, batch: int = 50,
-                        features: int = 32, shifts: int = 5) -> dict:
+def bench_edge_vs_dense(
+    n_nodes: int, repeats: int, mean_degree: float = 25.0, batch: int = 50, features: int = 32, shifts: int = 5
+) -> dict:
     """K shifts forward + backward over a fresh per-minibatch Rayleigh draw, edge list vs dense.
 
     Graph: a 10-community SBM whose edge probabilities are scaled to ``mean_degree``
@@ -105,9 +121,13 @@ def bench_edge_vs_dense(n_nodes: int, repeats: int, mean_degree: float = 25.0, b
     for _ in range(repeats):
         t_edge.append(run(edge))
         t_dense.append(run(dense))
-    return {"n_nodes": n_nodes, "n_edges": graph.n_edges, "edge_seconds": statistics.median(t_edge),
-            "dense_seconds": statistics.median(t_dense),
-            "speedup": statistics.median(t_dense) / statistics.median(t_edge)}
+    return {
+        "n_nodes": n_nodes,
+        "n_edges": graph.n_edges,
+        "edge_seconds": statistics.median(t_edge),
+        "dense_seconds": statistics.median(t_dense),
+        "speedup": statistics.median(t_dense) / statistics.median(t_edge),
+    }
 
 
 def run_bench(repeats: int = 5, steps: int = 20, dense_sizes: tuple[int, ...] = (100, 2000)) -> dict:
@@ -119,20 +139,29 @@ def run_bench(repeats: int = 5, steps: int = 20, dense_sizes: tuple[int, ...] = 
         **steps_result,
         "edge_vs_dense": dense,
         "edge_vs_dense_speedup": {n: d["speedup"] for n, d in dense.items()},
-        "repeats": repeats, "steps_per_repeat": steps,
-        "environment": {"torch": torch.__version__, "threads": torch.get_num_threads(),
-                        "machine": platform.machine(), "python": platform.python_version()},
+        "repeats": repeats,
+        "steps_per_repeat": steps,
+        "environment": {
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "machine": platform.machine(),
+            "python": platform.python_version(),
+        },
     }
 
 
 def format_bench(r: dict) -> str:
-    lines = [f"training step, paper-size source localization (N={r['graph']['n_nodes']}, |E|={r['graph']['n_edges']},"
-             f" batch {r['batch_size']}), median of {r['repeats']} x {r['steps_per_repeat']} steps:"]
+    lines = [
+        f"training step, paper-size source localization (N={r['graph']['n_nodes']}, |E|={r['graph']['n_edges']},"
+        f" batch {r['batch_size']}), median of {r['repeats']} x {r['steps_per_repeat']} steps:"
+    ]
     for mode, sec in r["step_seconds"].items():
         lines.append(f"  {mode:14s} {sec * 1e3:8.2f} ms/step   x{r['ratio_to_ideal'][mode]:.2f} of ideal")
     lines.append("AirGSO, 5 shifts forward+backward, batch 50, F=32, mean degree 25:")
     for n, d in r["edge_vs_dense"].items():
-        lines.append(f"  N={n:>5} |E|={d['n_edges']:>7}: edge list {d['edge_seconds'] * 1e3:8.2f} ms, dense "
-                     f"{d['dense_seconds'] * 1e3:8.2f} ms, edge list x{d['speedup']:.1f} faster")
+        lines.append(
+            f"  N={n:>5} |E|={d['n_edges']:>7}: edge list {d['edge_seconds'] * 1e3:8.2f} ms, dense "
+            f"{d['dense_seconds'] * 1e3:8.2f} ms, edge list x{d['speedup']:.1f} faster"
+        )
     lines.append(f"(torch {r['environment']['torch']}, {r['environment']['threads']} threads)")
     return "\n".join(lines)

@@ -92,9 +92,7 @@ class ChannelConfig:
         if self.fading not in FADINGS:
             raise ValueError(f"channel.fading must be one of {FADINGS}, got {self.fading!r}")
         if self.fading_block not in FADING_BLOCKS:
-            raise ValueError(
-                f"channel.fading_block must be one of {FADING_BLOCKS}, got {self.fading_block!r}"
-            )
+            raise ValueError(f"channel.fading_block must be one of {FADING_BLOCKS}, got {self.fading_block!r}")
         if not self.beta > 0:
             raise ValueError(f"channel.beta must be > 0, got {self.beta!r}")
         if not self.delta >= 0:
@@ -106,7 +104,9 @@ class ChannelConfig:
         if math.isnan(self.snr_db):
             raise ValueError(f"channel.snr_db must be a number or inf, got {self.snr_db!r}")
         if self.csi and self.fading == "gaussian":
-            raise ValueError("channel.csi (truncated inversion) is defined for rayleigh or ideal fading, got fading='gaussian'")
+            raise ValueError(
+                "channel.csi (truncated inversion) is defined for rayleigh or ideal fading, got fading='gaussian'"
+            )
 
     @property
     def is_ideal(self) -> bool:
@@ -433,8 +433,9 @@ def _shift_operator(graph: Any, edge_gain: Any, like: Any) -> Any:
         values = (_permute(edge_gain, (0, 2, 1)) * weights).reshape(-1)  # (G*E,) block-major
         crow = graph.torch_cache("csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
         cols = graph.torch_cache("csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
-        return torch.sparse_csr_tensor(crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n),
-                                       check_invariants=False)
+        return torch.sparse_csr_tensor(
+            crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n), check_invariants=False
+        )
     from scipy.sparse import csr_matrix
 
     values = (_permute(edge_gain, (0, 2, 1)) * graph.weights).reshape(-1)
@@ -464,7 +465,9 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
     b, n, f = x.shape
     d, _, fg = realization.edge_gain.shape
     if d not in (1, b) or fg not in (1, f):
-        raise ValueError(f"realization gains of shape {tuple(realization.edge_gain.shape)} do not fit a signal of shape {(b, n, f)}")
+        raise ValueError(
+            f"realization gains of shape {tuple(realization.edge_gain.shape)} do not fit a signal of shape {(b, n, f)}"
+        )
     if not torch_mode and d * fg == 1 and n <= DENSE_MAX_NODES:
         # one draw block on a small graph (a single-sample round in the mesh): the same sum as
         # a dense (N, N) product, without building a scipy matrix per round (its set-up, not
@@ -496,7 +499,11 @@ def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mod
     if realization.noise is not None:
         rms = signal_rms(x.detach() if torch_mode else x, graph)  # (B, G, F), constant for gradients
         if graph.n_groups > 1:
-            group = graph.torch_cache("node_group", lambda: graph.node_group, x.device, None) if torch_mode else graph.node_group
+            group = (
+                graph.torch_cache("node_group", lambda: graph.node_group, x.device, None)
+                if torch_mode
+                else graph.node_group
+            )
             rms = rms[:, group, :]
         out = out + realization.noise_scale[None, :, None] * rms * realization.noise
     return out

@@ -78,8 +78,13 @@ def weights_from_arrays(arrays: dict[str, Any], header: dict) -> ModelWeights:
             raise CheckpointError(f"weights header has n_layers={n_layers} with {len(nonlin)} nonlinearities")
         layers = []
         for i in range(n_layers):
-            layers.append(LayerWeights(np.asarray(arrays[f"layer{i}/taps"], dtype=np.float64),
-                                       np.asarray(arrays[f"layer{i}/bias"], dtype=np.float64), str(nonlin[i])))
+            layers.append(
+                LayerWeights(
+                    np.asarray(arrays[f"layer{i}/taps"], dtype=np.float64),
+                    np.asarray(arrays[f"layer{i}/bias"], dtype=np.float64),
+                    str(nonlin[i]),
+                )
+            )
         has_readout = "readout/weight" in arrays
         weights = ModelWeights(
             layers=layers,
@@ -118,15 +123,21 @@ def digest(arrays: dict[str, np.ndarray], header: Any) -> str:
 
 
 # ---- files ----------------------------------------------------------------------------------
-def save_checkpoint(path: str | os.PathLike, config: dict, graph: Graph, weights: ModelWeights,
-                    extra: dict | None = None) -> Path:
+def save_checkpoint(
+    path: str | os.PathLike, config: dict, graph: Graph, weights: ModelWeights, extra: dict | None = None
+) -> Path:
     """Write a checkpoint atomically (temp file + rename). Returns the path."""
     path = Path(path)
     warrays, wheader = weights_to_arrays(weights)
     arrays = {f"weights/{k}": v for k, v in warrays.items()}
     arrays.update({f"graph/{k}": np.asarray(v) for k, v in graph.to_arrays().items()})
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config, "weights": wheader,
-            "extra": extra or {}}
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": config,
+        "weights": wheader,
+        "extra": extra or {},
+    }
     meta["sha256"] = digest(arrays, {k: v for k, v in meta.items() if k != "sha256"})
     buf = io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
@@ -158,15 +169,18 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an {FORMAT} file")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path} has format_version {meta.get('format_version')!r}, this code reads {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"{path} has format_version {meta.get('format_version')!r}, this code reads {FORMAT_VERSION}"
+        )
     want = meta.get("sha256")
     got = digest(files, {k: v for k, v in meta.items() if k != "sha256"})
     if want != got:
         raise CheckpointError(f"{path} checksum mismatch (stored {str(want)[:12]}..., computed {got[:12]}...)")
-    weights = weights_from_arrays({k[len("weights/"):]: v for k, v in files.items() if k.startswith("weights/")},
-                                  meta["weights"])
+    weights = weights_from_arrays(
+        {k[len("weights/") :]: v for k, v in files.items() if k.startswith("weights/")}, meta["weights"]
+    )
     try:
-        graph = Graph.from_arrays({k[len("graph/"):]: v for k, v in files.items() if k.startswith("graph/")})
+        graph = Graph.from_arrays({k[len("graph/") :]: v for k, v in files.items() if k.startswith("graph/")})
     except ValueError as exc:
         raise CheckpointError(f"{path} graph is invalid: {exc}") from None
     if not isinstance(meta.get("config"), dict) or "model" not in meta["config"]:

@@ -9,8 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 PROG = "airgnn-mesh"
 
@@ -29,11 +30,21 @@ class Parser(argparse.ArgumentParser):
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="source-localization", help="source-localization | flocking")
     p.add_argument("--preset", default="quick", help="quick | paper (TOML overrides in airgnn_mesh/presets)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config value, e.g. --set channel.beta=1.5 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value, e.g. --set channel.beta=1.5 (repeatable)",
+    )
     p.add_argument("--seed", type=int, default=0, help="run seed: graph, data, init, channel draws (default 0)")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: torch's choice); use 1 when several jobs share the cores")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads (default: torch's choice); use 1 when several jobs share the cores",
+    )
 
 
 def _set_threads(n: int | None) -> None:
@@ -99,8 +110,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
     overrides = config.parse_set(args.overrides)
     _set_threads(args.threads)
-    table = compare_modes(args.task, args.preset, list(range(args.seed, args.seed + args.seeds)), overrides,
-                          Path(args.out), progress=not args.quiet)
+    table = compare_modes(
+        args.task,
+        args.preset,
+        list(range(args.seed, args.seed + args.seeds)),
+        overrides,
+        Path(args.out),
+        progress=not args.quiet,
+    )
     if args.json:
         _print_json(table)
     else:
@@ -135,10 +152,20 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("evaluate", help="re-evaluate a trained run, e.g. under another channel")
     p.add_argument("--run", required=True, help="run directory written by 'train'")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="channel.* or train.* override, e.g. --set channel.beta=1.5")
-    p.add_argument("--test-channel", default="mode", choices=("mode", "ideal", "nocsi", "csi"),
-                   help="mode (default: the mode's test channel) | ideal | nocsi | csi")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="channel.* or train.* override, e.g. --set channel.beta=1.5",
+    )
+    p.add_argument(
+        "--test-channel",
+        default="mode",
+        choices=("mode", "ideal", "nocsi", "csi"),
+        help="mode (default: the mode's test channel) | ideal | nocsi | csi",
+    )
     p.add_argument("--seed", type=int, default=None, help="seed of the evaluation's channel draws")
     p.add_argument("--out", default=None, help="also write the result JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -193,15 +220,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             if args.command == "bench":
-                raise UsageError("bench needs a target, e.g. 'airgnn-mesh bench train' (see 'airgnn-mesh bench --help')")
+                raise UsageError(
+                    "bench needs a target, e.g. 'airgnn-mesh bench train' (see 'airgnn-mesh bench --help')"
+                )
             parser.print_help()
             return 2
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except (ConfigError, CheckpointError, ValueError, FileNotFoundError, NotADirectoryError, PermissionError,
-            TimeoutError) as exc:
+    except (
+        ConfigError,
+        CheckpointError,
+        ValueError,
+        FileNotFoundError,
+        NotADirectoryError,
+        PermissionError,
+        TimeoutError,
+    ) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"{PROG}: error: {msg}", file=sys.stderr)
         return 2

@@ -89,7 +89,9 @@ def _endpoint_of(args: Any) -> tuple[str, str, dict]:
     state = read_state(args.run) or {}
     endpoint = args.connect or state.get("endpoint")
     if not endpoint:
-        raise ValueError(f"no running mesh found for {args.run} (start 'airgnn-mesh mesh up --run {args.run}' or pass --connect)")
+        raise ValueError(
+            f"no running mesh found for {args.run} (start 'airgnn-mesh mesh up --run {args.run}' or pass --connect)"
+        )
     return endpoint, args.mesh or state.get("mesh") or "demo", state
 
 
@@ -99,9 +101,18 @@ def _check_positive(name: str, value: Any) -> None:
 
 
 # ---- mesh up --------------------------------------------------------------------------------
-def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, seed: int | None = None,
-               deadline_ms: float = 1000.0, rx_timeout_s: float = 5.0, ready_timeout_s: float = 60.0,
-               start_concurrency: int | None = None, **spec_kw):
+def start_mesh(
+    run_dir: Path,
+    n_nodes: int | None,
+    mesh: str,
+    port: int = 0,
+    seed: int | None = None,
+    deadline_ms: float = 1000.0,
+    rx_timeout_s: float = 5.0,
+    ready_timeout_s: float = 60.0,
+    start_concurrency: int | None = None,
+    **spec_kw,
+):
     """Spawn and wait for a mesh. Returns (MeshProcesses, ready_seconds); stops it on failure.
 
     ``spec_kw``: more MeshSpec fields (secure_dir, roles, node_ids, listen, connect). Only a
@@ -121,8 +132,18 @@ def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, see
     n = n_graph if n_nodes is None else int(n_nodes)
     if not 1 <= n <= n_graph:
         raise ValueError(f"--nodes must be in 1..{n_graph} (the checkpoint's graph), got {n}")
-    mp = MeshProcesses(MeshSpec(Path(run_dir), n, mesh=mesh, port=port, seed=seed, deadline_ms=deadline_ms,
-                                rx_timeout_s=rx_timeout_s, **spec_kw))
+    mp = MeshProcesses(
+        MeshSpec(
+            Path(run_dir),
+            n,
+            mesh=mesh,
+            port=port,
+            seed=seed,
+            deadline_ms=deadline_ms,
+            rx_timeout_s=rx_timeout_s,
+            **spec_kw,
+        )
+    )
     t0 = time.monotonic()
     try:
         if not set(ROLES) <= set(mp.spec.roles):
@@ -133,7 +154,9 @@ def start_mesh(run_dir: Path, n_nodes: int | None, mesh: str, port: int = 0, see
 
             def driver() -> ZenohDriver:
                 if not drivers:
-                    session = stack.enter_context(_open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver")))
+                    session = stack.enter_context(
+                        _open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver"))
+                    )
                     drivers.append(ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs))
                 return drivers[0]
 
@@ -171,8 +194,9 @@ def _parse_ids(text: str) -> tuple:
     return tuple(sorted(ids))
 
 
-def _secure_spec(args: Any, n_mesh: int, roles: tuple, node_ids: list, listen: str | None, connect: str | None,
-                 port: int) -> Path | None:
+def _secure_spec(
+    args: Any, n_mesh: int, roles: tuple, node_ids: list, listen: str | None, connect: str | None, port: int
+) -> Path | None:
     """Write this host's Zenoh configs (``--secure``: a fresh PKI in <run>/mesh/secure; ``--certs
     DIR``: the certificates of ``mesh certs``) and return their folder (None: plain TCP)."""
     import shutil
@@ -182,17 +206,24 @@ def _secure_spec(args: Any, n_mesh: int, roles: tuple, node_ids: list, listen: s
     if not (args.secure or args.certs):
         return None
     if args.secure and args.certs:
-        raise ValueError("--secure makes a new CA for this run; --certs uses one made by 'mesh certs': pass one of them")
-    local = (["emulator"] if "emulator" in roles else []) + (["weights"] if "weights" in roles else []) + \
-        [f"node-{i}" for i in node_ids]
+        raise ValueError(
+            "--secure makes a new CA for this run; --certs uses one made by 'mesh certs': pass one of them"
+        )
+    local = (
+        (["emulator"] if "emulator" in roles else [])
+        + (["weights"] if "weights" in roles else [])
+        + [f"node-{i}" for i in node_ids]
+    )
     listen_ep = listen or f"tls/127.0.0.1:{port}"
     connect_ep = connect or listen_ep.replace("/0.0.0.0:", "/127.0.0.1:")
     if args.secure:
         from .mesh.procs import ROLES
 
         if set(roles) != set(ROLES):
-            raise ValueError("--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
-                             "once with 'airgnn-mesh mesh certs' and pass --certs DIR on every host")
+            raise ValueError(
+                "--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
+                "once with 'airgnn-mesh mesh certs' and pass --certs DIR on every host"
+            )
         out = Path(args.run) / "mesh" / "secure"
         shutil.rmtree(out, ignore_errors=True)  # a fresh CA per run
         secure.make_secure_dir(out, n_mesh, args.mesh, listen_ep, connect_ep, lease_ms=getattr(args, "lease_ms", None))
@@ -200,17 +231,16 @@ def _secure_spec(args: Any, n_mesh: int, roles: tuple, node_ids: list, listen: s
     certs = Path(args.certs) / "certs" if (Path(args.certs) / "certs").is_dir() else Path(args.certs)
     driver = ["driver"] if (certs / "driver.pem").is_file() else []
     out = Path(args.run) / "mesh" / "zenoh"
-    secure.write_configs(certs, out, local + driver, args.mesh, n_mesh, listen_ep, connect_ep,
-                         lease_ms=getattr(args, "lease_ms", None))
+    secure.write_configs(
+        certs, out, local + driver, args.mesh, n_mesh, listen_ep, connect_ep, lease_ms=getattr(args, "lease_ms", None)
+    )
     return out
 
 
 def cmd_mesh_up(args: Any) -> int:
     from .checkpoint import load_checkpoint
-    from .mesh.runinfo import channel_seed, state_path, write_state
-
     from .mesh.procs import ROLES, endpoint_port
-    from .mesh.runinfo import free_port
+    from .mesh.runinfo import channel_seed, free_port, state_path, write_state
 
     _check_positive("--nodes", args.nodes)
     ckpt = load_checkpoint(args.run)
@@ -235,44 +265,77 @@ def cmd_mesh_up(args: Any) -> int:
     if "emulator" not in roles and not args.connect:
         raise ValueError("without the emulator role, --connect must name the router's endpoint")
     port = endpoint_port(args.listen) if args.listen else (args.port or (free_port() if "emulator" in roles else 0))
-    secure_dir = _secure_spec(args, n_mesh, roles, node_ids if "nodes" in roles else [], args.listen, args.connect, port)
-    spec_kw = dict(secure_dir=secure_dir, roles=roles, node_ids=tuple(node_ids), listen=args.listen, connect=args.connect)
+    secure_dir = _secure_spec(
+        args, n_mesh, roles, node_ids if "nodes" in roles else [], args.listen, args.connect, port
+    )
+    spec_kw = dict(
+        secure_dir=secure_dir, roles=roles, node_ids=tuple(node_ids), listen=args.listen, connect=args.connect
+    )
     full = set(ROLES) <= set(roles)
     with _stop_on_signals() as stop:
         try:
-            mp, ready = start_mesh(Path(args.run), n_mesh, args.mesh, port, args.seed, args.deadline_ms,
-                                   args.rx_timeout, args.ready_timeout, **spec_kw)
+            mp, ready = start_mesh(
+                Path(args.run),
+                n_mesh,
+                args.mesh,
+                port,
+                args.seed,
+                args.deadline_ms,
+                args.rx_timeout,
+                args.ready_timeout,
+                **spec_kw,
+            )
         except _mesh_errors() as exc:
             return _fail(str(exc))
         with mp:
             seed = channel_seed(ckpt) if args.seed is None else args.seed
             driver_conf = mp.spec.zenoh_config("driver")
             weights_conf = mp.spec.zenoh_config("weights")
-            write_state(args.run, {"endpoint": mp.spec.endpoint, "mesh": args.mesh, "nodes": mp.spec.n_nodes,
-                                   "seed": seed, "pids": mp.pids(), "roles": list(roles), "node_ids": mp.spec.nodes(),
-                                   "secure": secure_dir is not None,
-                                   "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None,
-                                   # `weights publish` speaks as the weights service (the ACL lets only it put)
-                                   "weights_zenoh_config": str(weights_conf) if weights_conf and weights_conf.is_file()
-                                   else None})
+            write_state(
+                args.run,
+                {
+                    "endpoint": mp.spec.endpoint,
+                    "mesh": args.mesh,
+                    "nodes": mp.spec.n_nodes,
+                    "seed": seed,
+                    "pids": mp.pids(),
+                    "roles": list(roles),
+                    "node_ids": mp.spec.nodes(),
+                    "secure": secure_dir is not None,
+                    "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None,
+                    # `weights publish` speaks as the weights service (the ACL lets only it put)
+                    "weights_zenoh_config": str(weights_conf) if weights_conf and weights_conf.is_file() else None,
+                },
+            )
             how = " over mutual TLS with access control" if secure_dir is not None else ""
             if full:
-                print(f"mesh '{args.mesh}' ready in {ready:.1f} s: {len(mp.spec.nodes())} node agents, channel emulator "
-                      f"(router) and weights service{how}; listening on {mp.spec.endpoint}", flush=True)
+                print(
+                    f"mesh '{args.mesh}' ready in {ready:.1f} s: {len(mp.spec.nodes())} node agents, channel emulator "
+                    f"(router) and weights service{how}; listening on {mp.spec.endpoint}",
+                    flush=True,
+                )
             else:
                 ids = mp.spec.nodes()
-                part = ([r for r in ("emulator", "weights") if r in roles]
-                        + ([f"{len(ids)} node agents ({_format_ids(ids)})"] if ids else []))
-                where = f"listening on {mp.spec.listen_endpoint}" if "emulator" in roles else f"router {mp.spec.endpoint}"
-                print(f"mesh '{args.mesh}' part ready in {ready:.1f} s on this host: {', '.join(part)}{how}; {where}",
-                      flush=True)
+                part = [r for r in ("emulator", "weights") if r in roles] + (
+                    [f"{len(ids)} node agents ({_format_ids(ids)})"] if ids else []
+                )
+                where = (
+                    f"listening on {mp.spec.listen_endpoint}" if "emulator" in roles else f"router {mp.spec.endpoint}"
+                )
+                print(
+                    f"mesh '{args.mesh}' part ready in {ready:.1f} s on this host: {', '.join(part)}{how}; {where}",
+                    flush=True,
+                )
             print(f"run 'airgnn-mesh mesh infer --run {args.run}'; Ctrl-C or SIGTERM stops the mesh", flush=True)
             code = 0
             reported: set = set()
             while not stop.wait(0.5):
                 dead = set(mp.dead())
                 if "emulator" in dead or "weights" in dead:
-                    print(f"{PROG}: error: {sorted(dead & {'emulator', 'weights'})} exited; stopping the mesh", file=sys.stderr)
+                    print(
+                        f"{PROG}: error: {sorted(dead & {'emulator', 'weights'})} exited; stopping the mesh",
+                        file=sys.stderr,
+                    )
                     code = 1
                     break
                 if args.restart_crashed and dead:
@@ -310,12 +373,18 @@ def cmd_mesh_certs(args: Any) -> int:
     hosts = list(dict.fromkeys([*secure.DEFAULT_HOSTS, *args.san]))
     connect = args.connect or args.listen.replace("/0.0.0.0:", "/127.0.0.1:")
     written = secure.make_secure_dir(out, args.nodes, args.mesh, args.listen, connect, hosts=hosts)
-    print(f"CA and {len(written)} certificates in {out / 'certs'} (SAN {', '.join(hosts)}; keys mode 0600; "
-          f"ca-key.pem: keep it offline)")
-    print(f"Zenoh configs in {out}: emulator.json5 (router, listens on {args.listen}, ACL for nodes 0-{args.nodes - 1}), "
-          f"weights.json5, driver.json5, node-<i>.json5 (clients of {connect})")
-    print("give each host certs/ca.pem and the certificate + key of each identity it runs; "
-          "then 'airgnn-mesh mesh up --certs DIR ...' there")
+    print(
+        f"CA and {len(written)} certificates in {out / 'certs'} (SAN {', '.join(hosts)}; keys mode 0600; "
+        f"ca-key.pem: keep it offline)"
+    )
+    print(
+        f"Zenoh configs in {out}: emulator.json5 (router, listens on {args.listen}, ACL for nodes 0-{args.nodes - 1}), "
+        f"weights.json5, driver.json5, node-<i>.json5 (clients of {connect})"
+    )
+    print(
+        "give each host certs/ca.pem and the certificate + key of each identity it runs; "
+        "then 'airgnn-mesh mesh up --certs DIR ...' there"
+    )
     return 0
 
 
@@ -338,8 +407,18 @@ def cmd_mesh_infer(args: Any) -> int:
         with _open_client(endpoint, args) as session:
             drv = ZenohDriver(session, mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
             drv.wait_ready(int(state.get("nodes", ckpt.graph.n_nodes)), args.timeout)
-            report = run_test_set(drv, ckpt, run_test_channel(ckpt), seed, x, y, args.batch, args.window, args.timeout,
-                                  base=drv.next_inference())
+            report = run_test_set(
+                drv,
+                ckpt,
+                run_test_channel(ckpt),
+                seed,
+                x,
+                y,
+                args.batch,
+                args.window,
+                args.timeout,
+                base=drv.next_inference(),
+            )
     except _mesh_errors() as exc:
         return _fail(str(exc))
     _print_json(report) if args.json else print(format_report(report))
@@ -364,7 +443,11 @@ def cmd_weights_publish(args: Any) -> int:
 
     _check_positive("--version", args.version)
     endpoint, mesh, state = _endpoint_of(args)
-    if args.zenoh_config is None and state.get("weights_zenoh_config") and (args.connect is None or args.connect == endpoint):
+    if (
+        args.zenoh_config is None
+        and state.get("weights_zenoh_config")
+        and (args.connect is None or args.connect == endpoint)
+    ):
         args.zenoh_config = state["weights_zenoh_config"]  # a secure mesh: the weights service's certificate
     weights = load_checkpoint(args.run).weights
     try:
@@ -403,8 +486,11 @@ def cmd_demo_flocking(args: Any) -> int:
         from .config import resolve
         from .train import train_run
 
-        print(f"no model in {run_dir}: training the quick flocking {args.mode} model (once; reused afterwards)",
-              file=log, flush=True)
+        print(
+            f"no model in {run_dir}: training the quick flocking {args.mode} model (once; reused afterwards)",
+            file=log,
+            flush=True,
+        )
         _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
         train_run(resolve("flocking", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet)
     else:
@@ -433,10 +519,15 @@ def _cmd_demo_source_localization(args: Any) -> int:
         from .config import resolve
         from .train import train_run
 
-        print(f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)", file=log, flush=True)
+        print(
+            f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)",
+            file=log,
+            flush=True,
+        )
         _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
-        train_run(resolve("source-localization", args.mode, preset="quick", seed=args.seed), run_dir,
-                  progress=not args.quiet)
+        train_run(
+            resolve("source-localization", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet
+        )
     else:
         print(f"reusing the model in {run_dir}", file=log, flush=True)
     ckpt = load_checkpoint(run_dir)
@@ -446,14 +537,19 @@ def _cmd_demo_source_localization(args: Any) -> int:
             mp, ready = start_mesh(run_dir, args.nodes, args.mesh, ready_timeout_s=args.timeout)
         except _mesh_errors() as exc:
             return _fail(str(exc))
-        print(f"mesh up: {mp.spec.n_nodes} node agents + channel emulator + weights service in {ready:.1f} s "
-              f"({mp.spec.endpoint})", file=log, flush=True)
+        print(
+            f"mesh up: {mp.spec.n_nodes} node agents + channel emulator + weights service in {ready:.1f} s "
+            f"({mp.spec.endpoint})",
+            file=log,
+            flush=True,
+        )
         try:
             with mp, _open_client(mp.spec.endpoint) as session:
                 drv = ZenohDriver(session, args.mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
                 drv.wait_ready(mp.spec.n_nodes, args.timeout)
-                report = run_test_set(drv, ckpt, run_test_channel(ckpt), channel_seed(ckpt), x, y, args.batch,
-                                      args.window, args.timeout)
+                report = run_test_set(
+                    drv, ckpt, run_test_channel(ckpt), channel_seed(ckpt), x, y, args.batch, args.window, args.timeout
+                )
         except _mesh_errors() as exc:
             return _fail(str(exc))
     report["ready_seconds"] = ready
@@ -469,12 +565,23 @@ def cmd_bench_mesh(args: Any) -> int:
     for n in args.nodes:
         _check_positive("--nodes", n)
     _check_positive("--blocks", args.blocks)
-    for flag, value in (("--repeats", args.repeats), ("--batch", args.batch), ("--emulator-nodes", args.emulator_nodes)):
+    for flag, value in (
+        ("--repeats", args.repeats),
+        ("--batch", args.batch),
+        ("--emulator-nodes", args.emulator_nodes),
+    ):
         _check_positive(flag, value)
     if args.rounds < 2:  # a round period needs two rounds
         _usage(f"--rounds must be >= 2, got {args.rounds}")
-    result = run_bench(nodes=args.nodes, rounds=args.rounds, repeats=args.repeats, batch=args.batch,
-                       emulator_nodes=args.emulator_nodes, run_dir=args.run, pairs=args.blocks)
+    result = run_bench(
+        nodes=args.nodes,
+        rounds=args.rounds,
+        repeats=args.repeats,
+        batch=args.batch,
+        emulator_nodes=args.emulator_nodes,
+        run_dir=args.run,
+        pairs=args.blocks,
+    )
     _print_json(result) if args.json else print(format_bench(result))
     return 0
 
@@ -483,7 +590,9 @@ def cmd_bench_mesh(args: Any) -> int:
 def _add_mesh_flags(p: Any) -> None:
     p.add_argument("--run", required=True, help="run directory holding model.npz")
     p.add_argument("--mesh", default=None, help="mesh name (default: from the run's mesh/state.json, else 'demo')")
-    p.add_argument("--connect", default=None, help="Zenoh endpoint of the mesh's router (default: from mesh/state.json)")
+    p.add_argument(
+        "--connect", default=None, help="Zenoh endpoint of the mesh's router (default: from mesh/state.json)"
+    )
     p.add_argument("--zenoh-config", default=None, help="Zenoh json5 config file")
     p.add_argument("--timeout", type=float, default=30.0, help="seconds any one wait may take (default 30)")
 
@@ -502,15 +611,28 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--rx-timeout", type=float, default=5.0, help="a node's wait for one round, s (default 5)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="wait for readiness, s (default 60)")
     p.add_argument("--restart-crashed", action="store_true", help="restart node agents that die")
-    p.add_argument("--secure", action="store_true",
-                   help="mutual TLS on every link and access control at the router, with a new CA in <run>/mesh/secure")
-    p.add_argument("--certs", default=None, metavar="DIR", help="mutual TLS + ACL with the certificates of 'mesh certs'")
-    p.add_argument("--roles", default="emulator,weights,nodes",
-                   help="what this host runs (multi-host): comma list of emulator, weights, nodes (default all)")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="mutual TLS on every link and access control at the router, with a new CA in <run>/mesh/secure",
+    )
+    p.add_argument(
+        "--certs", default=None, metavar="DIR", help="mutual TLS + ACL with the certificates of 'mesh certs'"
+    )
+    p.add_argument(
+        "--roles",
+        default="emulator,weights,nodes",
+        help="what this host runs (multi-host): comma list of emulator, weights, nodes (default all)",
+    )
     p.add_argument("--node-ids", default=None, help="node agents this host runs, e.g. 0-5 or 0,2,4 (default: all)")
-    p.add_argument("--listen", default=None, help="router endpoint to listen on, e.g. tcp/0.0.0.0:7447 "
-                                                  "(default tcp|tls/127.0.0.1:<port>)")
-    p.add_argument("--connect", default=None, help="router endpoint the clients dial (needed without the emulator role)")
+    p.add_argument(
+        "--listen",
+        default=None,
+        help="router endpoint to listen on, e.g. tcp/0.0.0.0:7447 (default tcp|tls/127.0.0.1:<port>)",
+    )
+    p.add_argument(
+        "--connect", default=None, help="router endpoint the clients dial (needed without the emulator role)"
+    )
     p.set_defaults(func=cmd_mesh_up)
 
     p = msub.add_parser("certs", help="make a CA, certificates and Zenoh configs for a (multi-host) secure mesh")
@@ -519,8 +641,13 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--mesh", default="demo", help="mesh name the access rules are written for (default demo)")
     p.add_argument("--listen", default="tls/127.0.0.1:7448", help="router endpoint (default tls/127.0.0.1:7448)")
     p.add_argument("--connect", default=None, help="endpoint clients dial (default: --listen, 0.0.0.0 -> 127.0.0.1)")
-    p.add_argument("--san", action="append", default=[], metavar="HOST",
-                   help="DNS name or IP to add to the certificates (the name clients dial); repeatable")
+    p.add_argument(
+        "--san",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="DNS name or IP to add to the certificates (the name clients dial); repeatable",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing CA in --out")
     p.set_defaults(func=cmd_mesh_certs)
 
@@ -545,12 +672,21 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.set_defaults(func=cmd_weights_publish)
     w.set_defaults(func=lambda a: _usage("weights needs an action: serve | publish"))
 
-    p = subparsers.add_parser("demo", help="train (or reuse) the quick model, run it as a 100-node mesh, compare "
-                                           "('demo flocking': closed-loop flocking over the mesh)")
-    p.add_argument("task", nargs="?", default="source-localization", choices=["source-localization", "flocking"],
-                   help="source-localization (default) or flocking")
-    p.add_argument("--run", default=None,
-                   help="run directory (default runs/demo-quick; for flocking runs/demo-flocking)")
+    p = subparsers.add_parser(
+        "demo",
+        help="train (or reuse) the quick model, run it as a 100-node mesh, compare "
+        "('demo flocking': closed-loop flocking over the mesh)",
+    )
+    p.add_argument(
+        "task",
+        nargs="?",
+        default="source-localization",
+        choices=["source-localization", "flocking"],
+        help="source-localization (default) or flocking",
+    )
+    p.add_argument(
+        "--run", default=None, help="run directory (default runs/demo-quick; for flocking runs/demo-flocking)"
+    )
     p.add_argument("--robots", type=int, default=None, help="flocking: robots = node agents (default: the run's, 50)")
     p.add_argument("--steps", type=int, default=None, help="flocking: time steps (default: the run's, 100)")
     p.add_argument("--mode", default="airgnn-nocsi", help="mode to train if no model exists (default airgnn-nocsi)")
@@ -568,12 +704,18 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     if bench_subparsers is None:
         bench = subparsers.add_parser("bench", help="benchmarks")
         bench_subparsers = bench.add_subparsers(dest="bench", metavar="WHAT", parser_class=type(bench))
-    p = bench_subparsers.add_parser("mesh", help="mesh latency/throughput vs raw Zenoh rounds and the centralized model")
+    p = bench_subparsers.add_parser(
+        "mesh", help="mesh latency/throughput vs raw Zenoh rounds and the centralized model"
+    )
     p.add_argument("--nodes", type=int, nargs="+", default=[20, 100], help="mesh sizes N (default 20 100)")
     p.add_argument("--rounds", type=int, default=200, help="raw and floor rounds per block (default 200)")
     p.add_argument("--repeats", type=int, default=30, help="single-sample inferences per size (default 30)")
-    p.add_argument("--blocks", type=int, default=3,
-                   help="alternating raw-round / mesh-inference blocks per size; ratios are the median over blocks (default 3)")
+    p.add_argument(
+        "--blocks",
+        type=int,
+        default=3,
+        help="alternating raw-round / mesh-inference blocks per size; ratios are the median over blocks (default 3)",
+    )
     p.add_argument("--batch", type=int, default=500, help="samples per frame for throughput (default 500)")
     p.add_argument("--emulator-nodes", type=int, default=1000, help="graph size of the emulator compute figure")
     p.add_argument("--run", default=None, help="use this run's model (default: a fresh untrained quick-size model)")

@@ -102,7 +102,10 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         return {
-            "task": self.task, "mode": self.mode, "seed": self.seed, "preset": self.preset,
+            "task": self.task,
+            "mode": self.mode,
+            "seed": self.seed,
+            "preset": self.preset,
             "model": _to_plain(dataclasses.asdict(self.model)),
             "channel": _to_plain(dataclasses.asdict(self.channel)),
             "train": _to_plain(dataclasses.asdict(self.train)),
@@ -110,14 +113,17 @@ class RunConfig:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RunConfig":
+    def from_dict(cls, d: dict) -> RunConfig:
         try:
             types = _section_types()
             task = d["task"]
             if d["mode"] not in MODES:
                 raise ConfigError(f"mode must be one of {MODES}, got {d['mode']!r}")
             return cls(
-                task=task, mode=d["mode"], seed=_coerce(d["seed"], int, "seed"), preset=d.get("preset", "quick"),
+                task=task,
+                mode=d["mode"],
+                seed=_coerce(d["seed"], int, "seed"),
+                preset=d.get("preset", "quick"),
                 model=_build(types["model"], d["model"], "model"),
                 channel=_build(ChannelConfig, d["channel"], "channel"),
                 train=_build(TrainConfig, d["train"], "train"),
@@ -126,7 +132,7 @@ class RunConfig:
         except KeyError as exc:
             raise ConfigError(f"config lacks {exc.args[0]!r}") from None
 
-    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> "RunConfig":
+    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> RunConfig:
         """A copy with ``{section: {key: value}}`` applied (values already typed)."""
         d = self.to_dict()
         for section, kv in overrides.items():
@@ -238,8 +244,9 @@ def load_preset(task: str, preset: str) -> dict[str, dict[str, Any]]:
     return tomllib.loads(text)
 
 
-def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
-            overrides: dict[str, dict[str, Any]] | None = None) -> RunConfig:
+def resolve(
+    task: str, mode: str, preset: str = "quick", seed: int = 0, overrides: dict[str, dict[str, Any]] | None = None
+) -> RunConfig:
     """Defaults <- preset <- overrides, validated. Raises ConfigError naming a bad value."""
     if task not in TASKS:
         raise ConfigError(f"task must be one of {TASKS}, got {task!r}")
@@ -255,7 +262,10 @@ def resolve(task: str, mode: str, preset: str = "quick", seed: int = 0,
             sections[section].update(kv)
     types = _section_types()
     run = RunConfig(
-        task=task, mode=mode, seed=int(seed), preset=preset,
+        task=task,
+        mode=mode,
+        seed=int(seed),
+        preset=preset,
         model=_build(types["model"], sections["model"], "model"),
         channel=_build(ChannelConfig, sections["channel"], "channel"),
         train=_build(TrainConfig, sections["train"], "train"),

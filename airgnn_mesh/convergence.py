@@ -23,11 +23,25 @@ def convergence(history: dict, window: float = CONVERGED_WINDOW, tol: float = CO
     """
     its, acc = np.asarray(history["val_iteration"], dtype=float), np.asarray(history["val_accuracy"], dtype=float)
     if acc.size == 0:
-        return {"converged": False, "best": None, "worst_late": None, "gap": None, "late_points": 0,
-                "window": window, "tol": tol}
+        return {
+            "converged": False,
+            "best": None,
+            "worst_late": None,
+            "gap": None,
+            "late_points": 0,
+            "window": window,
+            "tol": tol,
+        }
     late = acc[its > (1.0 - window) * its.max()]
     if late.size == 0:
         late = acc[-1:]
     best, worst = float(acc.max()), float(late.min())
-    return {"converged": bool(best - worst <= tol), "best": best, "worst_late": worst, "gap": best - worst,
-            "late_points": int(late.size), "window": window, "tol": tol}
+    return {
+        "converged": bool(best - worst <= tol),
+        "best": best,
+        "worst_late": worst,
+        "gap": best - worst,
+        "late_points": int(late.size),
+        "window": window,
+        "tol": tol,
+    }

@@ -30,8 +30,9 @@ realization given by the caller (the mesh's keyed draws), so both paths can be c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -63,7 +64,9 @@ class ModelConfig:
         if self.nonlinearity not in local.NONLINEARITIES:
             raise ValueError(f"model.nonlinearity must be one of {local.NONLINEARITIES}, got {self.nonlinearity!r}")
         if self.output_nonlinearity not in local.NONLINEARITIES:
-            raise ValueError(f"model.output_nonlinearity must be one of {local.NONLINEARITIES}, got {self.output_nonlinearity!r}")
+            raise ValueError(
+                f"model.output_nonlinearity must be one of {local.NONLINEARITIES}, got {self.output_nonlinearity!r}"
+            )
         if self.readout is not None and self.readout < 1:
             raise ValueError(f"model.readout must be >= 1 or None, got {self.readout}")
         if self.dtype not in ("float32", "float64"):
@@ -112,16 +115,28 @@ class AirGF(nn.Module):
         input (B, N, F_in) -> output (B, N, F_out); taps (K+1, F_in, F_out); bias (F_out,).
     """
 
-    def __init__(self, in_features: int, out_features: int, n_shifts: int, nonlinearity: str = "relu",
-                 dtype: torch.dtype = torch.float32, tap_gain: float = 1.0) -> None:
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        n_shifts: int,
+        nonlinearity: str = "relu",
+        dtype: torch.dtype = torch.float32,
+        tap_gain: float = 1.0,
+    ) -> None:
         super().__init__()
         self.nonlinearity = nonlinearity
         bound = 1.0 / np.sqrt(in_features * (n_shifts + 1))
-        self.taps = nn.Parameter(torch.empty(n_shifts + 1, in_features, out_features, dtype=dtype).uniform_(-bound, bound))
+        self.taps = nn.Parameter(
+            torch.empty(n_shifts + 1, in_features, out_features, dtype=dtype).uniform_(-bound, bound)
+        )
         self.bias = nn.Parameter(torch.zeros(out_features, dtype=dtype))
         self.tap_gain = float(tap_gain)
-        self.register_buffer("tap_divisor", torch.as_tensor(tap_divisors(self.tap_gain, n_shifts), dtype=dtype)[:, None, None],
-                             persistent=False)  # (K+1, 1, 1): c^k
+        self.register_buffer(
+            "tap_divisor",
+            torch.as_tensor(tap_divisors(self.tap_gain, n_shifts), dtype=dtype)[:, None, None],
+            persistent=False,
+        )  # (K+1, 1, 1): c^k
 
     @property
     def effective_taps(self) -> torch.Tensor:
@@ -144,8 +159,9 @@ class AirGF(nn.Module):
         gain = "" if self.tap_gain == 1.0 else f", tap_gain={self.tap_gain:.4g}"
         return f"AirGF({self.taps.shape[1]}, {self.taps.shape[2]}, K={self.n_shifts}, {self.nonlinearity}{gain})"
 
-    def shifted(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
-                tx_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def shifted(
+        self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization], tx_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Taps ``[z^(0), ..., z^(K)]`` stacked: (B, N, F_in) -> (B, N, K+1, F_in) (eq. 4).
 
         ``tx_mask``: (N,) 0/1 for every shift, or a list of K such masks (or None), one per shift.
@@ -160,8 +176,9 @@ class AirGF(nn.Module):
             z.append(ch.apply(z[-1], real, graph, mask))  # (B, N, F_in)
         return torch.stack(z, dim=-2)  # (B, N, K+1, F_in)
 
-    def forward(self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization],
-                tx_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization], tx_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         alpha = local.LayerWeights(self.effective_taps, self.bias, self.nonlinearity)
         return local.finish_layer(self.shifted(x, graph, realizations, tx_mask), alpha)  # (B, N, F_out)
 
@@ -189,8 +206,9 @@ class AirGNN(nn.Module):
     ``tap_gain``: every layer's preconditioning constant c (see :class:`AirGF`; 1 = none).
     """
 
-    def __init__(self, cfg: ModelConfig, input_scale: float = 1.0, output_scale: float = 1.0,
-                 tap_gain: float = 1.0) -> None:
+    def __init__(
+        self, cfg: ModelConfig, input_scale: float = 1.0, output_scale: float = 1.0, tap_gain: float = 1.0
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         dt = cfg.torch_dtype
@@ -216,22 +234,39 @@ class AirGNN(nn.Module):
         """Fresh realizations for every (layer, shift): a list of L lists of K."""
         out = []
         for f_in in self.cfg.feature_sizes():
-            out.append([
-                ch.draw_realization_torch(draw.generator, graph, draw.channel, batch, f_in, draw.per_sample,
-                                          device=device, dtype=self.dtype)
-                for _ in range(self.cfg.n_shifts)
-            ])
+            out.append(
+                [
+                    ch.draw_realization_torch(
+                        draw.generator,
+                        graph,
+                        draw.channel,
+                        batch,
+                        f_in,
+                        draw.per_sample,
+                        device=device,
+                        dtype=self.dtype,
+                    )
+                    for _ in range(self.cfg.n_shifts)
+                ]
+            )
         return out
 
-    def forward(self, x: torch.Tensor, graph: Graph, draw: ChannelDraw | None = None,
-                realizations: Sequence[Sequence[ch.Realization]] | None = None,
-                tx_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        graph: Graph,
+        draw: ChannelDraw | None = None,
+        realizations: Sequence[Sequence[ch.Realization]] | None = None,
+        tx_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Run the AirGNN over a drawn channel (``draw``) or explicit ``realizations[l][k]``.
 
         With neither, the channel is ideal (``S x``, no noise).
         """
         if x.dim() != 3 or x.shape[1] != graph.n_nodes or x.shape[2] != self.cfg.in_features:
-            raise ValueError(f"input must have shape (B, {graph.n_nodes}, {self.cfg.in_features}), got {tuple(x.shape)}")
+            raise ValueError(
+                f"input must have shape (B, {graph.n_nodes}, {self.cfg.in_features}), got {tuple(x.shape)}"
+            )
         if realizations is None:
             if draw is None or draw.channel.is_ideal:
                 realizations = ideal_realizations(self.cfg, graph, x.shape[0], x.device, self.dtype)
@@ -250,7 +285,9 @@ class AirGNN(nn.Module):
     # ---- export to the numpy form the nodes run -----------------------------------------
     def export_weights(self, version: int = 1, meta: dict | None = None) -> local.ModelWeights:
         arr = lambda t: t.detach().cpu().numpy().astype(np.float64)  # noqa: E731
-        layers = [local.LayerWeights(arr(l.effective_taps), arr(l.bias), l.nonlinearity) for l in self.layers]
+        layers = [
+            local.LayerWeights(arr(layer.effective_taps), arr(layer.bias), layer.nonlinearity) for layer in self.layers
+        ]
         return local.ModelWeights(
             layers=layers,
             readout_weight=None if self.readout_weight is None else arr(self.readout_weight),
@@ -267,15 +304,24 @@ class AirGNN(nn.Module):
         return self.cfg.output_nonlinearity
 
 
-def ideal_realizations(cfg: ModelConfig, graph: Graph, batch: int, device: Any, dtype: torch.dtype) -> list[list[ch.Realization]]:
+def ideal_realizations(
+    cfg: ModelConfig, graph: Graph, batch: int, device: Any, dtype: torch.dtype
+) -> list[list[ch.Realization]]:
     """The identity channel for every (layer, shift): gain 1 on every edge, no noise."""
     ones = torch.ones((1, graph.n_edges, 1), device=device, dtype=dtype)
     real = ch.Realization(ones, None, None)
     return [[real] * cfg.n_shifts for _ in cfg.hidden]
 
 
-def keyed_realizations(cfg: ModelConfig, graph: Graph, channel: ch.ChannelConfig, seed: int, inference: int,
-                       batch: int, device: Any = "cpu") -> list[list[ch.Realization]]:
+def keyed_realizations(
+    cfg: ModelConfig,
+    graph: Graph,
+    channel: ch.ChannelConfig,
+    seed: int,
+    inference: int,
+    batch: int,
+    device: Any = "cpu",
+) -> list[list[ch.Realization]]:
     """The mesh's realizations of one inference (``channel.round_rng`` keys), as torch tensors.
 
     Round (layer l, shift k) of inference ``inference`` is drawn with key
@@ -285,8 +331,9 @@ def keyed_realizations(cfg: ModelConfig, graph: Graph, channel: ch.ChannelConfig
     for layer, f_in in enumerate(cfg.feature_sizes()):
         row = []
         for shift in range(cfg.n_shifts):
-            real = ch.draw_realization(ch.round_rng(seed, inference, layer, shift), graph, channel, batch, f_in,
-                                       per_sample=True)
+            real = ch.draw_realization(
+                ch.round_rng(seed, inference, layer, shift), graph, channel, batch, f_in, per_sample=True
+            )
             row.append(realization_to_torch(real, device, cfg.torch_dtype))
         out.append(row)
     return out

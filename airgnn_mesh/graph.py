@@ -10,8 +10,9 @@ draws the same realization. A graph may be a disjoint union of per-sample graphs
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -47,7 +48,7 @@ class Graph:
         weights: Any = None,
         positions: Any = None,
         node_group: Any = None,
-    ) -> "Graph":
+    ) -> Graph:
         """Validate and sort edges into canonical order. Rejects self-loops and duplicates."""
         try:
             return cls._from_edges(n_nodes, senders, receivers, weights, positions, node_group)
@@ -55,7 +56,7 @@ class Graph:
             raise ValueError(f"graph arrays are malformed: {exc}") from None
 
     @classmethod
-    def _from_edges(cls, n_nodes, senders, receivers, weights, positions, node_group) -> "Graph":
+    def _from_edges(cls, n_nodes, senders, receivers, weights, positions, node_group) -> Graph:
         n_nodes = int(n_nodes)
         if not 1 <= n_nodes < 1 << 31:
             raise ValueError(f"n_nodes must be in [1, 2^31), got {n_nodes}")
@@ -94,7 +95,7 @@ class Graph:
         return cls(n_nodes, s, r, w, pos, grp)
 
     @classmethod
-    def from_dense(cls, matrix: Any, positions: Any = None) -> "Graph":
+    def from_dense(cls, matrix: Any, positions: Any = None) -> Graph:
         """From a dense shift operator S (N, N): edge j->i for every ``S[i, j] != 0``, i != j."""
         m = np.asarray(matrix, dtype=np.float64)
         if m.ndim != 2 or m.shape[0] != m.shape[1]:
@@ -105,7 +106,7 @@ class Graph:
         return cls.from_edges(m.shape[0], s, r, off[r, s], positions)
 
     @classmethod
-    def disjoint_union(cls, graphs: Sequence["Graph"]) -> "Graph":
+    def disjoint_union(cls, graphs: Sequence[Graph]) -> Graph:
         """One graph holding ``graphs`` side by side; ``node_group[i]`` is the index of its part."""
         offsets = np.cumsum([0] + [g.n_nodes for g in graphs])
         s = np.concatenate([g.senders + o for g, o in zip(graphs, offsets)])
@@ -172,8 +173,10 @@ class Graph:
         found = keys[pos] == rev_keys if self.n_edges else np.zeros(0, dtype=bool)
         if not np.all(found):
             e = int(np.argmin(found))
-            raise ValueError(f"reciprocal fading needs a symmetric graph; edge {int(self.senders[e])}->"
-                             f"{int(self.receivers[e])} has no reverse")
+            raise ValueError(
+                f"reciprocal fading needs a symmetric graph; edge {int(self.senders[e])}->"
+                f"{int(self.receivers[e])} has no reverse"
+            )
         out = np.minimum(np.arange(self.n_edges), pos).astype(np.int64)
         self._cache["reciprocal_np"] = out
         return out
@@ -233,13 +236,14 @@ class Graph:
             return float(np.max(np.abs(vals)))
         return float(np.max(np.abs(np.linalg.eigvals(m))))
 
-    def normalized(self) -> "Graph":
+    def normalized(self) -> Graph:
         """S / lambda_max(S) (paper Sec. VII-A: S = A / lambda_max(A))."""
         lam = self.lambda_max()
         if lam <= 0:
             raise ValueError("graph has no edges: lambda_max is 0")
-        return Graph.from_edges(self.n_nodes, self.senders, self.receivers, self.weights / lam,
-                                self.positions, self.node_group)
+        return Graph.from_edges(
+            self.n_nodes, self.senders, self.receivers, self.weights / lam, self.positions, self.node_group
+        )
 
     # ---- (de)serialization ---------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -257,10 +261,16 @@ class Graph:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, Any]) -> "Graph":
+    def from_arrays(cls, arrays: dict[str, Any]) -> Graph:
         try:
-            return cls.from_edges(int(np.asarray(arrays["n_nodes"])), arrays["senders"], arrays["receivers"],
-                                  arrays["weights"], arrays.get("positions"), arrays.get("node_group"))
+            return cls.from_edges(
+                int(np.asarray(arrays["n_nodes"])),
+                arrays["senders"],
+                arrays["receivers"],
+                arrays["weights"],
+                arrays.get("positions"),
+                arrays.get("node_group"),
+            )
         except KeyError as exc:
             raise ValueError(f"graph arrays lack {exc.args[0]!r}") from None
         except TypeError as exc:  # e.g. n_nodes not a scalar

@@ -136,8 +136,14 @@ class ModelWeights:
         if (self.readout_weight is None) != (self.readout_bias is None):
             raise ValueError("readout weight and bias must both be given or both be absent")
         if self.readout_weight is not None:
-            if self.readout_weight.ndim != 2 or self.readout_weight.shape[0] != prev or self.readout_bias.shape != (self.readout_weight.shape[1],):
-                raise ValueError(f"readout shapes {self.readout_weight.shape}/{self.readout_bias.shape} do not fit {prev} features")
+            if (
+                self.readout_weight.ndim != 2
+                or self.readout_weight.shape[0] != prev
+                or self.readout_bias.shape != (self.readout_weight.shape[1],)
+            ):
+                raise ValueError(
+                    f"readout shapes {self.readout_weight.shape}/{self.readout_bias.shape} do not fit {prev} features"
+                )
             if not (np.all(np.isfinite(self.readout_weight)) and np.all(np.isfinite(self.readout_bias))):
                 raise ValueError("readout has non-finite values")
         if self.output_nonlinearity not in NONLINEARITIES:

@@ -33,13 +33,17 @@ def format_run(metrics: dict, out_dir: Path) -> str:
         d = metrics["draws"]
         lines[-1] += f"  (draws: train per {d['train']}, eval per {d['eval']}, fading per {d['fading_block']})"
     if "test_accuracy" in metrics:
-        lines.append(f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
-                     f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
-                     f"at epoch {metrics['best_epoch']})")
+        lines.append(
+            f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
+            f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
+            f"at epoch {metrics['best_epoch']})"
+        )
     if metrics.get("convergence", {}).get("best") is not None:
         c = metrics["convergence"]
-        lines.append(f"  converged: {'yes' if c['converged'] else 'no'} (validation accuracy over the last "
-                     f"{c['window']:.0%} of the steps at most {c['gap']:.4f} below its best; criterion {c['tol']:g})")
+        lines.append(
+            f"  converged: {'yes' if c['converged'] else 'no'} (validation accuracy over the last "
+            f"{c['window']:.0%} of the steps at most {c['gap']:.4f} below its best; criterion {c['tol']:g})"
+        )
     if metrics.get("tap_gain", 1.0) != 1.0:
         lines.append(f"  preconditioned: tap k trained as alpha_k * {metrics['tap_gain']:.4g}^k (train.precondition)")
     for key in ("velocity_variance", "velocity_variance_expert", "min_distance"):
@@ -53,9 +57,11 @@ def format_run(metrics: dict, out_dir: Path) -> str:
 def format_evaluation(result: dict) -> str:
     if "test_accuracy" not in result:
         return json.dumps({k: v for k, v in result.items() if k != "config"}, indent=2, default=str)
-    return (f"{result['run']}: mode={result['mode']} seed={result['seed']} over {_label(result['test_channel'])}\n"
-            f"  test accuracy: per node {result['test_accuracy']:.4f}, majority vote "
-            f"{result['test_accuracy_majority']:.4f}")
+    return (
+        f"{result['run']}: mode={result['mode']} seed={result['seed']} over {_label(result['test_channel'])}\n"
+        f"  test accuracy: per node {result['test_accuracy']:.4f}, majority vote "
+        f"{result['test_accuracy_majority']:.4f}"
+    )
 
 
 def _run_is_current(run_dir: Path, cfg_dict: dict) -> dict | None:
@@ -70,8 +76,9 @@ def _run_is_current(run_dir: Path, cfg_dict: dict) -> dict | None:
     return metrics if metrics.get("config") == cfg_dict else None
 
 
-def compare_modes(task: str, preset: str, seeds: list[int], overrides: dict[str, dict[str, Any]],
-                  out_dir: Path, progress: bool = True) -> dict:
+def compare_modes(
+    task: str, preset: str, seeds: list[int], overrides: dict[str, dict[str, Any]], out_dir: Path, progress: bool = True
+) -> dict:
     """Train and test ideal / gnn-air / airgnn-nocsi / airgnn-csi over ``seeds``.
 
     ``gnn-air`` is trained exactly as ``ideal`` (same seed gives the same weights), so its row
@@ -92,28 +99,54 @@ def compare_modes(task: str, preset: str, seeds: list[int], overrides: dict[str,
             metrics = _run_is_current(run_dir, source_localization_config(cfg).to_dict())
             if metrics is None:
                 metrics = train_run(cfg, run_dir, progress=progress)
-            per_mode[mode].append({"seed": seed, "accuracy": metrics["test_accuracy"],
-                                   "accuracy_majority": metrics["test_accuracy_majority"],
-                                   "train_seconds": metrics["train_seconds"], "run": str(run_dir),
-                                   "channel": metrics["test_channel"]["label"]})
+            per_mode[mode].append(
+                {
+                    "seed": seed,
+                    "accuracy": metrics["test_accuracy"],
+                    "accuracy_majority": metrics["test_accuracy_majority"],
+                    "train_seconds": metrics["train_seconds"],
+                    "run": str(run_dir),
+                    "channel": metrics["test_channel"]["label"],
+                }
+            )
             if mode == "airgnn-nocsi":
                 channel_label = metrics["test_channel"]["label"]
         ideal_dir = out_dir / "ideal" / f"seed-{seed}"
         ev = evaluate_run(ideal_dir, {}, test_channel="nocsi")
-        per_mode["gnn-air"].append({"seed": seed, "accuracy": ev["test_accuracy"],
-                                    "accuracy_majority": ev["test_accuracy_majority"], "train_seconds": 0.0,
-                                    "run": str(ideal_dir), "channel": ev["test_channel"]["label"]})
+        per_mode["gnn-air"].append(
+            {
+                "seed": seed,
+                "accuracy": ev["test_accuracy"],
+                "accuracy_majority": ev["test_accuracy_majority"],
+                "train_seconds": 0.0,
+                "run": str(ideal_dir),
+                "channel": ev["test_channel"]["label"],
+            }
+        )
     rows = []
     for mode in TABLE_MODES:
         acc = np.array([r["accuracy"] for r in per_mode[mode]])
         maj = np.array([r["accuracy_majority"] for r in per_mode[mode]])
-        rows.append({"mode": mode, "label": MODE_LABELS[mode], "accuracy_mean": float(acc.mean()),
-                     "accuracy_std": float(acc.std(ddof=1)) if acc.size > 1 else 0.0,
-                     "accuracy_majority_mean": float(maj.mean()),
-                     "accuracy_majority_std": float(maj.std(ddof=1)) if maj.size > 1 else 0.0,
-                     "test_channel": per_mode[mode][0]["channel"], "per_seed": per_mode[mode]})
-    table = {"task": task, "preset": preset, "seeds": seeds, "channel": channel_label, "rows": rows,
-             "overrides": overrides}
+        rows.append(
+            {
+                "mode": mode,
+                "label": MODE_LABELS[mode],
+                "accuracy_mean": float(acc.mean()),
+                "accuracy_std": float(acc.std(ddof=1)) if acc.size > 1 else 0.0,
+                "accuracy_majority_mean": float(maj.mean()),
+                "accuracy_majority_std": float(maj.std(ddof=1)) if maj.size > 1 else 0.0,
+                "test_channel": per_mode[mode][0]["channel"],
+                "per_seed": per_mode[mode],
+            }
+        )
+    table = {
+        "task": task,
+        "preset": preset,
+        "seeds": seeds,
+        "channel": channel_label,
+        "rows": rows,
+        "overrides": overrides,
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "table.json").write_text(json.dumps(table, indent=2, default=str))
     (out_dir / "table.md").write_text(format_table(table) + "\n")
@@ -131,6 +164,8 @@ def format_table(table: dict) -> str:
         "|---|---|---|---|",
     ]
     for row in table["rows"]:
-        lines.append(f"| {row['label']} | {row['test_channel']} | {row['accuracy_mean']:.3f} ± {row['accuracy_std']:.3f}"
-                     f" | {row['accuracy_majority_mean']:.3f} ± {row['accuracy_majority_std']:.3f} |")
+        lines.append(
+            f"| {row['label']} | {row['test_channel']} | {row['accuracy_mean']:.3f} ± {row['accuracy_std']:.3f}"
+            f" | {row['accuracy_majority_mean']:.3f} ± {row['accuracy_majority_std']:.3f} |"
+        )
     return "\n".join(lines)

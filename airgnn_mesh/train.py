@@ -51,8 +51,14 @@ def make_generator(device: torch.device, *key: int) -> torch.Generator:
     return torch.Generator(device=device).manual_seed(seed)
 
 
-def build_model(model_cfg: ModelConfig, seed: int, input_scale: float = 1.0, output_scale: float = 1.0,
-                device: Any = "cpu", tap_gain: float = 1.0) -> AirGNN:
+def build_model(
+    model_cfg: ModelConfig,
+    seed: int,
+    input_scale: float = 1.0,
+    output_scale: float = 1.0,
+    device: Any = "cpu",
+    tap_gain: float = 1.0,
+) -> AirGNN:
     """A freshly initialized AirGNN; init draws from a forked RNG seeded by ``seed`` only.
 
     ``tap_gain``: the preconditioning constant c (``filters.precondition_gain``); the init draws
@@ -70,9 +76,10 @@ def lr_schedule(opt: torch.optim.Optimizer, name: str, total_steps: int) -> torc
     if name == "constant":
         return None
     if name == "cosine":
-        return torch.optim.lr_scheduler.LambdaLR(opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, total_steps) / total_steps)))
+        return torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, total_steps) / total_steps))
+        )
     raise ConfigError(f"train.lr_schedule must be 'constant' or 'cosine', got {name!r}")
-
 
 
 def write_json(path: Path, obj: dict) -> None:
@@ -100,15 +107,22 @@ def channel_record(c: ChannelConfig) -> dict:
 # evaluation
 # --------------------------------------------------------------------------------------------
 @torch.no_grad()
-def predict(model: AirGNN, graph: Graph, x: np.ndarray, channel: ChannelConfig, generator: torch.Generator,
-            batch_size: int = 500, per_sample: bool = True) -> np.ndarray:
+def predict(
+    model: AirGNN,
+    graph: Graph,
+    x: np.ndarray,
+    channel: ChannelConfig,
+    generator: torch.Generator,
+    batch_size: int = 500,
+    per_sample: bool = True,
+) -> np.ndarray:
     """Every node's outputs for every sample: x (M, N, F0) -> (M, N, C), fresh channel draws."""
     model.eval()
     device = generator.device
     draw = ChannelDraw(channel, generator, per_sample)
     out = []
     for start in range(0, x.shape[0], batch_size):
-        xb = torch.as_tensor(x[start:start + batch_size], device=device, dtype=model.dtype)
+        xb = torch.as_tensor(x[start : start + batch_size], device=device, dtype=model.dtype)
         out.append(model(xb, graph, draw=draw).cpu().numpy())
     return np.concatenate(out)
 
@@ -118,10 +132,13 @@ def classification_metrics(logits: np.ndarray, labels: np.ndarray) -> dict:
     normalized entropy of the predicted classes (:func:`prediction_entropy`)."""
     t = torch.as_tensor(logits, dtype=torch.float64)
     n = logits.shape[1]
-    loss = F.cross_entropy(t.reshape(-1, logits.shape[-1]),
-                           torch.as_tensor(labels).repeat_interleave(n)).item()
-    return {"accuracy": sl.per_node_accuracy(logits, labels), "accuracy_majority": sl.majority_accuracy(logits, labels),
-            "loss": loss, "prediction_entropy": prediction_entropy(logits)}
+    loss = F.cross_entropy(t.reshape(-1, logits.shape[-1]), torch.as_tensor(labels).repeat_interleave(n)).item()
+    return {
+        "accuracy": sl.per_node_accuracy(logits, labels),
+        "accuracy_majority": sl.majority_accuracy(logits, labels),
+        "loss": loss,
+        "prediction_entropy": prediction_entropy(logits),
+    }
 
 
 def prediction_entropy(logits: np.ndarray) -> float:
@@ -132,7 +149,6 @@ def prediction_entropy(logits: np.ndarray) -> float:
     counts = np.bincount(np.asarray(logits).argmax(-1).ravel(), minlength=c).astype(np.float64)
     p = counts[counts > 0] / counts.sum()
     return float(-(p * np.log(p)).sum() / math.log(c)) if c > 1 else 0.0
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -157,8 +173,7 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     input_scale = data.input_scale() if cfg.data.normalize_input else 1.0
     tap_gain = precondition_gain(train_channel, cfg.train.precondition, data.graph)
     model = build_model(cfg.model, cfg.seed, input_scale, device=device, tap_gain=tap_gain)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999),
-                           weight_decay=cfg.train.weight_decay)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999), weight_decay=cfg.train.weight_decay)
     gen_train = make_generator(device, cfg.seed, 1)
     shuffle_rng = np.random.default_rng([cfg.seed, 2])
     steps_per_epoch = math.ceil(data.x_train.shape[0] / cfg.train.batch_size)
@@ -168,12 +183,23 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     n_nodes = data.graph.n_nodes
     per_sample_train = cfg.train.train_draws == "sample"
     draw = ChannelDraw(train_channel, gen_train, per_sample_train)
-    history: dict[str, list] = {"iteration": [], "train_loss": [], "val_iteration": [], "val_loss": [],
-                                "val_accuracy": []}
+    history: dict[str, list] = {
+        "iteration": [],
+        "train_loss": [],
+        "val_iteration": [],
+        "val_loss": [],
+        "val_accuracy": [],
+    }
     best = {"val_accuracy": -1.0, "epoch": 0, "state": None}
     total = steps_per_epoch * cfg.train.epochs
-    bar = tqdm(total=total, disable=(not progress) or None, desc=f"train {cfg.mode} seed={cfg.seed}",
-               unit="step", leave=False, dynamic_ncols=True)
+    bar = tqdm(
+        total=total,
+        disable=(not progress) or None,
+        desc=f"train {cfg.mode} seed={cfg.seed}",
+        unit="step",
+        leave=False,
+        dynamic_ncols=True,
+    )
     step = 0
     t_loop = time.perf_counter()
     for epoch in range(1, cfg.train.epochs + 1):
@@ -181,7 +207,7 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
         order = torch.as_tensor(shuffle_rng.permutation(data.x_train.shape[0]), device=device)
         running = 0.0
         for b in range(steps_per_epoch):
-            idx = order[b * cfg.train.batch_size:(b + 1) * cfg.train.batch_size]
+            idx = order[b * cfg.train.batch_size : (b + 1) * cfg.train.batch_size]
             logits = model(x_train[idx], data.graph, draw=draw)  # (B, N, C)
             loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), y_train[idx].repeat_interleave(n_nodes))
             opt.zero_grad(set_to_none=True)
@@ -197,42 +223,90 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
             bar.update(1)
         if epoch % cfg.train.val_every == 0 or epoch == cfg.train.epochs:
             val = classification_metrics(
-                predict(model, data.graph, data.x_val, train_channel, make_generator(device, cfg.seed, 3),
-                        cfg.train.eval_batch_size, cfg.train.eval_draws == "sample"), data.y_val)
+                predict(
+                    model,
+                    data.graph,
+                    data.x_val,
+                    train_channel,
+                    make_generator(device, cfg.seed, 3),
+                    cfg.train.eval_batch_size,
+                    cfg.train.eval_draws == "sample",
+                ),
+                data.y_val,
+            )
             history["val_iteration"].append(step)
             history["val_loss"].append(round(val["loss"], 6))
             history["val_accuracy"].append(round(val["accuracy"], 6))
             bar.set_postfix(loss=f"{running / steps_per_epoch:.3f}", val_acc=f"{val['accuracy']:.3f}")
             if val["accuracy"] > best["val_accuracy"]:
-                best = {"val_accuracy": val["accuracy"], "epoch": epoch,
-                        "state": {k: v.detach().clone() for k, v in model.state_dict().items()}}
+                best = {
+                    "val_accuracy": val["accuracy"],
+                    "epoch": epoch,
+                    "state": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                }
     bar.close()
     loop_seconds = time.perf_counter() - t_loop
     model.load_state_dict(best["state"])
     test = classification_metrics(
-        predict(model, data.graph, data.x_test, test_channel, make_generator(device, cfg.seed, 4),
-                cfg.train.eval_batch_size, cfg.train.eval_draws == "sample"), data.y_test)
+        predict(
+            model,
+            data.graph,
+            data.x_test,
+            test_channel,
+            make_generator(device, cfg.seed, 4),
+            cfg.train.eval_batch_size,
+            cfg.train.eval_draws == "sample",
+        ),
+        data.y_test,
+    )
     train_seconds = time.perf_counter() - t_start
     metrics = {
-        "task": cfg.task, "mode": cfg.mode, "seed": cfg.seed, "config": cfg.to_dict(),
-        "test_accuracy": test["accuracy"], "test_accuracy_majority": test["accuracy_majority"],
-        "test_loss": test["loss"], "test_prediction_entropy": test["prediction_entropy"],
-        "val_accuracy_best": best["val_accuracy"], "best_epoch": best["epoch"],
+        "task": cfg.task,
+        "mode": cfg.mode,
+        "seed": cfg.seed,
+        "config": cfg.to_dict(),
+        "test_accuracy": test["accuracy"],
+        "test_accuracy_majority": test["accuracy_majority"],
+        "test_loss": test["loss"],
+        "test_prediction_entropy": test["prediction_entropy"],
+        "val_accuracy_best": best["val_accuracy"],
+        "best_epoch": best["epoch"],
         "convergence": convergence(history),
-        "train_channel": channel_record(train_channel), "test_channel": channel_record(test_channel),
-        "draws": {"train": cfg.train.train_draws, "eval": cfg.train.eval_draws,
-                  "fading_block": cfg.channel.fading_block},
-        "train_seconds": train_seconds, "loop_seconds": loop_seconds, "steps": step,
-        "seconds_per_step": loop_seconds / max(step, 1), "input_scale": input_scale, "tap_gain": tap_gain,
-        "n_edges": data.graph.n_edges, "history": history,
-        "environment": {"torch": torch.__version__, "device": str(device), "python": platform.python_version(),
-                        "threads": torch.get_num_threads()},
+        "train_channel": channel_record(train_channel),
+        "test_channel": channel_record(test_channel),
+        "draws": {
+            "train": cfg.train.train_draws,
+            "eval": cfg.train.eval_draws,
+            "fading_block": cfg.channel.fading_block,
+        },
+        "train_seconds": train_seconds,
+        "loop_seconds": loop_seconds,
+        "steps": step,
+        "seconds_per_step": loop_seconds / max(step, 1),
+        "input_scale": input_scale,
+        "tap_gain": tap_gain,
+        "n_edges": data.graph.n_edges,
+        "history": history,
+        "environment": {
+            "torch": torch.__version__,
+            "device": str(device),
+            "python": platform.python_version(),
+            "threads": torch.get_num_threads(),
+        },
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     weights = model.export_weights(version=1, meta={"task": cfg.task, "mode": cfg.mode, "seed": cfg.seed})
-    ckpt.save_checkpoint(out_dir / ckpt.CHECKPOINT_NAME, cfg.to_dict(), data.graph, weights,
-                         extra={"sources": data.sources.tolist(), "community": data.community.tolist(),
-                                "test_accuracy": test["accuracy"]})
+    ckpt.save_checkpoint(
+        out_dir / ckpt.CHECKPOINT_NAME,
+        cfg.to_dict(),
+        data.graph,
+        weights,
+        extra={
+            "sources": data.sources.tolist(),
+            "community": data.community.tolist(),
+            "test_accuracy": test["accuracy"],
+        },
+    )
     write_json(out_dir / METRICS_NAME, metrics)
     return metrics
 
@@ -268,8 +342,12 @@ def load_run(run_dir: Path | str, dtype: str | None = None) -> tuple[RunConfig, 
 TEST_CHANNELS = ("mode", "ideal", "nocsi", "csi")
 
 
-def evaluate_run(run_dir: Path | str, overrides: dict[str, dict[str, Any]] | None = None,
-                 test_channel: str = "mode", seed: int | None = None) -> dict:
+def evaluate_run(
+    run_dir: Path | str,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    test_channel: str = "mode",
+    seed: int | None = None,
+) -> dict:
     """Re-evaluate a trained run on its test set under another channel.
 
     Args:
@@ -302,10 +380,26 @@ def evaluate_run(run_dir: Path | str, overrides: dict[str, dict[str, Any]] | Non
     else:
         channel = dataclasses.replace(run_cfg.channel, csi=(test_channel == "csi"))
     eval_seed = run_cfg.seed if seed is None else int(seed)
-    logits = predict(model, c.graph, data.x_test, channel, make_generator(device, eval_seed, 4),
-                     run_cfg.train.eval_batch_size, run_cfg.train.eval_draws == "sample")
+    logits = predict(
+        model,
+        c.graph,
+        data.x_test,
+        channel,
+        make_generator(device, eval_seed, 4),
+        run_cfg.train.eval_batch_size,
+        run_cfg.train.eval_draws == "sample",
+    )
     m = classification_metrics(logits, data.y_test)
-    return {"run": str(run_dir), "task": run_cfg.task, "mode": run_cfg.mode, "seed": run_cfg.seed,
-            "eval_seed": eval_seed, "test_channel": channel_record(channel), "test_accuracy": m["accuracy"],
-            "test_accuracy_majority": m["accuracy_majority"], "test_loss": m["loss"],
-            "test_prediction_entropy": m["prediction_entropy"], "config": run_cfg.to_dict()}
+    return {
+        "run": str(run_dir),
+        "task": run_cfg.task,
+        "mode": run_cfg.mode,
+        "seed": run_cfg.seed,
+        "eval_seed": eval_seed,
+        "test_channel": channel_record(channel),
+        "test_accuracy": m["accuracy"],
+        "test_accuracy_majority": m["accuracy_majority"],
+        "test_loss": m["loss"],
+        "test_prediction_entropy": m["prediction_entropy"],
+        "config": run_cfg.to_dict(),
+    }

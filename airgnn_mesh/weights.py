@@ -34,7 +34,9 @@ def weights_frame(weights: ModelWeights, version: int | None = None) -> wire.Wei
 def verify_frame(frame: wire.WeightsFrame) -> ModelWeights:
     """Check version and checksum and rebuild the weights. Raises CheckpointError."""
     if frame.header.get("version") != frame.version:
-        raise CheckpointError(f"weights frame version {frame.version} != header version {frame.header.get('version')!r}")
+        raise CheckpointError(
+            f"weights frame version {frame.version} != header version {frame.header.get('version')!r}"
+        )
     try:
         got = digest(frame.arrays, frame.header)
     except (TypeError, ValueError) as exc:
@@ -86,7 +88,7 @@ def save_state(state_dir: Path, payload: bytes, version: int) -> Path:
 def _state_files(state_dir: Path) -> list[tuple[int, Path]]:
     out = []
     for f in Path(state_dir).glob("weights-v*.msgpack"):
-        tail = f.name[len("weights-v"):-len(".msgpack")]
+        tail = f.name[len("weights-v") : -len(".msgpack")]
         if tail.isdigit():
             out.append((int(tail), f))
     return out
@@ -114,8 +116,9 @@ class WeightsService:
     the newest saved one that is newer than ``frame`` (a restart loses no published version).
     """
 
-    def __init__(self, session: Any, mesh: str, frame: wire.WeightsFrame, ident: str = "0",
-                 state_dir: Path | None = None) -> None:
+    def __init__(
+        self, session: Any, mesh: str, frame: wire.WeightsFrame, ident: str = "0", state_dir: Path | None = None
+    ) -> None:
         verify_frame(frame)
         saved = load_state(state_dir)
         if saved is not None and saved.version > frame.version:
@@ -148,7 +151,10 @@ class WeightsService:
         import msgpack
 
         with query:
-            query.reply(wire.key(self.mesh, "stats/weights", self._ident), msgpack.packb({"role": "weights", **self.counters, "version": self.version}))
+            query.reply(
+                wire.key(self.mesh, "stats/weights", self._ident),
+                msgpack.packb({"role": "weights", **self.counters, "version": self.version}),
+            )
 
     def _on_put(self, sample: Any) -> None:
         payload = sample.payload.to_bytes()
@@ -172,8 +178,9 @@ def current_version(session: Any, mesh: str, timeout_s: float = 3.0) -> int | No
     return None if got is None else got[0].version
 
 
-def publish_weights(session: Any, mesh: str, weights: ModelWeights, version: int | None = None,
-                    timeout_s: float = 5.0) -> int:
+def publish_weights(
+    session: Any, mesh: str, weights: ModelWeights, version: int | None = None, timeout_s: float = 5.0
+) -> int:
     """Announce ``weights`` as a new version (default: served version + 1). Waits until a
     subscriber matches (a put before that is lost), then puts. Returns the version."""
     import zenoh

@@ -44,7 +44,7 @@ MAX_BATCH = 1 << 16
 MAX_FEATURES = 4096
 MAX_NODES = 1 << 20
 MAX_ELEMENTS = 1 << 26  # any one array
-MAX_ID = (1 << 62)
+MAX_ID = 1 << 62
 _DTYPES = {"f8": np.dtype("<f8"), "f4": np.dtype("<f4"), "i8": np.dtype("<i8")}
 _F8 = _DTYPES["f8"]
 _FLOAT_DTYPES = {"f8": _F8, "f4": _DTYPES["f4"]}
@@ -170,12 +170,23 @@ def _hot_values(obj: Any) -> np.ndarray | None:
         return None
     dt = _FLOAT_DTYPES.get(name)
     b, f = shape
-    if (dt is None or type(b) is not int or type(f) is not int or not 1 <= b <= MAX_BATCH
-            or not 1 <= f <= MAX_FEATURES or b * f > MAX_ELEMENTS or len(buf) != b * f * dt.itemsize):
+    if (
+        dt is None
+        or type(b) is not int
+        or type(f) is not int
+        or not 1 <= b <= MAX_BATCH
+        or not 1 <= f <= MAX_FEATURES
+        or b * f > MAX_ELEMENTS
+        or len(buf) != b * f * dt.itemsize
+    ):
         return None
     # all finite <=> the sum is finite (an overflowing sum: the full check decides); small frames
     # are summed by the builtin, which wakes far less code than a numpy reduction
-    total = sum(memoryview(buf).cast("d" if name == "f8" else "f")) if b * f <= 256 else _add_reduce(np.frombuffer(buf, dt), None)
+    total = (
+        sum(memoryview(buf).cast("d" if name == "f8" else "f"))
+        if b * f <= 256
+        else _add_reduce(np.frombuffer(buf, dt), None)
+    )
     if not math.isfinite(total):
         return None
     return np.ndarray((b, f), dt, buf)  # read-only view of the payload's bytes
@@ -220,11 +231,22 @@ def _round_layout(t: str, version_key: str) -> tuple[struct.Struct, tuple[bytes,
     (rx: then ``"miss"``) with every integer at a fixed width (uint64 ``i`` and the version,
     uint16 ``l`` / ``k``, uint32 ``n``, ``B``, ``F``, bin32 ``b``). Any msgpack reader reads
     it as the same map; :func:`_canonical_round` reads it with one ``struct`` call."""
-    consts = (bytes([0x88 if t == "tx" else 0x89]) + _fixstr("v") + bytes([WIRE_VERSION]) + _fixstr("t") + _fixstr(t)
-              + _fixstr("i") + b"\xcf",
-              _fixstr("l") + b"\xcd", _fixstr("k") + b"\xcd", _fixstr("n") + b"\xce", _fixstr(version_key) + b"\xcf",
-              _fixstr("x") + b"\x83" + _fixstr("dt") + _fixstr("f8") + _fixstr("sh") + b"\x92\xce", b"\xce",
-              _fixstr("b") + b"\xc6")
+    consts = (
+        bytes([0x88 if t == "tx" else 0x89])
+        + _fixstr("v")
+        + bytes([WIRE_VERSION])
+        + _fixstr("t")
+        + _fixstr(t)
+        + _fixstr("i")
+        + b"\xcf",
+        _fixstr("l") + b"\xcd",
+        _fixstr("k") + b"\xcd",
+        _fixstr("n") + b"\xce",
+        _fixstr(version_key) + b"\xcf",
+        _fixstr("x") + b"\x83" + _fixstr("dt") + _fixstr("f8") + _fixstr("sh") + b"\x92\xce",
+        b"\xce",
+        _fixstr("b") + b"\xc6",
+    )
     return struct.Struct(">" + "".join(f"{len(c)}s{code}" for c, code in zip(consts, "QHHIQIII"))), consts
 
 
@@ -238,8 +260,28 @@ def _encode_round(layout: struct.Struct, c: tuple, frame: Any, version: int, tai
     x = frame.values
     b, f = x.shape
     data = x.tobytes()
-    body = layout.pack(c[0], frame.inference, c[1], frame.layer, c[2], frame.shift, c[3], frame.node, c[4], version,
-                       c[5], b, c[6], f, c[7], len(data)) + data + tail
+    body = (
+        layout.pack(
+            c[0],
+            frame.inference,
+            c[1],
+            frame.layer,
+            c[2],
+            frame.shift,
+            c[3],
+            frame.node,
+            c[4],
+            version,
+            c[5],
+            b,
+            c[6],
+            f,
+            c[7],
+            len(data),
+        )
+        + data
+        + tail
+    )
     return body + _crc32(body).to_bytes(4, "little")
 
 
@@ -261,20 +303,30 @@ def _canonical_round(body: memoryview, expect: str | None) -> Any:
     h = layout.unpack_from(body)
     if h[0::2] != consts:
         return None
-    i, l, k, n, ver, b, f, nb = h[1::2]
+    i, layer, k, n, ver, b, f, nb = h[1::2]
     end = size + nb
-    if (i > MAX_ID or l > 1024 or k > 1024 or n >= MAX_NODES or ver > MAX_ID or not 1 <= b <= MAX_BATCH
-            or not 1 <= f <= MAX_FEATURES or b * f > MAX_ELEMENTS or nb != 8 * b * f or len(body) < end):
+    if (
+        i > MAX_ID
+        or layer > 1024
+        or k > 1024
+        or n >= MAX_NODES
+        or ver > MAX_ID
+        or not 1 <= b <= MAX_BATCH
+        or not 1 <= f <= MAX_FEATURES
+        or b * f > MAX_ELEMENTS
+        or nb != 8 * b * f
+        or len(body) < end
+    ):
         return None
     missing: tuple = ()
     if t == "tx":
         if len(body) != end:
             return None
     elif body[end:] != _NO_MISSING:
-        if body[end:end + 5] != _MISS_KEY:
+        if body[end : end + 5] != _MISS_KEY:
             return None
         try:  # the map's last value
-            miss = msgpack.unpackb(body[end + 5:])
+            miss = msgpack.unpackb(body[end + 5 :])
         except Exception:  # noqa: BLE001 - any msgpack error: the full path says what is wrong
             return None
         if type(miss) is not list or not miss or len(miss) > MAX_NODES or not _ids_below(miss, MAX_NODES):
@@ -285,7 +337,7 @@ def _canonical_round(body: memoryview, expect: str | None) -> Any:
     if not math.isfinite(total):
         return None
     x = np.ndarray((b, f), _F8, data)  # read-only view of the payload
-    return TxFrame(i, l, k, n, ver, x) if t == "tx" else RxFrame(i, l, k, n, ver, x, missing)
+    return TxFrame(i, layer, k, n, ver, x) if t == "tx" else RxFrame(i, layer, k, n, ver, x, missing)
 
 
 # ---- frames ------------------------------------------------------------------------------
@@ -440,27 +492,69 @@ def encode(frame: Any) -> bytes:
             tail = _NO_MISSING if not frame.missing else _MISS_KEY + msgpack.packb([int(m) for m in frame.missing])
             return _encode_round(_RX_LAYOUT, _RX_CONSTS, frame, frame.topology_version, tail)
         if cls is RxFrame:
-            return seal(msgpack.packb({"v": WIRE_VERSION, "t": "rx", "i": frame.inference, "l": frame.layer,
-                                       "k": frame.shift, "n": frame.node, "tv": frame.topology_version,
-                                       "x": pack_array(x), "miss": [int(m) for m in frame.missing]}, use_bin_type=True))
-        return seal(msgpack.packb({"v": WIRE_VERSION, "t": "tx", "i": frame.inference, "l": frame.layer, "k": frame.shift,
-                                   "n": frame.node, "w": frame.weights_version, "x": pack_array(x)}, use_bin_type=True))
+            return seal(
+                msgpack.packb(
+                    {
+                        "v": WIRE_VERSION,
+                        "t": "rx",
+                        "i": frame.inference,
+                        "l": frame.layer,
+                        "k": frame.shift,
+                        "n": frame.node,
+                        "tv": frame.topology_version,
+                        "x": pack_array(x),
+                        "miss": [int(m) for m in frame.missing],
+                    },
+                    use_bin_type=True,
+                )
+            )
+        return seal(
+            msgpack.packb(
+                {
+                    "v": WIRE_VERSION,
+                    "t": "tx",
+                    "i": frame.inference,
+                    "l": frame.layer,
+                    "k": frame.shift,
+                    "n": frame.node,
+                    "w": frame.weights_version,
+                    "x": pack_array(x),
+                },
+                use_bin_type=True,
+            )
+        )
     d: dict[str, Any] = {"v": WIRE_VERSION, "t": frame.TYPE}
     if isinstance(frame, InputFrame):
         d.update(i=frame.inference, n=frame.node, x=pack_array(frame.values), w=int(frame.weights_version))
     elif isinstance(frame, OutFrame):
-        d.update(i=frame.inference, n=frame.node, w=frame.weights_version,
-                 x=None if frame.values is None else pack_array(frame.values),
-                 miss=[int(m) for m in frame.missing], err=frame.error)
+        d.update(
+            i=frame.inference,
+            n=frame.node,
+            w=frame.weights_version,
+            x=None if frame.values is None else pack_array(frame.values),
+            miss=[int(m) for m in frame.missing],
+            err=frame.error,
+        )
     elif isinstance(frame, RoundFrame):
-        d.update(i=frame.inference, l=frame.layer, k=frame.shift, tv=frame.topology_version,
-                 miss=[int(m) for m in frame.missing], wv=[int(v) for v in frame.weights_versions])
+        d.update(
+            i=frame.inference,
+            l=frame.layer,
+            k=frame.shift,
+            tv=frame.topology_version,
+            miss=[int(m) for m in frame.missing],
+            wv=[int(v) for v in frame.weights_versions],
+        )
     elif isinstance(frame, WeightsFrame):
-        d.update(ver=frame.version, sha=frame.sha256, hdr=frame.header,
-                 a={k: pack_array(v) for k, v in frame.arrays.items()})
+        d.update(
+            ver=frame.version, sha=frame.sha256, hdr=frame.header, a={k: pack_array(v) for k, v in frame.arrays.items()}
+        )
     elif isinstance(frame, TopologyFrame):
-        d.update(ver=frame.version, g={k: pack_array(np.asarray(v)) for k, v in frame.graph.items()},
-                 ch=frame.channel, seed=frame.seed)
+        d.update(
+            ver=frame.version,
+            g={k: pack_array(np.asarray(v)) for k, v in frame.graph.items()},
+            ch=frame.channel,
+            seed=frame.seed,
+        )
     else:
         raise TypeError(f"not a frame: {type(frame).__name__}")
     return seal(msgpack.packb(d, use_bin_type=True))
@@ -506,14 +600,31 @@ def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
         if frame is not None:
             return frame
     if t == "in":
-        return InputFrame(_int(d, "i"), _int(d, "n", hi=MAX_NODES - 1), _frame_values(d.get("x"), "in.x"),
-                          _int(d, "w") if "w" in d else 0)
+        return InputFrame(
+            _int(d, "i"),
+            _int(d, "n", hi=MAX_NODES - 1),
+            _frame_values(d.get("x"), "in.x"),
+            _int(d, "w") if "w" in d else 0,
+        )
     if t == "tx":
-        return TxFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "n", hi=MAX_NODES - 1),
-                       _int(d, "w"), _frame_values(d.get("x"), "tx.x"))
+        return TxFrame(
+            _int(d, "i"),
+            _int(d, "l", hi=1024),
+            _int(d, "k", hi=1024),
+            _int(d, "n", hi=MAX_NODES - 1),
+            _int(d, "w"),
+            _frame_values(d.get("x"), "tx.x"),
+        )
     if t == "rx":
-        return RxFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "n", hi=MAX_NODES - 1),
-                       _int(d, "tv"), _frame_values(d.get("x"), "rx.x"), _node_list(d, "miss"))
+        return RxFrame(
+            _int(d, "i"),
+            _int(d, "l", hi=1024),
+            _int(d, "k", hi=1024),
+            _int(d, "n", hi=MAX_NODES - 1),
+            _int(d, "tv"),
+            _frame_values(d.get("x"), "rx.x"),
+            _node_list(d, "miss"),
+        )
     if t == "out":
         err = _str(d, "err", optional=True)
         x = d.get("x")
@@ -525,8 +636,9 @@ def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
         wv = d.get("wv", [])
         if type(wv) is not list or len(wv) > 64 or any(type(v) is not int or not 0 <= v <= MAX_ID for v in wv):
             raise FrameError("field 'wv' must be a short list of weights versions")
-        return RoundFrame(_int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "tv"),
-                          _node_list(d, "miss"), tuple(wv))
+        return RoundFrame(
+            _int(d, "i"), _int(d, "l", hi=1024), _int(d, "k", hi=1024), _int(d, "tv"), _node_list(d, "miss"), tuple(wv)
+        )
     if t == "weights":
         hdr = d.get("hdr")
         arrays = d.get("a")
@@ -535,8 +647,9 @@ def _decode(payload: bytes, expect: str | None, fast: bool = True) -> Any:
         sha = _str(d, "sha", max_len=64)
         if len(sha) != 64:
             raise FrameError("weights sha256 must be 64 hex chars")
-        return WeightsFrame(_int(d, "ver", lo=1), sha, hdr,
-                            {str(k): unpack_array(v, f"weights.{k}") for k, v in arrays.items()})
+        return WeightsFrame(
+            _int(d, "ver", lo=1), sha, hdr, {str(k): unpack_array(v, f"weights.{k}") for k, v in arrays.items()}
+        )
     # topology
     g = d.get("g")
     if not isinstance(g, dict) or not {"n_nodes", "senders", "receivers", "weights"} <= set(g):

@@ -8,15 +8,20 @@ as the ``router`` every other process (``client``) connects to.
 from __future__ import annotations
 
 import json
-from typing import Sequence
-
+from collections.abc import Sequence
 
 ROUTER_TX_QUEUE_DATA = 16  # batches per link for data (Zenoh 1.10's default: 2)
 
 
-def build_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = (),
-                 config_file: str | None = None, lease_ms: int | None = None, shared_memory: bool | None = None,
-                 tx_queue_data: int | None = None):
+def build_config(
+    mode: str = "client",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | None = None,
+    lease_ms: int | None = None,
+    shared_memory: bool | None = None,
+    tx_queue_data: int | None = None,
+):
     """A zenoh.Config: the file (json5) if given, then the explicit settings on top.
 
     ``shared_memory=False`` turns off Zenoh's shared-memory transport (a 16 MiB pool per
@@ -40,7 +45,9 @@ def build_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequ
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     queue_key = "transport/link/tx/queue/size/data"
-    if tx_queue_data is not None and (not config_file or conf.get_json(queue_key) == zenoh.Config().get_json(queue_key)):
+    if tx_queue_data is not None and (
+        not config_file or conf.get_json(queue_key) == zenoh.Config().get_json(queue_key)
+    ):
         conf.insert_json5(queue_key, str(int(tx_queue_data)))
     return conf
 
@@ -63,10 +70,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("--listen", action="append", default=[], help="Zenoh listen endpoint (repeatable)")
     parser.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint (repeatable)")
     parser.add_argument("--zenoh-config", default=None, help="Zenoh json5 config file")
-    parser.add_argument("--no-shm", dest="shared_memory", action="store_const", const=False, default=None,
-                        help="turn off Zenoh shared memory (smaller resident memory)")
-    parser.add_argument("--lease-ms", type=_lease_ms, default=None,
-                        help="Zenoh link lease in ms: a hung peer is declared gone after about this long")
+    parser.add_argument(
+        "--no-shm",
+        dest="shared_memory",
+        action="store_const",
+        const=False,
+        default=None,
+        help="turn off Zenoh shared memory (smaller resident memory)",
+    )
+    parser.add_argument(
+        "--lease-ms",
+        type=_lease_ms,
+        default=None,
+        help="Zenoh link lease in ms: a hung peer is declared gone after about this long",
+    )
 
 
 def from_args(args, default_mode: str):
@@ -77,5 +94,12 @@ def from_args(args, default_mode: str):
     B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/mesh.md, Run G)."""
     mode = args.mode or default_mode
     queue = ROUTER_TX_QUEUE_DATA if mode == "router" else None
-    return build_config(mode, args.listen, args.connect, args.zenoh_config,
-                        lease_ms=args.lease_ms, shared_memory=args.shared_memory, tx_queue_data=queue)
+    return build_config(
+        mode,
+        args.listen,
+        args.connect,
+        args.zenoh_config,
+        lease_ms=args.lease_ms,
+        shared_memory=args.shared_memory,
+        tx_queue_data=queue,
+    )

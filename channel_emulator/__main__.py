@@ -14,23 +14,29 @@ def main(argv: list[str] | None = None) -> int:
     from airgnn_mesh.checkpoint import load_checkpoint
     from airgnn_mesh.mesh import runinfo
     from airgnn_mesh.mesh.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
-
     from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
 
     p = process_parser("channel_emulator", "AirComp channel emulator of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory (graph and test channel of its checkpoint)")
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the run's seed)")
     p.add_argument("--deadline-ms", type=float, default=1000.0, help="round deadline after its first tx")
-    p.add_argument("--draw-ahead-min", type=int, default=PREFETCH_MIN_VALUES, metavar="VALUES",
-                   help="draw a round's channel ahead, on a worker thread, when it has at least this many "
-                        f"values B x N x F (default {PREFETCH_MIN_VALUES}; smaller rounds are drawn when they close)")
+    p.add_argument(
+        "--draw-ahead-min",
+        type=int,
+        default=PREFETCH_MIN_VALUES,
+        metavar="VALUES",
+        help="draw a round's channel ahead, on a worker thread, when it has at least this many "
+        f"values B x N x F (default {PREFETCH_MIN_VALUES}; smaller rounds are drawn when they close)",
+    )
     args = p.parse_args(argv)
     if args.draw_ahead_min < 0:
         p.error(f"--draw-ahead-min must be >= 0, got {args.draw_ahead_min}")
     stop = stop_on_signals()
     ckpt = load_checkpoint(args.run)
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
-    core = EmulatorCore(Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set())
+    core = EmulatorCore(
+        Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set()
+    )
     core.warm_up()
     import zenoh
 

@@ -22,28 +22,48 @@ from airgnn_mesh import wire
 from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws
 
 
-def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Event,
-                 parent_pid: int | None = None, draws: RoundDraws | None = None) -> int:
+def run_emulator(
+    session: Any,
+    mesh: str,
+    core: EmulatorCore,
+    stop: threading.Event,
+    parent_pid: int | None = None,
+    draws: RoundDraws | None = None,
+) -> int:
     """Serve until ``stop`` is set or the ``parent_pid`` process is gone. ``draws``: large
     rounds' realizations are drawn ahead on its worker thread (closed on return)."""
     q: queue.SimpleQueue = queue.SimpleQueue()
     counters = {"decode_rejected": 0, "topology_rejected": 0}
     alive_prefix = wire.alive_key(mesh, "node", "")
     subs = [
-        session.declare_subscriber(wire.key(mesh, "tx", "*"), lambda s: q.put(("tx", str(s.key_expr), s.payload.to_bytes()))),
-        session.declare_subscriber(wire.key(mesh, "topology"), lambda s: q.put(("topology", None, s.payload.to_bytes()))),
-        session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), lambda s: q.put(
-            ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT)), history=True),
+        session.declare_subscriber(
+            wire.key(mesh, "tx", "*"), lambda s: q.put(("tx", str(s.key_expr), s.payload.to_bytes()))
+        ),
+        session.declare_subscriber(
+            wire.key(mesh, "topology"), lambda s: q.put(("topology", None, s.payload.to_bytes()))
+        ),
+        session.liveliness().declare_subscriber(
+            wire.alive_key(mesh, "node", "*"),
+            lambda s: q.put(("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+            history=True,
+        ),
     ]
-    topo_q = session.declare_queryable(wire.key(mesh, "topology"), lambda query: q.put(("topology-query", None, query)),
-                                       complete=True)
+    topo_q = session.declare_queryable(
+        wire.key(mesh, "topology"), lambda query: q.put(("topology-query", None, query)), complete=True
+    )
 
     def on_stats(query: Any) -> None:
         c = dict(core.counters)
-        stats = {"role": "emulator", **c, **(draws.counters if draws else {}),
-                 "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
-                 "topology_version": core.topology.version, "alive": len(core.alive), "open_rounds": len(core.rounds),
-                 "suspect": sorted(core.suspect)}
+        stats = {
+            "role": "emulator",
+            **c,
+            **(draws.counters if draws else {}),
+            "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
+            "topology_version": core.topology.version,
+            "alive": len(core.alive),
+            "open_rounds": len(core.rounds),
+            "suspect": sorted(core.suspect),
+        }
         with query:
             query.reply(wire.key(mesh, "stats/emulator", 0), msgpack.packb(stats))
 
@@ -57,7 +77,8 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             pub = pubs.get(f.node)
             if pub is None:
                 pub = pubs[f.node] = session.declare_publisher(
-                    wire.key(mesh, "rx", f.node), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                    wire.key(mesh, "rx", f.node), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                )
             pub.put(wire.encode(f))
         if core.reports:
             for r in core.reports:
@@ -89,7 +110,7 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
                 publish(core.on_tx(frame, now))
         elif kind == "alive":
             try:
-                node = int(k[len(alive_prefix):])
+                node = int(k[len(alive_prefix) :])
             except ValueError:
                 return
             publish(core.on_alive(node, item, now))
@@ -99,11 +120,15 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
             query = item
             err = topology(query.payload.to_bytes()) if query.payload is not None else "no payload"
             with query:
-                query.reply(wire.key(mesh, "topology"), msgpack.packb(
-                    {"ok": err is None, "error": err, "version": core.topology.version}))
+                query.reply(
+                    wire.key(mesh, "topology"),
+                    msgpack.packb({"ok": err is None, "error": err, "version": core.topology.version}),
+                )
 
     core.draws = draws
-    import gc; gc.freeze()
+    import gc
+
+    gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
     try:
         while not stop.is_set():
@@ -130,5 +155,5 @@ def run_emulator(session: Any, mesh: str, core: EmulatorCore, stop: threading.Ev
     finally:
         if draws is not None:
             draws.close()
-        del token, subs, topo_q, stats_q, rounds_pub
+        del token, subs, topo_q, stats_q
     return 0

@@ -22,12 +22,19 @@ from airgnn_mesh import wire
 from airgnn_mesh.mesh import node_protocol as proto
 from airgnn_mesh.weights import decode_weights, fetch_weights
 
-
 TICK = proto.Tick()
 
 
-def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeout_s: float = 5.0,
-             weights_timeout_s: float = 30.0, parent_pid: int | None = None, inject: Any = None) -> int:
+def run_node(
+    session: Any,
+    mesh: str,
+    node: int,
+    stop: threading.Event,
+    rx_timeout_s: float = 5.0,
+    weights_timeout_s: float = 30.0,
+    parent_pid: int | None = None,
+    inject: Any = None,
+) -> int:
     """Serve as node ``node`` until ``stop`` is set (or, with ``parent_pid``, until that
     parent is gone: a supervisor killed with -9 leaves no orphan). Returns an exit code.
     ``inject``: a :class:`airgnn_mesh.chaos.inject.FaultSpec` applied to the node's own tx
@@ -35,11 +42,19 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     state = proto.NodeState(node, rx_timeout_s=rx_timeout_s)
     counters = {"decode_rejected": 0, "weights_rejected": 0}
     q: queue.SimpleQueue = queue.SimpleQueue()
-    subs = [session.declare_subscriber(wire.key(mesh, kind, node), lambda s, k=kind: q.put((k, s.payload.to_bytes())))
-            for kind in ("in", "rx")]
-    subs.append(session.declare_subscriber(wire.key(mesh, "weights"), lambda s: q.put(("weights", s.payload.to_bytes()))))
-    pubs = {kind: session.declare_publisher(wire.key(mesh, kind, node), congestion_control=zenoh.CongestionControl.BLOCK,
-                                            express=True) for kind in ("tx", "out")}
+    subs = [
+        session.declare_subscriber(wire.key(mesh, kind, node), lambda s, k=kind: q.put((k, s.payload.to_bytes())))
+        for kind in ("in", "rx")
+    ]
+    subs.append(
+        session.declare_subscriber(wire.key(mesh, "weights"), lambda s: q.put(("weights", s.payload.to_bytes())))
+    )
+    pubs = {
+        kind: session.declare_publisher(
+            wire.key(mesh, kind, node), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        for kind in ("tx", "out")
+    }
     zenoh_pubs = dict(pubs)  # keep the declared publishers referenced
     if inject is not None:
         from airgnn_mesh.chaos.inject import FaultyPublisher
@@ -48,9 +63,15 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
 
     def on_stats(query: Any) -> None:
         c = dict(state.counters)
-        stats = {"role": "node", "id": node, "weights_version": state.weights_version,
-                 "injected": dict(getattr(pubs["tx"], "counts", {})),
-                 "rejected": c.pop("rejected") + counters["decode_rejected"] + counters["weights_rejected"], **c, **counters}
+        stats = {
+            "role": "node",
+            "id": node,
+            "weights_version": state.weights_version,
+            "injected": dict(getattr(pubs["tx"], "counts", {})),
+            "rejected": c.pop("rejected") + counters["decode_rejected"] + counters["weights_rejected"],
+            **c,
+            **counters,
+        }
         with query:
             query.reply(wire.key(mesh, "stats/node", node), msgpack.packb(stats))
 
@@ -58,8 +79,10 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     deadline = time.monotonic() + weights_timeout_s
     service_up = threading.Event()  # wait for the weights service's token, then query it
     service_sub = session.liveliness().declare_subscriber(
-        wire.alive_key(mesh, "weights", "*"), lambda s: service_up.set() if s.kind == zenoh.SampleKind.PUT else None,
-        history=True)
+        wire.alive_key(mesh, "weights", "*"),
+        lambda s: service_up.set() if s.kind == zenoh.SampleKind.PUT else None,
+        history=True,
+    )
     got = None
     while got is None and not stop.is_set():
         if service_up.wait(min(0.5, max(0.0, deadline - time.monotonic()))):
@@ -73,7 +96,9 @@ def run_node(session: Any, mesh: str, node: int, stop: threading.Event, rx_timeo
     if got is None:
         return 0
     proto.step(state, proto.NewWeights(got[1]), time.monotonic())
-    import gc; gc.freeze()
+    import gc
+
+    gc.freeze()
     token = session.liveliness().declare_token(wire.alive_key(mesh, "node", node))
     parent_check = 0.0  # when to look at the parent next (a syscall: not on every frame)
     try:

@@ -44,8 +44,7 @@ def tiny_weights(seed: int = 0, hidden=(4, 3), n_shifts: int = 2, readout: int =
     return cfg, model.export_weights(version=version)
 
 
-def make_run_dir(path: Path, channel: str = "nocsi", n_nodes: int = N_NODES, seed: int = 0,
-                 n_test: int = 8) -> Path:
+def make_run_dir(path: Path, channel: str = "nocsi", n_nodes: int = N_NODES, seed: int = 0, n_test: int = 8) -> Path:
     """A checkpoint whose config is a resolved source-localization config adjusted to it."""
     from airgnn_mesh.checkpoint import save_checkpoint
     from airgnn_mesh.config import resolve
@@ -53,11 +52,17 @@ def make_run_dir(path: Path, channel: str = "nocsi", n_nodes: int = N_NODES, see
     cfg, weights = tiny_weights()
     c = CHANNELS[channel]
     mode = {"ideal": "ideal", "nocsi": "airgnn-nocsi", "csi": "airgnn-csi"}[channel]
-    run = resolve("source-localization", mode, preset="quick", seed=seed, overrides={
-        "model": {"hidden": list(cfg.hidden), "n_shifts": cfg.n_shifts, "readout": cfg.readout, "dtype": "float64"},
-        "channel": {"snr_db": c.snr_db if not math.isinf(c.snr_db) else 20.0, "gamma": c.gamma},
-        "data": {"n_nodes": n_nodes, "n_communities": 2, "n_train": 16, "n_val": 8, "n_test": n_test},
-    })
+    run = resolve(
+        "source-localization",
+        mode,
+        preset="quick",
+        seed=seed,
+        overrides={
+            "model": {"hidden": list(cfg.hidden), "n_shifts": cfg.n_shifts, "readout": cfg.readout, "dtype": "float64"},
+            "channel": {"snr_db": c.snr_db if not math.isinf(c.snr_db) else 20.0, "gamma": c.gamma},
+            "data": {"n_nodes": n_nodes, "n_communities": 2, "n_train": 16, "n_val": 8, "n_test": n_test},
+        },
+    )
     save_checkpoint(Path(path) / "model.npz", run.to_dict(), tiny_graph(n_nodes), weights)
     return Path(path)
 
@@ -101,7 +106,9 @@ class ZenohMesh:
         from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec
 
         self.ckpt = load_checkpoint(run_dir)
-        self.procs = MeshProcesses(MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw))
+        self.procs = MeshProcesses(
+            MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw)
+        )
         self.session = None
         try:
             self.procs.start()

@@ -5,9 +5,9 @@ work, not how fast they are (``airgnn-mesh bench mesh`` measures that)."""
 import math
 
 import psutil
+from mesh_fixtures import make_run_dir
 
 from airgnn_mesh.mesh.bench import floor_round_ms, raw_round_ms
-from mesh_fixtures import make_run_dir
 
 
 def _children() -> set:

@@ -40,8 +40,9 @@ def test_power_scale_formula_and_arrays():
 
 
 @pytest.mark.parametrize("fn", [ch.non_truncation_probability, ch.power_scale])
-@pytest.mark.parametrize("gamma,beta,bad", [(-0.1, 1.0, "-0.1"), (0.5, 0.0, "0.0"), (0.5, -2.0, "-2.0"),
-                                            (0.5, np.array([1.0, -1.0]), "-1.")])
+@pytest.mark.parametrize(
+    "gamma,beta,bad", [(-0.1, 1.0, "-0.1"), (0.5, 0.0, "0.0"), (0.5, -2.0, "-2.0"), (0.5, np.array([1.0, -1.0]), "-1.")]
+)
 def test_rejects_bad_gamma_or_beta_naming_the_value(fn, gamma, beta, bad):
     with pytest.raises(ValueError, match="gamma" if np.ndim(gamma) == 0 and gamma < 0 else "beta") as exc:
         fn(gamma, beta)
@@ -85,11 +86,15 @@ def test_rayleigh_moments(sampler, four_node_graph):
     assert h.min() >= 0
 
 
-@pytest.mark.parametrize("cfg", [
-    ch.ChannelConfig(beta=0.7, snr_db=INF),
-    ch.ChannelConfig(fading="gaussian", mu=0.9, delta=0.2, snr_db=INF),
-    ch.ChannelConfig(beta=1.0, csi=True, gamma=0.5, snr_db=INF),
-], ids=["rayleigh", "gaussian", "csi"])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ch.ChannelConfig(beta=0.7, snr_db=INF),
+        ch.ChannelConfig(fading="gaussian", mu=0.9, delta=0.2, snr_db=INF),
+        ch.ChannelConfig(beta=1.0, csi=True, gamma=0.5, snr_db=INF),
+    ],
+    ids=["rayleigh", "gaussian", "csi"],
+)
 def test_numpy_and_torch_draws_have_the_same_statistics(cfg, four_node_graph):
     """200k draws each: means within 5 combined SE, second moments within 2%."""
     a = _gains_np(cfg, four_node_graph, 25_000, seed=3)
@@ -122,8 +127,9 @@ def test_keyed_draws_are_reproducible_and_distinct(small_graph):
 def test_fading_block_and_draw_scope_shapes(small_graph):
     e = small_graph.n_edges
     frame = ch.draw_realization(np.random.default_rng(0), small_graph, ch.ChannelConfig(), 3, 5, per_sample=True)
-    feat = ch.draw_realization(np.random.default_rng(0), small_graph, ch.ChannelConfig(fading_block="feature"), 3, 5,
-                               per_sample=True)
+    feat = ch.draw_realization(
+        np.random.default_rng(0), small_graph, ch.ChannelConfig(fading_block="feature"), 3, 5, per_sample=True
+    )
     batch = ch.draw_realization(np.random.default_rng(0), small_graph, ch.ChannelConfig(), 3, 5, per_sample=False)
     assert frame.edge_gain.shape == (3, e, 1)
     assert feat.edge_gain.shape == (3, e, 5)
@@ -134,10 +140,12 @@ def test_fading_block_and_draw_scope_shapes(small_graph):
 def test_per_batch_draw_is_shared_per_sample_draw_is_not(small_graph):
     cfg = ch.ChannelConfig(snr_db=INF)
     x = np.ones((2, 12, 1))  # two identical samples
-    shared = ch.apply(x, ch.draw_realization(np.random.default_rng(1), small_graph, cfg, 2, 1, per_sample=False),
-                      small_graph)
-    own = ch.apply(x, ch.draw_realization(np.random.default_rng(1), small_graph, cfg, 2, 1, per_sample=True),
-                   small_graph)
+    shared = ch.apply(
+        x, ch.draw_realization(np.random.default_rng(1), small_graph, cfg, 2, 1, per_sample=False), small_graph
+    )
+    own = ch.apply(
+        x, ch.draw_realization(np.random.default_rng(1), small_graph, cfg, 2, 1, per_sample=True), small_graph
+    )
     np.testing.assert_allclose(shared[0], shared[1])
     assert not np.allclose(own[0], own[1])
 
@@ -200,12 +208,17 @@ def test_apply_matches_hand_computation_on_four_nodes(four_node_graph):
     real = ch.Realization(gains[None, :, None], noise[None, :, None], np.full(4, 0.1))
     y = ch.apply(x[None, :, None], real, g)[0, :, 0]
     rms = math.sqrt(np.mean(x**2))
-    want = np.array([
-        0.5 * 2.0,  # node 0 hears node 1
-        2.0 * 1.0 + 1.0 * 3.0 + 0.0 * 4.0,  # node 1 hears 0, 2, 3
-        3.0 * 2.0 + 1.5 * 4.0,  # node 2 hears 1, 3
-        1.0 * 2.0 + 0.25 * 3.0,  # node 3 hears 1, 2
-    ]) + 0.1 * rms * noise
+    want = (
+        np.array(
+            [
+                0.5 * 2.0,  # node 0 hears node 1
+                2.0 * 1.0 + 1.0 * 3.0 + 0.0 * 4.0,  # node 1 hears 0, 2, 3
+                3.0 * 2.0 + 1.5 * 4.0,  # node 2 hears 1, 3
+                1.0 * 2.0 + 0.25 * 3.0,  # node 3 hears 1, 2
+            ]
+        )
+        + 0.1 * rms * noise
+    )
     np.testing.assert_allclose(y, want, rtol=0, atol=1e-12)
     yt = ch.apply(torch.as_tensor(x[None, :, None]), realization_to_torch(real, "cpu", torch.float64), g)
     np.testing.assert_allclose(yt.numpy()[0, :, 0], want, atol=1e-12)

@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 import pytest
+from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 from airgnn_mesh import wire
 from airgnn_mesh.chaos.check import TOLERANCE, judge
@@ -23,7 +24,6 @@ from airgnn_mesh.mesh import node_protocol as proto
 from airgnn_mesh.mesh.driver import InferenceResult
 from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
 from airgnn_mesh.mesh.reference import CentralizedReference
-from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 
 # ---- the tx fault injector -----------------------------------------------------------------
@@ -35,8 +35,9 @@ class ListPub:
         self.sent.append(payload)
 
 
-@pytest.mark.parametrize("spec,want", [
-    ("drop=1", []), ("dup=1", [b"abcd", b"abcd"]), ("truncate=1", [b"ab"]), ("", [b"abcd"])])
+@pytest.mark.parametrize(
+    "spec,want", [("drop=1", []), ("dup=1", [b"abcd", b"abcd"]), ("truncate=1", [b"ab"]), ("", [b"abcd"])]
+)
 def test_fault_injector_actions(spec, want):
     pub = ListPub()
     FaultyPublisher(pub, FaultSpec.parse(spec)).put(b"abcd")
@@ -67,8 +68,11 @@ def reference():
 
 def rounds_of(w, missing=None, versions=(1,)):
     missing = missing or {}
-    return {(l, k): wire.RoundFrame(7, l, k, 1, tuple(sorted(missing.get((l, k), ()))), versions)
-            for l in range(len(w.layers)) for k in range(w.layers[l].n_shifts)}
+    return {
+        (layer, k): wire.RoundFrame(7, layer, k, 1, tuple(sorted(missing.get((layer, k), ()))), versions)
+        for layer in range(len(w.layers))
+        for k in range(w.layers[layer].n_shifts)
+    }
 
 
 def result_of(out, versions=1, errors=None):
@@ -139,16 +143,37 @@ def test_pinned_version_waits_for_new_weights_then_runs_it():
 
 # ---- end to end -------------------------------------------------------------------------------
 def _chaos(nodes: int, inferences: int, timeout: int) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "airgnn_mesh.cli", "chaos", "--nodes", str(nodes), "--inferences",
-                           str(inferences), "--json"], capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "airgnn_mesh.cli",
+            "chaos",
+            "--nodes",
+            str(nodes),
+            "--inferences",
+            str(inferences),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
     return json.loads(proc.stdout)
 
 
 def _check_report(rep: dict, nodes: int) -> None:
     why = json.dumps(rep, indent=1, default=str)[:6000]  # the whole report when anything fails
-    assert set(rep["scenarios"]) == {"baseline", "hostile-frames", "kill9-nodes", "sigstop-node", "weights-update",
-                                     "weights-service-restart", "emulator-restart"}, why
+    assert set(rep["scenarios"]) == {
+        "baseline",
+        "hostile-frames",
+        "kill9-nodes",
+        "sigstop-node",
+        "weights-update",
+        "weights-service-restart",
+        "emulator-restart",
+    }, why
     assert rep["scenario_errors"] == {}, why
     for name, s in rep["scenarios"].items():
         assert s["wrong"] == 0 and s["hung"] == 0, (name, why)
@@ -186,6 +211,7 @@ def test_chaos_50_nodes_no_wrong_no_hung():
 
 def test_chaos_bad_flags_exit_2_with_one_line():
     for argv in (["--scenarios", "nope"], ["--inferences", "2"], ["--nodes", "1"]):
-        proc = subprocess.run([sys.executable, "-m", "airgnn_mesh.cli", "chaos", *argv], capture_output=True, text=True,
-                              timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "airgnn_mesh.cli", "chaos", *argv], capture_output=True, text=True, timeout=120
+        )
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "error" in proc.stderr, proc.stderr

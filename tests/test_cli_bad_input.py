@@ -23,9 +23,26 @@ import pytest
 from airgnn_mesh.cli import main
 
 NOWHERE = "tcp/127.0.0.1:9"  # discard port: nothing listens there (connects fail at once)
-TINY = ["--set", "data.n_nodes=20", "--set", "data.n_communities=2", "--set", "data.n_train=20",
-        "--set", "data.n_val=10", "--set", "data.n_test=10", "--set", "model.hidden=[2]",
-        "--set", "model.n_shifts=1", "--set", "train.epochs=1", "--set", "train.batch_size=10"]
+TINY = [
+    "--set",
+    "data.n_nodes=20",
+    "--set",
+    "data.n_communities=2",
+    "--set",
+    "data.n_train=20",
+    "--set",
+    "data.n_val=10",
+    "--set",
+    "data.n_test=10",
+    "--set",
+    "model.hidden=[2]",
+    "--set",
+    "model.n_shifts=1",
+    "--set",
+    "train.epochs=1",
+    "--set",
+    "train.batch_size=10",
+]
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +61,7 @@ def files(tmp_path_factory):
     tampered = root / "tampered"
     tampered.mkdir()
     mid = len(blob) // 2  # flip a byte in the middle of the file: the zip CRC or the checksum fails
-    (tampered / "model.npz").write_bytes(blob[:mid] + bytes([blob[mid] ^ 0xFF]) + blob[mid + 1:])
+    (tampered / "model.npz").write_bytes(blob[:mid] + bytes([blob[mid] ^ 0xFF]) + blob[mid + 1 :])
     dirckpt = root / "dirckpt"
     (dirckpt / "model.npz").mkdir(parents=True)
     a_file = root / "a-file"
@@ -54,9 +71,18 @@ def files(tmp_path_factory):
     repro = root / "repro"
     repro.mkdir()
     (repro / "skipped.json").write_text("{not json")
-    return {"corrupt": str(corrupt), "truncated": str(truncated), "tampered": str(tampered), "good": str(good),
-            "missing": str(root / "no-such-run"), "dirckpt": str(dirckpt), "under_file": str(a_file / "sub"),
-            "garbage_cfg": str(garbage_cfg), "missing_cfg": str(root / "none.json5"), "repro": str(repro)}
+    return {
+        "corrupt": str(corrupt),
+        "truncated": str(truncated),
+        "tampered": str(tampered),
+        "good": str(good),
+        "missing": str(root / "no-such-run"),
+        "dirckpt": str(dirckpt),
+        "under_file": str(a_file / "sub"),
+        "garbage_cfg": str(garbage_cfg),
+        "missing_cfg": str(root / "none.json5"),
+        "repro": str(repro),
+    }
 
 
 def C(*argv):
@@ -108,22 +134,44 @@ CASES = [
     ("mesh-infer-no-mesh", C("mesh", "infer", "--run", "{missing}"), "no running mesh"),
     ("mesh-infer-missing", C("mesh", "infer", "--run", "{missing}", "--connect", NOWHERE), "no checkpoint"),
     ("mesh-infer-corrupt", C("mesh", "infer", "--run", "{corrupt}", "--connect", NOWHERE), "not a readable checkpoint"),
-    ("mesh-infer-unreachable", C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE, "--timeout", "2"), "127.0.0.1:9"),
-    ("mesh-infer-missing-zenoh-config", C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE,
-                                          "--zenoh-config", "{missing_cfg}"), "none.json5"),
-    ("mesh-infer-garbage-zenoh-config", C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE,
-                                          "--zenoh-config", "{garbage_cfg}"), "garbage.json5"),
+    (
+        "mesh-infer-unreachable",
+        C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE, "--timeout", "2"),
+        "127.0.0.1:9",
+    ),
+    (
+        "mesh-infer-missing-zenoh-config",
+        C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE, "--zenoh-config", "{missing_cfg}"),
+        "none.json5",
+    ),
+    (
+        "mesh-infer-garbage-zenoh-config",
+        C("mesh", "infer", "--run", "{good}", "--connect", NOWHERE, "--zenoh-config", "{garbage_cfg}"),
+        "garbage.json5",
+    ),
     # weights serve
     ("weights-serve-flag", C("weights", "serve", "--run", "{good}", "--bogus"), "--bogus"),
     ("weights-serve-missing", C("weights", "serve", "--run", "{missing}", "--connect", NOWHERE), "no checkpoint"),
-    ("weights-serve-corrupt", C("weights", "serve", "--run", "{corrupt}", "--connect", NOWHERE), "not a readable checkpoint"),
+    (
+        "weights-serve-corrupt",
+        C("weights", "serve", "--run", "{corrupt}", "--connect", NOWHERE),
+        "not a readable checkpoint",
+    ),
     ("weights-serve-unreachable", C("weights", "serve", "--run", "{good}", "--connect", NOWHERE), "127.0.0.1:9"),
     ("weights-no-action", C("weights"), "serve | publish"),
     # weights publish
     ("weights-publish-flag", C("weights", "publish", "--run", "{good}", "--bogus"), "--bogus"),
-    ("weights-publish-value", C("weights", "publish", "--run", "{good}", "--connect", NOWHERE, "--version", "0"), "--version"),
+    (
+        "weights-publish-value",
+        C("weights", "publish", "--run", "{good}", "--connect", NOWHERE, "--version", "0"),
+        "--version",
+    ),
     ("weights-publish-missing", C("weights", "publish", "--run", "{missing}", "--connect", NOWHERE), "no checkpoint"),
-    ("weights-publish-corrupt", C("weights", "publish", "--run", "{corrupt}", "--connect", NOWHERE), "not a readable checkpoint"),
+    (
+        "weights-publish-corrupt",
+        C("weights", "publish", "--run", "{corrupt}", "--connect", NOWHERE),
+        "not a readable checkpoint",
+    ),
     ("weights-publish-unreachable", C("weights", "publish", "--run", "{good}", "--connect", NOWHERE), "127.0.0.1:9"),
     # demo
     ("demo-flag", C("demo", "--bogus"), "--bogus"),
@@ -160,8 +208,20 @@ def test_bad_input_one_line_nonzero_no_traceback(argv, needle, files, capsys):
 
 def test_matrix_covers_every_command():
     ids = [i for i, _, _ in CASES]
-    for cmd in ("train", "evaluate", "compare", "bench-train", "bench-mesh", "mesh-up", "mesh-infer",
-                "weights-serve", "weights-publish", "demo", "reproduce", "chaos"):
+    for cmd in (
+        "train",
+        "evaluate",
+        "compare",
+        "bench-train",
+        "bench-mesh",
+        "mesh-up",
+        "mesh-infer",
+        "weights-serve",
+        "weights-publish",
+        "demo",
+        "reproduce",
+        "chaos",
+    ):
         assert f"{cmd}-flag" in ids, cmd
         assert any(i.startswith(cmd) and i != f"{cmd}-flag" for i in ids), cmd
 

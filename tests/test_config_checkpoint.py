@@ -14,19 +14,28 @@ from airgnn_mesh.filters import AirGNN, ModelConfig
 
 
 def test_presets_resolve_and_override():
-    cfg = config.resolve("source-localization", "airgnn-csi", "paper", 2, config.parse_set(["channel.beta=1.5",
-                                                                                           "channel.snr_db=inf"]))
+    cfg = config.resolve(
+        "source-localization", "airgnn-csi", "paper", 2, config.parse_set(["channel.beta=1.5", "channel.snr_db=inf"])
+    )
     assert cfg.channel.beta == 1.5 and math.isinf(cfg.channel.snr_db)
     assert cfg.model.hidden == (32, 32) and cfg.model.n_shifts == 5 and cfg.train.lr == 1e-3
     round_trip = config.RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert round_trip == cfg
 
 
-@pytest.mark.parametrize("item,needle", [
-    ("channel.beta=abc", "abc"), ("channel.bogus=1", "bogus"), ("model.hidden=[0]", "hidden"),
-    ("nosection=1", "section.key=value"), ("train.epochs=0", "epochs"), ("train.epochs=1.5", "1.5"),
-    ("channel.csi=maybe", "maybe"), ("zzz.a=1", "zzz"),
-])
+@pytest.mark.parametrize(
+    "item,needle",
+    [
+        ("channel.beta=abc", "abc"),
+        ("channel.bogus=1", "bogus"),
+        ("model.hidden=[0]", "hidden"),
+        ("nosection=1", "section.key=value"),
+        ("train.epochs=0", "epochs"),
+        ("train.epochs=1.5", "1.5"),
+        ("channel.csi=maybe", "maybe"),
+        ("zzz.a=1", "zzz"),
+    ],
+)
 def test_bad_overrides_raise_config_error_naming_the_value(item, needle):
     with pytest.raises(config.ConfigError, match=needle):
         config.resolve("source-localization", "ideal", "quick", 0, config.parse_set([item]))
@@ -95,8 +104,10 @@ def test_torch_is_not_imported_by_the_light_modules():
     import subprocess
     import sys
 
-    code = ("import sys, airgnn_mesh, airgnn_mesh.channel, airgnn_mesh.local, airgnn_mesh.checkpoint, "
-            "airgnn_mesh.graph; print('torch' in sys.modules)")
+    code = (
+        "import sys, airgnn_mesh, airgnn_mesh.channel, airgnn_mesh.local, airgnn_mesh.checkpoint, "
+        "airgnn_mesh.graph; print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

@@ -34,8 +34,15 @@ CONFIGS = sorted(DEPLOY.glob("*.json5"))
 
 def test_deploy_has_the_configs_of_the_issue():
     names = {p.name for p in CONFIGS}
-    assert {"local-client.json5", "peer-mesh.json5", "router.json5", "client.json5", "tls-router.json5",
-            "tls-client.json5", "acl-router.json5"} <= names
+    assert {
+        "local-client.json5",
+        "peer-mesh.json5",
+        "router.json5",
+        "client.json5",
+        "tls-router.json5",
+        "tls-client.json5",
+        "acl-router.json5",
+    } <= names
     assert (DEPLOY / "README.md").is_file()
 
 
@@ -153,8 +160,10 @@ def test_intruder_with_another_nodes_cert_cannot_inject(acl_router):
     M = "acl"
     got: queue.Queue = queue.Queue()
     node0 = client("node-0")
-    subs = [node0.declare_subscriber(f"airgnn/{M}/rx/0", lambda s: got.put((str(s.key_expr), s.payload.to_bytes()))),
-            node0.declare_subscriber(f"airgnn/{M}/tx/*", lambda s: got.put((str(s.key_expr), s.payload.to_bytes())))]
+    subs = [
+        node0.declare_subscriber(f"airgnn/{M}/rx/0", lambda s: got.put((str(s.key_expr), s.payload.to_bytes()))),
+        node0.declare_subscriber(f"airgnn/{M}/tx/*", lambda s: got.put((str(s.key_expr), s.payload.to_bytes()))),
+    ]
     intruder = client("node-1")
     evil_rx = intruder.declare_publisher(f"airgnn/{M}/rx/0")
     evil_tx = intruder.declare_publisher(f"airgnn/{M}/tx/0")

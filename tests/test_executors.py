@@ -68,8 +68,10 @@ def test_ray_and_local_write_the_same_numbers_and_resume_each_other(tmp_path, ca
     assert ray_numbers == numbers(via_local)
     assert any(r.get("test_channel") for r in ray_numbers.values())  # evaluations ran (their checkpoint shipped)
     trained = [d for d in (via_ray / "units").iterdir() if (d / "run" / "model.npz").is_file()]
-    assert trained and all((via_local / "units" / d.name / "run" / "model.npz").read_bytes()
-                           == (d / "run" / "model.npz").read_bytes() for d in trained)
+    assert trained and all(
+        (via_local / "units" / d.name / "run" / "model.npz").read_bytes() == (d / "run" / "model.npz").read_bytes()
+        for d in trained
+    )
     # a second call with the other executor computes nothing
     assert main(["reproduce", *common, "--executor", "local", "--out", str(via_ray)]) == 0
     assert main(["reproduce", *common, "--executor", "ray", "--out", str(via_local)]) == 0
@@ -152,9 +154,17 @@ def test_sigterm_stops_a_sweep_its_workers_and_logs_the_call_as_interrupted(tmp_
         deadline = time.monotonic() + 60
         # both units started in their workers: a local worker writes into DIR/units, a Ray worker into
         # its own temporary directory (no shared filesystem)
-        started = ((lambda: list((out / "units").glob("*/unit.json"))) if executor == "local" else
-                   (lambda: [p for p in Path(tempfile.gettempdir()).glob("airgnn-unit-*/units/*/unit.json")
-                             if p.stat().st_mtime >= t_start]))
+        started = (
+            (lambda: list((out / "units").glob("*/unit.json")))
+            if executor == "local"
+            else (
+                lambda: [
+                    p
+                    for p in Path(tempfile.gettempdir()).glob("airgnn-unit-*/units/*/unit.json")
+                    if p.stat().st_mtime >= t_start
+                ]
+            )
+        )
         while len(started()) < 2:
             assert time.monotonic() < deadline and proc.poll() is None, "the sweep did not start its units"
             time.sleep(0.05)

@@ -20,8 +20,12 @@ from airgnn_mesh.experiments.units import Unit, is_done, read_result, unit_dir
 
 
 def synth(value: float, flag: Path | None = None, deps: tuple = ()) -> Unit:
-    return Unit("synthetic", {"value": value, "fail_if_exists": str(flag) if flag else None}, deps=deps,
-                label=f"synthetic {value}")
+    return Unit(
+        "synthetic",
+        {"value": value, "fail_if_exists": str(flag) if flag else None},
+        deps=deps,
+        label=f"synthetic {value}",
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -94,8 +98,10 @@ def test_eta_from_cached_timings_and_jobs(tmp_path):
 # tables
 # --------------------------------------------------------------------------------------------
 def test_summary_and_csv_mean_std_per_seed(tmp_path):
-    rows = [{"figure": "fig2", "panel": "beta", "x": 1.0, "method": "m", "seed": s, "value": v}
-            for s, v in enumerate([0.5, 0.7, 0.9])]
+    rows = [
+        {"figure": "fig2", "panel": "beta", "x": 1.0, "method": "m", "seed": s, "value": v}
+        for s, v in enumerate([0.5, 0.7, 0.9])
+    ]
     rows.append({"figure": "fig2", "panel": "beta", "x": 2.0, "method": "m", "seed": 0, "value": 0.25})
     summary = summarize(rows)
     r1 = next(r for r in summary if r["x"] == 1.0)
@@ -117,10 +123,15 @@ def test_collect_expands_series_and_skips_unfinished(tmp_path):
     from airgnn_mesh.experiments.units import write_json_atomic
 
     done, missing = synth(1.0), synth(9.0)
-    write_json_atomic(unit_dir(tmp_path, done.key) / "result.json",
-                      {"value": 0.5, "series": {"val_cost": {"x": [10, 20], "y": [2.0, 1.0]}}})
-    pts = [Point("fig1", "validation cost", 0, "m", 0, done.key, "series:val_cost"),
-           Point("fig2", "beta", 1.0, "m", 0, done.key), Point("fig2", "beta", 2.0, "m", 0, missing.key)]
+    write_json_atomic(
+        unit_dir(tmp_path, done.key) / "result.json",
+        {"value": 0.5, "series": {"val_cost": {"x": [10, 20], "y": [2.0, 1.0]}}},
+    )
+    pts = [
+        Point("fig1", "validation cost", 0, "m", 0, done.key, "series:val_cost"),
+        Point("fig2", "beta", 1.0, "m", 0, done.key),
+        Point("fig2", "beta", 2.0, "m", 0, missing.key),
+    ]
     rows = collect(pts, tmp_path)
     assert [(r["x"], r["value"]) for r in rows] == [(10.0, 2.0), (20.0, 1.0), (1.0, 0.5)]
 
@@ -129,8 +140,12 @@ def test_collect_expands_series_and_skips_unfinished(tmp_path):
 # claims logic on synthetic numbers
 # --------------------------------------------------------------------------------------------
 def table(lines: dict[str, dict[float, list[float]]], panel: str = "beta") -> list[dict]:
-    rows = [{"figure": "f", "panel": panel, "x": x, "method": m, "seed": s, "value": v}
-            for m, pts in lines.items() for x, vals in pts.items() for s, v in enumerate(vals)]
+    rows = [
+        {"figure": "f", "panel": panel, "x": x, "method": m, "seed": s, "value": v}
+        for m, pts in lines.items()
+        for x, vals in pts.items()
+        for s, v in enumerate(vals)
+    ]
     return summarize(rows)
 
 
@@ -143,7 +158,9 @@ def test_better_holds_fails_inconclusive():
     assert C.better(noisy, "beta", "a", "b").status == C.INCONCLUSIVE
     one_seed = table({"a": {1: [0.9]}, "b": {1: [0.1]}})
     assert C.better(one_seed, "beta", "a", "b").status == C.INCONCLUSIVE  # no spread, no verdict
-    mixed = table({"a": {1: [0.8, 0.81], 2: [0.1, 0.11], 3: [0.9, 0.91]}, "b": {1: [0.5, 0.5], 2: [0.5, 0.51], 3: [0.2, 0.21]}})
+    mixed = table(
+        {"a": {1: [0.8, 0.81], 2: [0.1, 0.11], 3: [0.9, 0.91]}, "b": {1: [0.5, 0.5], 2: [0.5, 0.51], 3: [0.2, 0.21]}}
+    )
     assert C.better(mixed, "beta", "a", "b").status == C.FAILS
     assert C.better(mixed, "beta", "a", "b", quantifier="most").status == C.HOLDS
     assert C.better(s, "beta", "a", "zzz").status == C.NOT_RUN
@@ -181,8 +198,14 @@ def test_worst_point_against_a_level():
 def test_convergence_claim_needs_a_drop_and_a_flat_end():
     def conv(curve_a, curve_b):
         xs = [40, 80, 120, 160, 200, 240]
-        return table({m: {x: [v, v + 0.01] for x, v in zip(xs, c)}
-                      for m, c in (("airgnn-nocsi", curve_a), ("airgnn-csi", curve_b))}, "validation cost")
+        return table(
+            {
+                m: {x: [v, v + 0.01] for x, v in zip(xs, c)}
+                for m, c in (("airgnn-nocsi", curve_a), ("airgnn-csi", curve_b))
+            },
+            "validation cost",
+        )
+
     flat = [2.3, 1.5, 1.2, 1.1, 1.09, 1.1]
     still = [2.3, 2.1, 1.9, 1.7, 1.5, 1.3]
     assert C._cost_decreases(conv(flat, flat)).status == C.HOLDS
@@ -192,14 +215,26 @@ def test_convergence_claim_needs_a_drop_and_a_flat_end():
 
 def with_entropy(summary_rows: list[dict], entropies: dict[str, float], panel: str = "beta") -> list[dict]:
     """Add a prediction-entropy row per (x, method) of a panel (as source-localization figures have)."""
-    extra = [{**r, "panel": panel + ":entropy", "mean": entropies[r["method"]],
-              "values": {s: entropies[r["method"]] for s in r["values"]}}
-             for r in summary_rows if r["panel"] == panel and r["method"] in entropies]
+    extra = [
+        {
+            **r,
+            "panel": panel + ":entropy",
+            "mean": entropies[r["method"]],
+            "values": {s: entropies[r["method"]] for s in r["values"]},
+        }
+        for r in summary_rows
+        if r["panel"] == panel and r["method"] in entropies
+    ]
     return summary_rows + extra
 
 
 def test_a_win_over_a_degenerate_baseline_is_not_counted():
-    s = table({"a": {0.5: [0.60, 0.62, 0.61], 1.0: [0.55, 0.56, 0.57]}, "b": {0.5: [0.10, 0.10, 0.10], 1.0: [0.30, 0.31, 0.29]}})
+    s = table(
+        {
+            "a": {0.5: [0.60, 0.62, 0.61], 1.0: [0.55, 0.56, 0.57]},
+            "b": {0.5: [0.10, 0.10, 0.10], 1.0: [0.30, 0.31, 0.29]},
+        }
+    )
     assert C.better(s, "beta", "a", "b").status == C.HOLDS  # no entropies: a plain comparison
     # b predicts one class everywhere: nothing is left to count
     v = C.better(with_entropy(s, {"a": 0.9, "b": 0.05}), "beta", "a", "b")
@@ -214,8 +249,15 @@ def test_a_win_over_a_degenerate_baseline_is_not_counted():
 
 
 def test_both_sides_at_chance_and_flat_chance_curves_are_untestable():
-    s = with_entropy(table({"a": {0.5: [0.10, 0.11, 0.09], 1.0: [0.12, 0.10, 0.11]},
-                            "b": {0.5: [0.09, 0.10, 0.10], 1.0: [0.10, 0.10, 0.11]}}), {"a": 0.8, "b": 0.8})
+    s = with_entropy(
+        table(
+            {
+                "a": {0.5: [0.10, 0.11, 0.09], 1.0: [0.12, 0.10, 0.11]},
+                "b": {0.5: [0.09, 0.10, 0.10], 1.0: [0.10, 0.10, 0.11]},
+            }
+        ),
+        {"a": 0.8, "b": 0.8},
+    )
     assert C.better(s, "beta", "a", "b").status == C.UNTESTABLE
     assert C.trend(s, "beta", "b", +1).status == C.UNTESTABLE  # nothing to degrade
     hump = with_entropy(table({"m": {0.5: [0.1, 0.1], 0.8: [0.12, 0.11], 2.0: [0.1, 0.09]}}), {"m": 0.5})
@@ -249,10 +291,19 @@ def test_bound_claim_compares_measured_with_bound():
         for panel in ("mu", "delta", "noise"):
             for x in (1e-3, 1e-2):
                 for s in (0, 1):
-                    rows += [{"figure": "fig11", "panel": panel, "x": x, "method": "measured", "seed": s,
-                              "value": scale * x**2},
-                             {"figure": "fig11", "panel": panel, "x": x, "method": "bound", "seed": s, "value": x**2}]
+                    rows += [
+                        {
+                            "figure": "fig11",
+                            "panel": panel,
+                            "x": x,
+                            "method": "measured",
+                            "seed": s,
+                            "value": scale * x**2,
+                        },
+                        {"figure": "fig11", "panel": panel, "x": x, "method": "bound", "seed": s, "value": x**2},
+                    ]
         return summarize(rows)
+
     assert C._bound_holds(theory(0.3)).status == C.HOLDS
     assert C._bound_holds(theory(1.5)).status == C.FAILS
 
@@ -282,9 +333,13 @@ def test_convergence_criterion_and_prediction_entropy():
     from airgnn_mesh.train import prediction_entropy
 
     its = list(range(100, 1100, 100))
-    flat = convergence({"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.66, 0.658]})
+    flat = convergence(
+        {"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.66, 0.658]}
+    )
     assert flat["converged"] and flat["late_points"] == 2 and flat["best"] == 0.66
-    falling = convergence({"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.62, 0.60]})
+    falling = convergence(
+        {"val_iteration": its, "val_accuracy": [0.3, 0.5, 0.6, 0.64, 0.65, 0.66, 0.66, 0.655, 0.62, 0.60]}
+    )
     assert not falling["converged"] and falling["gap"] == pytest.approx(0.06)
     rising = convergence({"val_iteration": its, "val_accuracy": [0.1 * k for k in range(10)]})
     assert not rising["converged"]
@@ -349,7 +404,13 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
         assert (out / f"{slug}.csv").stat().st_size > 0
         assert (out / f"{slug}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader(open(out / "fig10_stability.csv")))
-    assert {r["method"] for r in rows} == {"ideal", "gnn-air", "gnn-air delta=0", "gnn-air mu=1", "gnn-air mu=1,delta=0"}
+    assert {r["method"] for r in rows} == {
+        "ideal",
+        "gnn-air",
+        "gnn-air delta=0",
+        "gnn-air mu=1",
+        "gnn-air mu=1,delta=0",
+    }
     assert {r["panel"] for r in rows} == {"mu", "delta", "snr_db", "mu:entropy", "delta:entropy", "snr_db:entropy"}
     assert all(0.0 <= float(r["mean"]) <= 1.0 for r in rows if r["panel"].endswith(":entropy"))
     assert all(r["n_seeds"] == "2" and r["seed_0"] and r["seed_1"] for r in rows)
@@ -370,12 +431,15 @@ def test_reproduce_end_to_end_tiny(tmp_path, capsys):
     assert not (tmp_path / "none").exists()  # a dry run writes nothing
 
 
-@pytest.mark.parametrize("argv,msg", [
-    (["reproduce", "fig99", "--out", "X"], "unknown figure"),
-    (["reproduce", "fig2", "--seeds", "0", "--out", "X"], "--seeds"),
-    (["reproduce", "fig2", "--jobs", "0", "--out", "X"], "--jobs"),
-    (["reproduce", "fig2", "--device", "tpu", "--out", "X"], "--device"),
-])
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["reproduce", "fig99", "--out", "X"], "unknown figure"),
+        (["reproduce", "fig2", "--seeds", "0", "--out", "X"], "--seeds"),
+        (["reproduce", "fig2", "--jobs", "0", "--out", "X"], "--jobs"),
+        (["reproduce", "fig2", "--device", "tpu", "--out", "X"], "--device"),
+    ],
+)
 def test_reproduce_bad_values_exit_2(argv, msg, tmp_path, capsys):
     argv = [a if a != "X" else str(tmp_path / "o") for a in argv]
     assert main(argv) == 2
@@ -399,9 +463,14 @@ def test_flocking_figures_carry_the_expert_reference_and_the_report_states_the_g
     expert = [p for p in b.points if p.method == "expert"]
     assert {p.x for p in expert} == set(SCALES["tiny"].fl_betas)
     assert all(p.key == ideal and p.metric == "velocity_variance_expert" for p in expert)
-    rows = summarize([{"panel": "beta", "x": x, "method": m, "seed": s, "value": v}
-                      for x in (0.5, 1.5) for m, vals in (("ideal", (0.25, 0.27)), ("expert", (0.2, 0.18)))
-                      for s, v in enumerate(vals)])
+    rows = summarize(
+        [
+            {"panel": "beta", "x": x, "method": m, "seed": s, "value": v}
+            for x in (0.5, 1.5)
+            for m, vals in (("ideal", (0.25, 0.27)), ("expert", (0.2, 0.18)))
+            for s, v in enumerate(vals)
+        ]
+    )
     text = "\n".join(_expert_section({"fig7": rows}))
     assert "learned / expert per seed: 1.250, 1.500 (mean 1.375)" in text
     assert _expert_section({"fig2": rows}) == []  # no flocking figure, no section

@@ -10,8 +10,16 @@ import torch
 
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local
-from airgnn_mesh.filters import (AirGF, AirGNN, ChannelDraw, ModelConfig, ideal_realizations, keyed_realizations,
-                                 model_from_weights, realization_to_torch)
+from airgnn_mesh.filters import (
+    AirGF,
+    AirGNN,
+    ChannelDraw,
+    ModelConfig,
+    ideal_realizations,
+    keyed_realizations,
+    model_from_weights,
+    realization_to_torch,
+)
 from airgnn_mesh.graph import Graph
 
 
@@ -26,8 +34,9 @@ def test_ideal_airgf_equals_polynomial_filter_bank(small_graph):
     with torch.no_grad():
         layer.bias.normal_()
     x = torch.randn(2, 12, 3, dtype=torch.float64)
-    reals = ideal_realizations(ModelConfig(in_features=3, hidden=(4,), n_shifts=5), small_graph, 2, "cpu",
-                               torch.float64)[0]
+    reals = ideal_realizations(
+        ModelConfig(in_features=3, hidden=(4,), n_shifts=5), small_graph, 2, "cpu", torch.float64
+    )[0]
     got = layer(x, small_graph, reals).detach().numpy()
     s = small_graph.to_dense()
     alpha = layer.taps.detach().numpy()  # (K+1, F_in, F_out)
@@ -50,8 +59,10 @@ def test_explicit_realization_forward_equals_hand_computation(four_node_graph):
     gains1 = np.array([0.5, 2.0, 1.0, 0.0, 3.0, 1.5, 1.0, 0.25])
     gains2 = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0])
     noise1 = np.array([0.1, 0.0, -0.2, 0.3])
-    reals = [ch.Realization(gains1[None, :, None], noise1[None, :, None], np.full(4, 1.0)),
-             ch.Realization(gains2[None, :, None], None, None)]
+    reals = [
+        ch.Realization(gains1[None, :, None], noise1[None, :, None], np.full(4, 1.0)),
+        ch.Realization(gains2[None, :, None], None, None),
+    ]
     x = np.array([1.0, 2.0, 3.0, 4.0])
     out = layer(torch.as_tensor(x)[None, :, None], g, [realization_to_torch(r, "cpu", torch.float64) for r in reals])
     rms = np.sqrt(np.mean(x**2))
@@ -155,7 +166,14 @@ def test_cuda_forward_matches_cpu(small_graph):
     x = torch.randn(3, 12, 1, dtype=torch.float64)
     reals = keyed_realizations(cfg, small_graph, ch.ChannelConfig(), 1, 0, 3)
     cpu = model(x, small_graph, realizations=reals)
-    gpu_reals = [[realization_to_torch(ch.Realization(r.edge_gain.numpy(), r.noise.numpy(), r.noise_scale.numpy()),
-                                       "cuda", torch.float64) for r in row] for row in reals]
+    gpu_reals = [
+        [
+            realization_to_torch(
+                ch.Realization(r.edge_gain.numpy(), r.noise.numpy(), r.noise_scale.numpy()), "cuda", torch.float64
+            )
+            for r in row
+        ]
+        for row in reals
+    ]
     gpu = model.cuda()(x.cuda(), small_graph, realizations=gpu_reals)
     np.testing.assert_allclose(gpu.cpu().detach().numpy(), cpu.detach().numpy(), atol=1e-10)

@@ -16,15 +16,26 @@ from airgnn_mesh.filters import AirGNN, ChannelDraw, ModelConfig, model_from_wei
 from airgnn_mesh.tasks import flocking as fl
 from airgnn_mesh.tasks import flocking_train as ft
 
-SMALL = fl.FlockingConfig(n_robots=10, n_steps=20, n_train=6, n_val=2, n_test=3, eval_trajectories=2,
-                          init_spacing_m=0.7)
+SMALL = fl.FlockingConfig(
+    n_robots=10, n_steps=20, n_train=6, n_val=2, n_test=3, eval_trajectories=2, init_spacing_m=0.7
+)
 MODEL = ModelConfig(in_features=6, hidden=(8,), n_shifts=3, nonlinearity="tanh", readout=2)
 
 
 def small_run(mode: str = "ideal", **over):
-    ov = {"data": {"n_robots": 10, "n_steps": 20, "n_train": 6, "n_val": 2, "n_test": 3,
-                   "eval_trajectories": 2, "init_spacing_m": 0.7},
-          "model": {"hidden": [8], "n_shifts": 3}, "train": {"epochs": 3, "progress": False}}
+    ov = {
+        "data": {
+            "n_robots": 10,
+            "n_steps": 20,
+            "n_train": 6,
+            "n_val": 2,
+            "n_test": 3,
+            "eval_trajectories": 2,
+            "init_spacing_m": 0.7,
+        },
+        "model": {"hidden": [8], "n_shifts": 3},
+        "train": {"epochs": 3, "progress": False},
+    }
     for k, v in over.items():
         ov.setdefault(k, {}).update(v)
     return resolve("flocking", mode, "quick", 0, ov)
@@ -150,7 +161,9 @@ def test_folded_feature_scale_is_exact():
     ft.init_model(model, gen)
     data = ft.expert_states(SMALL, 0, "val")
     scale = ft.feature_scale(data.x)
-    deploy = model_from_weights(dataclasses.replace(MODEL, dtype="float64"), ft.export_controller(model, scale, 30.0, {}))
+    deploy = model_from_weights(
+        dataclasses.replace(MODEL, dtype="float64"), ft.export_controller(model, scale, 30.0, {})
+    )
     idx = np.array([0, 5])
     graph = data.union_graph(idx)
     x = torch.as_tensor(data.x[idx].reshape(1, -1, 6), dtype=torch.float64)
@@ -173,8 +186,12 @@ def test_rollout_deterministic_given_seed():
     ideal = [fl.rollout(fl.model_controller(model, SMALL), pos0, vel0, SMALL, n_steps=8) for _ in range(2)]
     np.testing.assert_array_equal(ideal[0].pos, ideal[1].pos)
     ch = ChannelConfig(beta=1.5, snr_db=10.0)
-    runs = [fl.rollout(fl.model_controller(model, SMALL, ch, torch.Generator().manual_seed(s)), pos0, vel0, SMALL,
-                       n_steps=8) for s in (9, 9, 10)]
+    runs = [
+        fl.rollout(
+            fl.model_controller(model, SMALL, ch, torch.Generator().manual_seed(s)), pos0, vel0, SMALL, n_steps=8
+        )
+        for s in (9, 9, 10)
+    ]
     np.testing.assert_array_equal(runs[0].vel, runs[1].vel)
     assert not np.allclose(runs[0].vel, runs[2].vel)
     assert not np.allclose(runs[0].vel, ideal[0].vel)
@@ -205,8 +222,15 @@ def test_training_smoke_loss_decreases(tmp_path):
     losses = [h["train_loss"] for h in m["history"]]
     assert losses[-1] < losses[0]
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    for key in ("mode", "seed", "config", "train_seconds", "velocity_variance", "velocity_variance_expert",
-                "min_distance"):
+    for key in (
+        "mode",
+        "seed",
+        "config",
+        "train_seconds",
+        "velocity_variance",
+        "velocity_variance_expert",
+        "min_distance",
+    ):
         assert key in saved
     assert saved["mode"] == "airgnn-nocsi" and saved["config"]["data"]["n_robots"] == 10
     assert (tmp_path / "model.npz").exists()
@@ -239,8 +263,9 @@ def test_plots_write_png_and_gif(tmp_path):
 
     pos0, vel0 = fl.initial_states(np.random.default_rng(2), SMALL, 1)
     traj = fl.rollout(fl.expert_controller(SMALL), pos0, vel0, SMALL, n_steps=4)
-    png = fp.plot_variance_curves({"expert": traj.velocity_variance_curve()[0]}, SMALL.sampling_time_s,
-                                  tmp_path / "v.png")
+    png = fp.plot_variance_curves(
+        {"expert": traj.velocity_variance_curve()[0]}, SMALL.sampling_time_s, tmp_path / "v.png"
+    )
     gif = fp.animate_swarm(traj.pos[0], traj.vel[0], SMALL.comm_radius_m, SMALL.sampling_time_s, tmp_path / "s.gif")
     assert png.read_bytes()[:4] == b"\x89PNG" and gif.read_bytes()[:3] == b"GIF"
 
@@ -251,8 +276,9 @@ def test_flocking_trains_on_cuda_and_its_checkpoint_runs_on_the_cpu(tmp_path):
     cfg = small_run("airgnn-nocsi", train={"device": "cuda"}, data={"dagger_rounds": 1, "dagger_trajectories": 2})
     m = ft.train_flocking(cfg, tmp_path, progress=False)
     assert math.isfinite(m["velocity_variance"]) and m["config"]["train"]["device"] == "cuda"
-    cpu = ft.train_flocking(small_run("airgnn-nocsi", data={"dagger_rounds": 1, "dagger_trajectories": 2}),
-                            tmp_path / "cpu", progress=False)
+    cpu = ft.train_flocking(
+        small_run("airgnn-nocsi", data={"dagger_rounds": 1, "dagger_trajectories": 2}), tmp_path / "cpu", progress=False
+    )
     # other draws on the GPU, the same task: both controllers shrink the velocity variance alike
     assert m["velocity_variance"] == pytest.approx(cpu["velocity_variance"], rel=0.5)
     ev = ft.evaluate_flocking(tmp_path)  # the exported controller is a CPU model

@@ -9,11 +9,16 @@ import itertools
 
 import numpy as np
 import pytest
-
-from airgnn_mesh.mesh.flocking_loop import (InProcessTransport, ZenohTransport, centralized_rollout, max_abs_diff,
-                                            mesh_rollout)
-from airgnn_mesh.tasks import flocking as fl
 from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left
+
+from airgnn_mesh.mesh.flocking_loop import (
+    InProcessTransport,
+    ZenohTransport,
+    centralized_rollout,
+    max_abs_diff,
+    mesh_rollout,
+)
+from airgnn_mesh.tasks import flocking as fl
 
 N_ROBOTS, STEPS, SEED = 8, 10, 5
 CFG = fl.FlockingConfig(n_robots=N_ROBOTS)
@@ -48,8 +53,13 @@ def run_dir(tmp_path_factory, weights):
     from airgnn_mesh.config import resolve
 
     path = tmp_path_factory.mktemp("flrun")
-    run = resolve("flocking", "airgnn-nocsi", preset="quick", seed=SEED, overrides={
-        "model": {"hidden": [4], "n_shifts": 2, "dtype": "float64"}, "data": {"n_robots": N_ROBOTS}})
+    run = resolve(
+        "flocking",
+        "airgnn-nocsi",
+        preset="quick",
+        seed=SEED,
+        overrides={"model": {"hidden": [4], "n_shifts": 2, "dtype": "float64"}, "data": {"n_robots": N_ROBOTS}},
+    )
     save_checkpoint(path / "model.npz", run.to_dict(), fl.comm_graph(initial_state().pos, CFG), weights)
     return path
 
@@ -95,11 +105,14 @@ def test_flocking_mesh_rollout_equals_centralized(transport, weights, channel):
         assert np.max(np.abs(other - c_actions)) > 1e-6
 
 
-@pytest.mark.parametrize("argv,msg", [
-    (["demo", "flocking", "--robots", "1"], "--robots must be >= 2"),
-    (["demo", "flocking", "--steps", "0"], "--steps must be >= 1"),
-    (["demo", "--robots", "8"], "--robots and --steps only apply to 'demo flocking'"),
-])
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["demo", "flocking", "--robots", "1"], "--robots must be >= 2"),
+        (["demo", "flocking", "--steps", "0"], "--steps must be >= 1"),
+        (["demo", "--robots", "8"], "--robots and --steps only apply to 'demo flocking'"),
+    ],
+)
 def test_demo_flocking_bad_flags_exit_2_with_one_line(tmp_path, capsys, argv, msg):
     from airgnn_mesh.cli import main
 

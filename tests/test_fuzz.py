@@ -40,10 +40,21 @@ from airgnn_mesh.graph import Graph
 from airgnn_mesh.local import LayerWeights, ModelWeights
 
 N_CASES = {
-    "mutated_frames": 7 * 400, "byte_mutations": 1000, "crc_flips": 500, "random_valid_frames": 500, "topology_into_emulator": 500,
-    "weights_blobs": 600, "weights_from_arrays": 500, "graph_from_edges": 700, "graph_from_arrays": 500,
-    "parse_set": 800, "resolve": 600, "run_config_from_dict": 500, "node_of_key": 1000,
-    "node_agent_counts": 150, "emulator_counts": 150,
+    "mutated_frames": 7 * 400,
+    "byte_mutations": 1000,
+    "crc_flips": 500,
+    "random_valid_frames": 500,
+    "topology_into_emulator": 500,
+    "weights_blobs": 600,
+    "weights_from_arrays": 500,
+    "graph_from_edges": 700,
+    "graph_from_arrays": 500,
+    "parse_set": 800,
+    "resolve": 600,
+    "run_config_from_dict": 500,
+    "node_of_key": 1000,
+    "node_agent_counts": 150,
+    "emulator_counts": 150,
 }
 # AIRGNN_FUZZ_SCALE=10 runs ten times as many cases (a nightly / pre-release run)
 SCALE = max(0.01, float(os.environ.get("AIRGNN_FUZZ_SCALE", "1")))
@@ -51,24 +62,36 @@ N_CASES = {k: max(1, int(v * SCALE)) for k, v in N_CASES.items()}
 # numpy warns (does not raise) when the wire's finiteness check sums inf and -inf, and when a
 # strategy casts huge floats to float32: expected on hostile input, not a failure
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
-FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                                   HealthCheck.filter_too_much])
+FUZZ = dict(
+    deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
+)
 TYPES = sorted(wire.FRAME_TYPES)
 
 # ---- strategies -------------------------------------------------------------------------
 # anything msgpack can carry (the wire's whole value space), kept small
-scalars = st.one_of(st.none(), st.booleans(), st.integers(-(1 << 63), (1 << 64) - 1), st.integers(-3, 1100),
-                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8), st.binary(max_size=16),
-                    st.sampled_from(["f8", "f4", "i8", "f2", "in", "tx", "rx", "out", "weights", "topology", "inf"]))
-anything = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
-                                                          st.dictionaries(st.text(max_size=4), inner, max_size=4)),
-                        max_leaves=5)
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(1 << 63), (1 << 64) - 1),
+    st.integers(-3, 1100),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.binary(max_size=16),
+    st.sampled_from(["f8", "f4", "i8", "f2", "in", "tx", "rx", "out", "weights", "topology", "inf"]),
+)
+anything = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=4), inner, max_size=4)),
+    max_leaves=5,
+)
 
 
 def tiny_weights(version: int = 1) -> ModelWeights:
     rng = np.random.default_rng(0)
-    layers = [LayerWeights(rng.normal(size=(3, 1, 4)), rng.normal(size=4), "relu"),
-              LayerWeights(rng.normal(size=(3, 4, 3)), rng.normal(size=3), "relu")]
+    layers = [
+        LayerWeights(rng.normal(size=(3, 1, 4)), rng.normal(size=4), "relu"),
+        LayerWeights(rng.normal(size=(3, 4, 3)), rng.normal(size=3), "relu"),
+    ]
     return ModelWeights(layers, rng.normal(size=(3, 2)), rng.normal(size=2), version=version)
 
 
@@ -85,8 +108,9 @@ def valid_raw(t: str) -> dict:
         "rx": wire.RxFrame(4, 1, 2, 3, 9, x, (0, 7)),
         "out": wire.OutFrame(4, 3, 5, x, (1,)),
         "round": wire.RoundFrame(4, 1, 2, 9, (0, 7), (3,)),
-        "topology": wire.TopologyFrame(2, Graph.from_edges(3, [0, 1], [1, 0], [0.5, 0.5]).to_arrays(),
-                                       {"fading": "ideal", "snr_db": "inf"}, 11),
+        "topology": wire.TopologyFrame(
+            2, Graph.from_edges(3, [0, 1], [1, 0], [0.5, 0.5]).to_arrays(), {"fading": "ideal", "snr_db": "inf"}, 11
+        ),
     }
     if t == "weights":
         from airgnn_mesh.weights import weights_frame
@@ -133,15 +157,22 @@ def mutated_frame(draw, t: str):
             if part == "dt":
                 rec["dt"] = draw(st.one_of(st.sampled_from(["f8", "f4", "i8", "f2", "u1", ""]), anything))
             elif part == "sh":
-                rec["sh"] = draw(st.one_of(st.lists(st.integers(-2, 1 << 20), max_size=6),
-                                           st.lists(st.integers(0, 5), max_size=3), anything))
+                rec["sh"] = draw(
+                    st.one_of(
+                        st.lists(st.integers(-2, 1 << 20), max_size=6),
+                        st.lists(st.integers(0, 5), max_size=3),
+                        anything,
+                    )
+                )
             elif part == "b":
                 b = rec.get("b") if isinstance(rec.get("b"), bytes) else b""
                 rec["b"] = draw(st.one_of(st.binary(max_size=64), st.just(b[:-1]), st.just(b + b"\0")))
             elif part == "extra":
                 rec[draw(st.text(max_size=3))] = draw(anything)
             else:  # same record, values that may be nan/inf/huge
-                dt = {"f8": "<f8", "f4": "<f4", "i8": "<i8"}.get(rec.get("dt") if isinstance(rec.get("dt"), str) else "", "<f8")
+                dt = {"f8": "<f8", "f4": "<f4", "i8": "<i8"}.get(
+                    rec.get("dt") if isinstance(rec.get("dt"), str) else "", "<f8"
+                )
                 n = len(rec.get("b", b"")) // np.dtype(dt).itemsize if isinstance(rec.get("b"), bytes) else 0
                 vals = draw(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=n, max_size=n))
                 with np.errstate(all="ignore"):
@@ -208,15 +239,32 @@ def _decoded(payload: bytes, fast: bool):
 def test_fast_round_validator_accepts_what_the_full_one_does(t):
     """tx/rx frames take a flat validator (a node's per-round cost): on mutated frames it must
     give exactly what the per-field validators give, frame for frame, rejection for rejection."""
-    edge_ints = st.sampled_from([-1, 0, 1, 1024, 1025, wire.MAX_NODES - 1, wire.MAX_NODES, wire.MAX_ID, wire.MAX_ID + 1,
-                                 True, 1.0, None, "1"])
-    arrays = st.builds(lambda dt, shape, fill: {"dt": dt, "sh": list(shape),
-                                                "b": np.full(shape, fill).astype(dt if dt in ("f8", "f4") else "f8").tobytes()},
-                       st.sampled_from(["f8", "f4", "i8"]), st.sampled_from([(1, 1), (1, 32), (3, 2), (9, 40), (0, 3), (2,)]),
-                       st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308, 3e38]))
-    edges = st.fixed_dictionaries({}, optional={"i": edge_ints, "l": edge_ints, "k": edge_ints, "n": edge_ints,
-                                                "w": edge_ints, "tv": edge_ints, "x": arrays,
-                                                "miss": st.sampled_from([[], [0, 3], [-1], [True], "0"])})
+    edge_ints = st.sampled_from(
+        [-1, 0, 1, 1024, 1025, wire.MAX_NODES - 1, wire.MAX_NODES, wire.MAX_ID, wire.MAX_ID + 1, True, 1.0, None, "1"]
+    )
+    arrays = st.builds(
+        lambda dt, shape, fill: {
+            "dt": dt,
+            "sh": list(shape),
+            "b": np.full(shape, fill).astype(dt if dt in ("f8", "f4") else "f8").tobytes(),
+        },
+        st.sampled_from(["f8", "f4", "i8"]),
+        st.sampled_from([(1, 1), (1, 32), (3, 2), (9, 40), (0, 3), (2,)]),
+        st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308, 3e38]),
+    )
+    edges = st.fixed_dictionaries(
+        {},
+        optional={
+            "i": edge_ints,
+            "l": edge_ints,
+            "k": edge_ints,
+            "n": edge_ints,
+            "w": edge_ints,
+            "tv": edge_ints,
+            "x": arrays,
+            "miss": st.sampled_from([[], [0, 3], [-1], [True], "0"]),
+        },
+    )
 
     @settings(max_examples=N_CASES["mutated_frames"] // len(TYPES), **FUZZ)
     @given(st.one_of(mutated_frame(t), edges.map(lambda e: {**VALID[t], **e})))
@@ -241,13 +289,18 @@ def mutate_bytes(data, buf: bytearray, lo: int, hi: int) -> bytearray:
         elif op == "insert":
             buf[i:i] = data.draw(st.binary(min_size=1, max_size=8))
         elif op == "delete" and buf:
-            del buf[i:i + data.draw(st.integers(1, 8))]
+            del buf[i : i + data.draw(st.integers(1, 8))]
     return buf
 
 
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
-@given(st.sampled_from(["tx", "rx"]), st.sampled_from([(1, 1), (1, 32), (3, 2), (40, 9)]), st.sampled_from([(), (0, 3)]),
-       st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308]), st.data())
+@given(
+    st.sampled_from(["tx", "rx"]),
+    st.sampled_from([(1, 1), (1, 32), (3, 2), (40, 9)]),
+    st.sampled_from([(), (0, 3)]),
+    st.sampled_from([0.5, -2.0, np.nan, np.inf, 1e308]),
+    st.data(),
+)
 def test_canonical_round_layout_reads_what_msgpack_reads(t, shape, missing, fill, data):
     """float64 tx/rx frames are written with fixed-width integers and read with one ``struct``
     call (``wire._canonical_round``); byte mutations of such frames (sealed afresh, so the
@@ -257,31 +310,48 @@ def test_canonical_round_layout_reads_what_msgpack_reads(t, shape, missing, fill
     ints = st.sampled_from([0, 1, 1024, wire.MAX_NODES - 1, wire.MAX_ID])
     ids = [data.draw(ints) for _ in range(5)]
     ids[1], ids[2], ids[3] = ids[1] % 1025, ids[2] % 1025, ids[3] % wire.MAX_NODES
-    frame = (wire.TxFrame(*ids[:5], x) if t == "tx" else wire.RxFrame(*ids[:5], x, missing))
+    frame = wire.TxFrame(*ids[:5], x) if t == "tx" else wire.RxFrame(*ids[:5], x, missing)
     buf = mutate_bytes(data, bytearray(wire.unseal(wire.encode(frame))), 0, 3)
     payload = wire.seal(bytes(buf))
     assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
 
 
 CANONICAL_EDGES = {  # field -> values at and past its bound (the fixed widths allow all of these)
-    "i": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1], "ver": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1],
-    "l": [0, 1024, 1025, 2**16 - 1], "k": [0, 1024, 1025, 2**16 - 1],
+    "i": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1],
+    "ver": [0, wire.MAX_ID, wire.MAX_ID + 1, 2**64 - 1],
+    "l": [0, 1024, 1025, 2**16 - 1],
+    "k": [0, 1024, 1025, 2**16 - 1],
     "n": [0, wire.MAX_NODES - 1, wire.MAX_NODES, 2**32 - 1],
-    "b": [0, 1, 2, wire.MAX_BATCH + 1], "f": [0, 1, 64, wire.MAX_FEATURES + 1],
-    "nb": [-8, -1, 1, 8], "fill": [np.nan, np.inf, -np.inf, 1e308],
+    "b": [0, 1, 2, wire.MAX_BATCH + 1],
+    "f": [0, 1, 64, wire.MAX_FEATURES + 1],
+    "nb": [-8, -1, 1, 8],
+    "fill": [np.nan, np.inf, -np.inf, 1e308],
     "tail": [b"", b"\x90", b"\xa4miss\x91\x07", b"\xa4miss\x03", b"\xa4miss\x91\xc3"],  # rx: "miss" and its list
 }
 
 
 @settings(max_examples=N_CASES["byte_mutations"], **FUZZ)
-@given(st.sampled_from(["tx", "rx"]), st.lists(st.sampled_from(sorted(CANONICAL_EDGES)), max_size=2, unique=True),
-       st.data())
+@given(
+    st.sampled_from(["tx", "rx"]),
+    st.lists(st.sampled_from(sorted(CANONICAL_EDGES)), max_size=2, unique=True),
+    st.data(),
+)
 def test_canonical_round_layout_bounds_are_the_validators_bounds(t, fields, data):
     """One or two fixed-width fields of a canonical tx/rx frame at or past their bound (ids,
     batch, width, byte count, values, the rx tail): the ``struct`` reader must accept and
     reject exactly as msgpack + the per-field validators do."""
-    v = {"i": 7, "ver": 3, "l": 1, "k": 2, "n": 5, "b": 2, "f": 3, "nb": 0, "fill": 0.25,
-         "tail": b"" if t == "tx" else wire._NO_MISSING}
+    v = {
+        "i": 7,
+        "ver": 3,
+        "l": 1,
+        "k": 2,
+        "n": 5,
+        "b": 2,
+        "f": 3,
+        "nb": 0,
+        "fill": 0.25,
+        "tail": b"" if t == "tx" else wire._NO_MISSING,
+    }
     for name in fields:
         v[name] = data.draw(st.sampled_from(CANONICAL_EDGES[name]), label=name)
     if t == "rx" and "tail" in fields and v["tail"] == b"":
@@ -289,9 +359,29 @@ def test_canonical_round_layout_bounds_are_the_validators_bounds(t, fields, data
     layout, c = (wire._TX_LAYOUT, wire._TX_CONSTS) if t == "tx" else (wire._RX_LAYOUT, wire._RX_CONSTS)
     count = v["b"] * v["f"] if v["b"] * v["f"] <= 1 << 14 else 1  # no 2**26-element payloads
     values = np.full(count, v["fill"]).tobytes()
-    values = (values + b"\0" * 8)[:max(0, len(values) + v["nb"])]
-    body = layout.pack(c[0], v["i"], c[1], v["l"], c[2], v["k"], c[3], v["n"], c[4], v["ver"], c[5], v["b"], c[6], v["f"],
-                       c[7], len(values)) + values + v["tail"]
+    values = (values + b"\0" * 8)[: max(0, len(values) + v["nb"])]
+    body = (
+        layout.pack(
+            c[0],
+            v["i"],
+            c[1],
+            v["l"],
+            c[2],
+            v["k"],
+            c[3],
+            v["n"],
+            c[4],
+            v["ver"],
+            c[5],
+            v["b"],
+            c[6],
+            v["f"],
+            c[7],
+            len(values),
+        )
+        + values
+        + v["tail"]
+    )
     payload = wire.seal(body)
     assert _decoded(payload, fast=True) == _decoded(payload, fast=False)
 
@@ -315,7 +405,7 @@ def test_any_bit_flip_or_cut_of_a_sealed_frame_is_rejected(t, data):
         i = data.draw(st.integers(0, len(sealed) - 1))
         sealed[i] ^= 1 << data.draw(st.integers(0, 7))  # CRC-32 detects every single-bit error
     else:
-        del sealed[data.draw(st.integers(0, len(sealed) - 1)):]
+        del sealed[data.draw(st.integers(0, len(sealed) - 1)) :]
     with pytest.raises(wire.FrameError):
         wire.decode(bytes(sealed))
 
@@ -376,22 +466,48 @@ def _emulator_core():
 
 int_arrays = st.lists(st.integers(-3, 12), max_size=12).map(lambda v: np.asarray(v, dtype=np.int64))
 float_arrays = st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=12).map(
-    lambda v: np.asarray(v, dtype=np.float64))
-graph_value = st.one_of(int_arrays, float_arrays, st.integers(-2, 1 << 40).map(lambda n: np.asarray(n, dtype=np.int64)),
-                        st.lists(st.lists(st.integers(-1, 12), min_size=2, max_size=2), max_size=6).map(
-                            lambda v: np.asarray(v, dtype=np.int64).reshape(-1, 2)))
-channel_dicts = st.one_of(st.none(), st.dictionaries(
-    st.sampled_from(["fading", "snr_db", "beta", "csi", "gamma", "path_loss", "path_loss_exponent", "fading_block", "bogus"]),
-    st.one_of(anything, st.sampled_from(["ideal", "rayleigh", "inf", "frame", "feature"])), max_size=4))
+    lambda v: np.asarray(v, dtype=np.float64)
+)
+graph_value = st.one_of(
+    int_arrays,
+    float_arrays,
+    st.integers(-2, 1 << 40).map(lambda n: np.asarray(n, dtype=np.int64)),
+    st.lists(st.lists(st.integers(-1, 12), min_size=2, max_size=2), max_size=6).map(
+        lambda v: np.asarray(v, dtype=np.int64).reshape(-1, 2)
+    ),
+)
+channel_dicts = st.one_of(
+    st.none(),
+    st.dictionaries(
+        st.sampled_from(
+            ["fading", "snr_db", "beta", "csi", "gamma", "path_loss", "path_loss_exponent", "fading_block", "bogus"]
+        ),
+        st.one_of(anything, st.sampled_from(["ideal", "rayleigh", "inf", "frame", "feature"])),
+        max_size=4,
+    ),
+)
 
 
 @settings(max_examples=N_CASES["topology_into_emulator"], **FUZZ)
-@given(st.dictionaries(st.sampled_from(["n_nodes", "senders", "receivers", "weights", "positions", "node_group", "x"]),
-                       graph_value, max_size=7),
-       channel_dicts, st.one_of(st.none(), st.integers(-3, 1 << 62)), st.integers(-1, 5))
+@given(
+    st.dictionaries(
+        st.sampled_from(["n_nodes", "senders", "receivers", "weights", "positions", "node_group", "x"]),
+        graph_value,
+        max_size=7,
+    ),
+    channel_dicts,
+    st.one_of(st.none(), st.integers(-3, 1 << 62)),
+    st.integers(-1, 5),
+)
 def test_topology_frames_into_emulator(graph, channel, seed, version):
-    d = {"v": wire.WIRE_VERSION, "t": "topology", "ver": version, "g": {k: _arr(v) for k, v in graph.items()}, "ch": channel,
-         "seed": seed}
+    d = {
+        "v": wire.WIRE_VERSION,
+        "t": "topology",
+        "ver": version,
+        "g": {k: _arr(v) for k, v in graph.items()},
+        "ch": channel,
+        "seed": seed,
+    }
     core = _emulator_core()
     try:
         frame = wire.decode(_pack(d), expect="topology")
@@ -424,17 +540,33 @@ def test_weights_blobs_rejected_with_value_errors(d, rehash):
     w.validate()
 
 
-weights_header = st.fixed_dictionaries({}, optional={
-    "n_layers": st.one_of(st.integers(-1, 3), anything), "nonlinearities": st.one_of(
-        st.lists(st.sampled_from(["relu", "tanh", "identity", "bogus"]), max_size=3), anything),
-    "output_nonlinearity": st.one_of(st.sampled_from(["identity", "tanh", "nope"]), anything),
-    "input_scale": st.one_of(finite, anything), "output_scale": st.one_of(finite, anything),
-    "version": st.one_of(st.integers(0, 5), anything), "meta": st.one_of(st.dictionaries(st.text(max_size=3), scalars, max_size=2), anything)})
+weights_header = st.fixed_dictionaries(
+    {},
+    optional={
+        "n_layers": st.one_of(st.integers(-1, 3), anything),
+        "nonlinearities": st.one_of(
+            st.lists(st.sampled_from(["relu", "tanh", "identity", "bogus"]), max_size=3), anything
+        ),
+        "output_nonlinearity": st.one_of(st.sampled_from(["identity", "tanh", "nope"]), anything),
+        "input_scale": st.one_of(finite, anything),
+        "output_scale": st.one_of(finite, anything),
+        "version": st.one_of(st.integers(0, 5), anything),
+        "meta": st.one_of(st.dictionaries(st.text(max_size=3), scalars, max_size=2), anything),
+    },
+)
 shapes = st.lists(st.integers(0, 4), min_size=0, max_size=4).map(tuple)
 weight_arrays = st.dictionaries(
-    st.sampled_from(["layer0/taps", "layer0/bias", "layer1/taps", "layer1/bias", "readout/weight", "readout/bias", "x"]),
-    st.one_of(shapes.map(lambda s: np.ones(s)), shapes.map(lambda s: np.full(s, np.nan)),
-              st.just(np.array(["a", "b"])), anything), max_size=7)
+    st.sampled_from(
+        ["layer0/taps", "layer0/bias", "layer1/taps", "layer1/bias", "readout/weight", "readout/bias", "x"]
+    ),
+    st.one_of(
+        shapes.map(lambda s: np.ones(s)),
+        shapes.map(lambda s: np.full(s, np.nan)),
+        st.just(np.array(["a", "b"])),
+        anything,
+    ),
+    max_size=7,
+)
 
 
 @settings(max_examples=N_CASES["weights_from_arrays"], **FUZZ)
@@ -452,14 +584,20 @@ def test_weights_from_arrays_only_checkpoint_errors(arrays, header, start_valid)
 
 
 # ---- graphs -------------------------------------------------------------------------------
-edge_ids = st.lists(st.one_of(st.integers(-2, 9), st.sampled_from([1.5, float("nan"), "3", None, 1 << 70])), max_size=10)
+edge_ids = st.lists(
+    st.one_of(st.integers(-2, 9), st.sampled_from([1.5, float("nan"), "3", None, 1 << 70])), max_size=10
+)
 
 
 @settings(max_examples=N_CASES["graph_from_edges"], **FUZZ)
-@given(st.one_of(st.integers(-1, 10), st.sampled_from([0.5, "4", None, float("nan"), [3], 1 << 70])),
-       edge_ids, edge_ids, st.one_of(st.none(), st.lists(st.floats(), max_size=10)),
-       st.one_of(st.none(), st.lists(st.lists(st.floats(), min_size=2, max_size=2), max_size=10)),
-       st.one_of(st.none(), st.lists(st.integers(-1, 4), max_size=10)))
+@given(
+    st.one_of(st.integers(-1, 10), st.sampled_from([0.5, "4", None, float("nan"), [3], 1 << 70])),
+    edge_ids,
+    edge_ids,
+    st.one_of(st.none(), st.lists(st.floats(), max_size=10)),
+    st.one_of(st.none(), st.lists(st.lists(st.floats(), min_size=2, max_size=2), max_size=10)),
+    st.one_of(st.none(), st.lists(st.integers(-1, 4), max_size=10)),
+)
 def test_graph_from_edges_only_value_errors(n, s, r, w, pos, grp):
     try:
         g = Graph.from_edges(n, s, r, w, pos, grp)
@@ -471,8 +609,13 @@ def test_graph_from_edges_only_value_errors(n, s, r, w, pos, grp):
 
 
 @settings(max_examples=N_CASES["graph_from_arrays"], **FUZZ)
-@given(st.dictionaries(st.sampled_from(["n_nodes", "senders", "receivers", "weights", "positions", "node_group"]),
-                       st.one_of(graph_value, st.just(np.array(["x"])), st.just(np.zeros((2, 2, 2)))), max_size=6))
+@given(
+    st.dictionaries(
+        st.sampled_from(["n_nodes", "senders", "receivers", "weights", "positions", "node_group"]),
+        st.one_of(graph_value, st.just(np.array(["x"])), st.just(np.zeros((2, 2, 2)))),
+        max_size=6,
+    )
+)
 def test_graph_from_arrays_only_value_errors(arrays):
     try:
         Graph.from_arrays(arrays)
@@ -482,9 +625,21 @@ def test_graph_from_arrays_only_value_errors(arrays):
 
 # ---- configs ------------------------------------------------------------------------------
 @settings(max_examples=N_CASES["parse_set"], **FUZZ)
-@given(st.lists(st.one_of(st.text(max_size=20), st.builds(
-    "{}{}{}={}".format, st.sampled_from(["", "model", "channel", " x "]), st.sampled_from(["", ".", "..", "=", ". "]),
-    st.text("ab.= ", max_size=4), st.text(max_size=6))), max_size=5))
+@given(
+    st.lists(
+        st.one_of(
+            st.text(max_size=20),
+            st.builds(
+                "{}{}{}={}".format,
+                st.sampled_from(["", "model", "channel", " x "]),
+                st.sampled_from(["", ".", "..", "=", ". "]),
+                st.text("ab.= ", max_size=4),
+                st.text(max_size=6),
+            ),
+        ),
+        max_size=5,
+    )
+)
 def test_parse_set_only_config_errors(items):
     try:
         out = parse_set(items)
@@ -499,16 +654,30 @@ SECTION_KEYS = {
     "train": ["epochs", "lr", "batch_size", "train_draws", "device", "progress"],
     "data": ["n_nodes", "n_communities", "n_train", "n_test", "zz"],
 }
-override_value = st.one_of(st.integers(-2, 50), st.floats(), st.booleans(), st.text(max_size=6),
-                           st.lists(st.integers(-1, 8), max_size=3), st.sampled_from(["inf", "nan", "none", "1e999", "[2,3]"]))
-overrides = st.dictionaries(st.sampled_from(list(SECTION_KEYS) + ["bogus", "seed"]), st.one_of(
-    st.dictionaries(st.sampled_from(sum(SECTION_KEYS.values(), [])), override_value, max_size=3), override_value), max_size=3)
+override_value = st.one_of(
+    st.integers(-2, 50),
+    st.floats(),
+    st.booleans(),
+    st.text(max_size=6),
+    st.lists(st.integers(-1, 8), max_size=3),
+    st.sampled_from(["inf", "nan", "none", "1e999", "[2,3]"]),
+)
+overrides = st.dictionaries(
+    st.sampled_from(list(SECTION_KEYS) + ["bogus", "seed"]),
+    st.one_of(
+        st.dictionaries(st.sampled_from(sum(SECTION_KEYS.values(), [])), override_value, max_size=3), override_value
+    ),
+    max_size=3,
+)
 
 
 @settings(max_examples=N_CASES["resolve"], **FUZZ)
-@given(st.sampled_from(["source-localization", "flocking", "nope"]),
-       st.sampled_from(["ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi", "x"]),
-       st.sampled_from(["quick", "paper", "huge"]), overrides)
+@given(
+    st.sampled_from(["source-localization", "flocking", "nope"]),
+    st.sampled_from(["ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi", "x"]),
+    st.sampled_from(["quick", "paper", "huge"]),
+    overrides,
+)
 def test_resolve_only_config_errors(task, mode, preset, ov):
     try:
         cfg = resolve(task, mode, preset=preset, overrides=ov)
@@ -521,9 +690,17 @@ BASE = resolve("source-localization", "airgnn-nocsi").to_dict()
 
 
 @settings(max_examples=N_CASES["run_config_from_dict"], **FUZZ)
-@given(st.lists(st.tuples(st.sampled_from(["task", "mode", "seed", "preset", "model", "channel", "train", "data"]),
-                          st.one_of(st.none(), st.sampled_from(sum(SECTION_KEYS.values(), []))),
-                          st.one_of(override_value, anything, st.just("__drop__"))), min_size=1, max_size=4))
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["task", "mode", "seed", "preset", "model", "channel", "train", "data"]),
+            st.one_of(st.none(), st.sampled_from(sum(SECTION_KEYS.values(), []))),
+            st.one_of(override_value, anything, st.just("__drop__")),
+        ),
+        min_size=1,
+        max_size=4,
+    )
+)
 def test_run_config_from_dict_only_config_errors(edits):
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in BASE.items()}
     for section, name, value in edits:
@@ -664,8 +841,8 @@ def node_loop():
     """``run_node`` as node 0 of mesh "fz": every tx it sends is answered at once with an rx
     of the same round (an echoing emulator), so an input completes an inference and its out
     frame marks that everything queued before it was handled."""
-    from node_agent.agent import run_node
     from airgnn_mesh.weights import weights_frame
+    from node_agent.agent import run_node
 
     outs: queue.Queue = queue.Queue()
     session: FakeSession
@@ -673,8 +850,10 @@ def node_loop():
     def on_put(k, payload):
         if k == wire.key("fz", "tx", 0):
             tx = wire.decode(payload, expect="tx")
-            session.deliver(wire.key("fz", "rx", 0), wire.encode(
-                wire.RxFrame(tx.inference, tx.layer, tx.shift, 0, 1, np.asarray(tx.values), ())))
+            session.deliver(
+                wire.key("fz", "rx", 0),
+                wire.encode(wire.RxFrame(tx.inference, tx.layer, tx.shift, 0, 1, np.asarray(tx.values), ())),
+            )
         elif k == wire.key("fz", "out", 0):
             outs.put(wire.decode(payload, expect="out"))
 
@@ -696,11 +875,18 @@ def _bad(payload: bytes, kind: str) -> bool:
     return False
 
 
-bad_node_frames = st.lists(st.one_of(
-    st.tuples(st.just("in"), st.one_of(mutated_frame("in").map(_pack), st.binary(max_size=40), mutated_frame("rx").map(_pack))),
-    st.tuples(st.just("rx"), st.one_of(mutated_frame("rx").map(_pack), st.binary(max_size=40))),
-    st.tuples(st.just("weights"), st.one_of(mutated_frame("weights").map(_pack), st.binary(max_size=40)))),
-    min_size=1, max_size=6)
+bad_node_frames = st.lists(
+    st.one_of(
+        st.tuples(
+            st.just("in"),
+            st.one_of(mutated_frame("in").map(_pack), st.binary(max_size=40), mutated_frame("rx").map(_pack)),
+        ),
+        st.tuples(st.just("rx"), st.one_of(mutated_frame("rx").map(_pack), st.binary(max_size=40))),
+        st.tuples(st.just("weights"), st.one_of(mutated_frame("weights").map(_pack), st.binary(max_size=40))),
+    ),
+    min_size=1,
+    max_size=6,
+)
 
 
 @settings(max_examples=N_CASES["node_agent_counts"], **FUZZ)
@@ -745,12 +931,22 @@ def _stale_topology(version: int) -> bytes:
     return wire.encode(wire.TopologyFrame(version, Graph.from_edges(2, [0], [1]).to_arrays()))
 
 
-bad_emulator_frames = st.lists(st.one_of(
-    st.tuples(st.sampled_from(["tx/0", "tx/1", "tx/x"]), st.one_of(mutated_frame("tx").map(_pack), st.binary(max_size=40))),
-    st.tuples(st.just("tx/7"), st.just(wire.encode(wire.TxFrame(0, 0, 0, 3, 1, np.ones((1, 1)))))),  # node != key
-    st.tuples(st.just("topology"), st.one_of(mutated_frame("topology").map(_pack), st.binary(max_size=40),
-                                             st.integers(1, 5).map(_stale_topology)))),  # not newer: rejected
-    min_size=1, max_size=6)
+bad_emulator_frames = st.lists(
+    st.one_of(
+        st.tuples(
+            st.sampled_from(["tx/0", "tx/1", "tx/x"]), st.one_of(mutated_frame("tx").map(_pack), st.binary(max_size=40))
+        ),
+        st.tuples(st.just("tx/7"), st.just(wire.encode(wire.TxFrame(0, 0, 0, 3, 1, np.ones((1, 1)))))),  # node != key
+        st.tuples(
+            st.just("topology"),
+            st.one_of(
+                mutated_frame("topology").map(_pack), st.binary(max_size=40), st.integers(1, 5).map(_stale_topology)
+            ),
+        ),
+    ),  # not newer: rejected
+    min_size=1,
+    max_size=6,
+)
 
 
 @settings(max_examples=N_CASES["emulator_counts"], **FUZZ)

@@ -20,8 +20,10 @@ def _devices(out) -> set[str]:
 
 def test_reproduce_both_tasks_on_cuda(tmp_path):
     out = tmp_path / "cuda"
-    assert main(["reproduce", "fig1", "fig7", "--scale", "tiny", "--seeds", "1", "--device", "cuda",
-                 "--out", str(out)]) == 0
+    assert (
+        main(["reproduce", "fig1", "fig7", "--scale", "tiny", "--seeds", "1", "--device", "cuda", "--out", str(out)])
+        == 0
+    )
     assert _devices(out) == {"cuda"}
     metrics = [json.loads(p.read_text()) for p in (out / "units").glob("*/run/metrics.json")]
     sl = [m for m in metrics if m.get("task") != "flocking"]
@@ -31,6 +33,23 @@ def test_reproduce_both_tasks_on_cuda(tmp_path):
 @pytest.mark.skipif(not ray_available(), reason="ray (the cluster extra) is not installed")
 def test_reproduce_on_ray_with_one_gpu_per_unit(tmp_path):
     out = tmp_path / "ray-cuda"
-    assert main(["reproduce", "fig1", "--scale", "tiny", "--seeds", "1", "--device", "cuda", "--executor", "ray",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "reproduce",
+                "fig1",
+                "--scale",
+                "tiny",
+                "--seeds",
+                "1",
+                "--device",
+                "cuda",
+                "--executor",
+                "ray",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert _devices(out) == {"cuda"}

@@ -7,36 +7,69 @@ import subprocess
 import sys
 
 import pytest
-
-from airgnn_mesh.cli import main
 from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
 
+from airgnn_mesh.cli import main
 
-@pytest.mark.parametrize("argv,msg", [
-    (["mesh", "infer", "--run", "RUN", "--batch", "0"], "--batch must be >= 1"),
-    (["mesh", "up", "--run", "RUN", "--nodes", "0"], "--nodes must be >= 1"),
-    (["mesh", "up", "--run", "RUN", "--nodes", "99"], "--nodes must be in 1..12"),
-    (["mesh", "infer", "--run", "RUN"], "no running mesh"),
-    (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
-    (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
-    (["mesh"], "mesh needs an action"),
-    (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "--roles must be a comma list"),
-    (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
-    (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "--node-ids must look like 0-5"),
-    (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
-    (["mesh", "up", "--run", "RUN", "--roles", "weights", "--node-ids", "0-3", "--connect", "tcp/127.0.0.1:7447"],
-     "--node-ids needs the nodes role"),
-    (["mesh", "up", "--run", "RUN", "--listen", "tcp/127.0.0.1"], "endpoint must look like tcp/HOST:PORT"),
-    (["mesh", "up", "--run", "RUN", "--connect", "udp/127.0.0.1:7447", "--roles", "nodes"], "--connect must be a tcp/"),
-    (["mesh", "up", "--run", "RUN", "--roles", "nodes", "--listen", "tcp/127.0.0.1:7447"], "--listen is the router's"),
-    (["mesh", "up", "--run", "RUN", "--secure", "--listen", "tcp/127.0.0.1:7447"], "use tls/ endpoints with --secure"),
-    (["mesh", "up", "--run", "RUN", "--secure", "--certs", "DIR"], "pass one of them"),
-    (["mesh", "up", "--run", "RUN", "--secure", "--roles", "nodes", "--connect", "tls/127.0.0.1:7448"],
-     "--secure makes a CA on this host only"),
-    (["mesh", "up", "--run", "RUN", "--certs", "/nonexistent/pki", "--roles", "emulator"], "no ca.pem in /nonexistent/pki"),
-    (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "--nodes must be >= 1"),
-    (["mesh", "certs", "--out", "DIR", "--nodes", "2", "--listen", "tcp/127.0.0.1:7448"], "--listen must be a tls/"),
-])
+
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["mesh", "infer", "--run", "RUN", "--batch", "0"], "--batch must be >= 1"),
+        (["mesh", "up", "--run", "RUN", "--nodes", "0"], "--nodes must be >= 1"),
+        (["mesh", "up", "--run", "RUN", "--nodes", "99"], "--nodes must be in 1..12"),
+        (["mesh", "infer", "--run", "RUN"], "no running mesh"),
+        (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
+        (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
+        (["mesh"], "mesh needs an action"),
+        (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "--roles must be a comma list"),
+        (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
+        (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "--node-ids must look like 0-5"),
+        (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
+        (
+            [
+                "mesh",
+                "up",
+                "--run",
+                "RUN",
+                "--roles",
+                "weights",
+                "--node-ids",
+                "0-3",
+                "--connect",
+                "tcp/127.0.0.1:7447",
+            ],
+            "--node-ids needs the nodes role",
+        ),
+        (["mesh", "up", "--run", "RUN", "--listen", "tcp/127.0.0.1"], "endpoint must look like tcp/HOST:PORT"),
+        (
+            ["mesh", "up", "--run", "RUN", "--connect", "udp/127.0.0.1:7447", "--roles", "nodes"],
+            "--connect must be a tcp/",
+        ),
+        (
+            ["mesh", "up", "--run", "RUN", "--roles", "nodes", "--listen", "tcp/127.0.0.1:7447"],
+            "--listen is the router's",
+        ),
+        (
+            ["mesh", "up", "--run", "RUN", "--secure", "--listen", "tcp/127.0.0.1:7447"],
+            "use tls/ endpoints with --secure",
+        ),
+        (["mesh", "up", "--run", "RUN", "--secure", "--certs", "DIR"], "pass one of them"),
+        (
+            ["mesh", "up", "--run", "RUN", "--secure", "--roles", "nodes", "--connect", "tls/127.0.0.1:7448"],
+            "--secure makes a CA on this host only",
+        ),
+        (
+            ["mesh", "up", "--run", "RUN", "--certs", "/nonexistent/pki", "--roles", "emulator"],
+            "no ca.pem in /nonexistent/pki",
+        ),
+        (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "--nodes must be >= 1"),
+        (
+            ["mesh", "certs", "--out", "DIR", "--nodes", "2", "--listen", "tcp/127.0.0.1:7448"],
+            "--listen must be a tls/",
+        ),
+    ],
+)
 def test_bad_flags_exit_2_with_one_line(tmp_path, capsys, argv, msg):
     run = make_run_dir(tmp_path / "run")
     code = main([str(run) if a == "RUN" else str(tmp_path / "pki") if a == "DIR" else a for a in argv])
@@ -52,8 +85,14 @@ def test_mesh_certs_writes_private_keys_and_refuses_to_replace_a_ca(tmp_path, ca
     assert "CA and 6 certificates" in capsys.readouterr().out
     for name in ("ca", "emulator", "weights", "driver", "node-0", "node-2"):
         assert (out / "certs" / f"{name}-key.pem").stat().st_mode & 0o777 == 0o600
-    assert sorted(p.name for p in out.glob("*.json5")) == ["driver.json5", "emulator.json5", "node-0.json5",
-                                                          "node-1.json5", "node-2.json5", "weights.json5"]
+    assert sorted(p.name for p in out.glob("*.json5")) == [
+        "driver.json5",
+        "emulator.json5",
+        "node-0.json5",
+        "node-1.json5",
+        "node-2.json5",
+        "weights.json5",
+    ]
     assert main(["mesh", "certs", "--out", str(out), "--nodes", "3"]) == 2
     assert "already holds a CA" in capsys.readouterr().err
     assert main(["mesh", "certs", "--out", str(out), "--nodes", "3", "--force"]) == 0
@@ -62,9 +101,24 @@ def test_mesh_certs_writes_private_keys_and_refuses_to_replace_a_ca(tmp_path, ca
 @pytest.mark.mesh
 def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
     run = make_run_dir(tmp_path / "run", n_test=8)
-    up = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "cli",
-                           "--restart-crashed"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          process_group=0)
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "airgnn_mesh.cli",
+            "mesh",
+            "up",
+            "--run",
+            str(run),
+            "--mesh",
+            "cli",
+            "--restart-crashed",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        process_group=0,
+    )
     pids = []
     try:
         lines = output_lines(up)
@@ -74,8 +128,18 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
         pids = list(state["pids"].values())
         assert main(["mesh", "infer", "--run", str(run), "--samples", "8", "--batch", "4", "--json"]) == 0
         report = json.loads(capsys.readouterr().out)
-        for k in ("nodes", "samples", "accuracy_mesh", "accuracy_centralized", "max_abs_diff", "latency_ms_p50",
-                  "latency_ms_p99", "samples_per_s", "missing_senders", "frames_rejected"):
+        for k in (
+            "nodes",
+            "samples",
+            "accuracy_mesh",
+            "accuracy_centralized",
+            "max_abs_diff",
+            "latency_ms_p50",
+            "latency_ms_p99",
+            "samples_per_s",
+            "missing_senders",
+            "frames_rejected",
+        ):
             assert k in report
         assert report["nodes"] == 12 and report["samples"] == 8 and report["max_abs_diff"] < 1e-9
         assert report["accuracy_mesh"] == report["accuracy_centralized"] and report["missing_senders"] == []
@@ -96,9 +160,11 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
 
 
 def test_node_agent_and_emulator_never_import_torch():
-    code = ("import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
-            "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy')]; "
-            "assert not bad, bad")
+    code = (
+        "import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
+        "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy')]; "
+        "assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
 
@@ -107,8 +173,13 @@ def test_supervisor_killed_with_9_leaves_no_orphans(tmp_path):
     import psutil
 
     run = make_run_dir(tmp_path / "run")
-    up = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "orphan",
-                           "--nodes", "4"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, process_group=0)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "orphan", "--nodes", "4"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        process_group=0,
+    )
     children = []
     try:
         wait_line(output_lines(up), "ready in", 60)

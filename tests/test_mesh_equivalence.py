@@ -10,11 +10,11 @@ import itertools
 
 import numpy as np
 import pytest
+from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left, channel_dict, inputs, make_run_dir
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.inprocess import InProcessMesh
 from airgnn_mesh.mesh.reference import CentralizedReference
-from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left, channel_dict, inputs, make_run_dir
 
 SEED = 7
 
@@ -38,7 +38,9 @@ class ZenohRuntime:
 
     def configure(self, channel, graph=None):
         g = graph or self.zmesh.ckpt.graph
-        self.zmesh.driver.set_topology(wire.TopologyFrame(next(self.zmesh.versions), g.to_arrays(), channel_dict(channel), SEED))
+        self.zmesh.driver.set_topology(
+            wire.TopologyFrame(next(self.zmesh.versions), g.to_arrays(), channel_dict(channel), SEED)
+        )
 
     def infer(self, inference, x):
         return self.zmesh.driver.infer(inference, x, timeout_s=20)
@@ -97,8 +99,9 @@ def test_mesh_equals_centralized(runtime, run_dir, channel):
 
 def test_topology_change_between_inferences(runtime, run_dir):
     """A new graph (same nodes, other edges) applies from the next inference on."""
-    from airgnn_mesh.checkpoint import load_checkpoint
     from mesh_fixtures import tiny_graph
+
+    from airgnn_mesh.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(run_dir)
     other = tiny_graph(seed=11)

@@ -10,12 +10,12 @@ import time
 
 import numpy as np
 import pytest
+from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.driver import MeshTimeoutError
 from airgnn_mesh.mesh.reference import CentralizedReference
 from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
-from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
 
 pytestmark = [pytest.mark.mesh, pytest.mark.faults]
 DEAD = 3
@@ -46,8 +46,9 @@ def wait_for(predicate, timeout_s=10.0, what="condition"):
         time.sleep(0.02)
 
 
-@pytest.mark.parametrize("n_inferences,kill_at,draw_ahead_min", [
-    (20, 6, 1), pytest.param(200, 60, None, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "n_inferences,kill_at,draw_ahead_min", [(20, 6, 1), pytest.param(200, 60, None, marks=pytest.mark.slow)]
+)
 def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at, draw_ahead_min):
     """The fast case has the emulator draw every round ahead (``RoundDraws``), the slow one
     draws each round when it closes (the default for rounds this small)."""
@@ -55,7 +56,7 @@ def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, 
     zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms, draw_ahead_min=draw_ahead_min)
     ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
     survivors = [i for i in range(12) if i != DEAD]
-    n_rounds = sum(l.n_shifts for l in zm.ckpt.weights.layers)
+    n_rounds = sum(layer.n_shifts for layer in zm.ckpt.weights.layers)
     for inf in range(n_inferences):
         if inf == kill_at:
             os.kill(zm.procs.procs[f"node-{DEAD}"].pid, signal.SIGKILL)
@@ -100,10 +101,16 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
     nan_in = wire.seal(bytes(wire.unseal(nan_in)).replace(np.float64(1.0).tobytes(), np.float64(np.nan).tobytes()))
     bad = [b"\x00garbage", wire.encode(wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()))[:-3]]
     pubs = []
-    for k in [wire.key("garbage", "in", 0), wire.key("garbage", "rx", 0), wire.key("garbage", "tx", 0),
-              wire.key("garbage", "out", 0), wire.key("garbage", "weights"), wire.key("garbage", "topology")]:
+    for k in [
+        wire.key("garbage", "in", 0),
+        wire.key("garbage", "rx", 0),
+        wire.key("garbage", "tx", 0),
+        wire.key("garbage", "out", 0),
+        wire.key("garbage", "weights"),
+        wire.key("garbage", "topology"),
+    ]:
         pub = s.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-        wait_for(lambda: pub.matching_status.matching, what=f"a subscriber on {k}")
+        wait_for(lambda pub=pub: pub.matching_status.matching, what=f"a subscriber on {k}")
         for payload in bad:
             pub.put(payload)
         pubs.append(pub)
@@ -144,10 +151,14 @@ def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
 
     wait_for(versions, what="all nodes on version 2")
     good = weights_frame(w2, version=3)
-    tampered = wire.WeightsFrame(3, good.sha256, good.header, {**good.arrays, "readout/bias": good.arrays["readout/bias"] * 0})
+    tampered = wire.WeightsFrame(
+        3, good.sha256, good.header, {**good.arrays, "readout/bias": good.arrays["readout/bias"] * 0}
+    )
     zm.session.put(wire.key("weights", "weights"), wire.encode(tampered))
-    wait_for(lambda: all(d.get("weights_rejected", 0) >= 1 for d in zm.driver.stats() if d["role"] == "node"),
-             what="bad blob rejected by every node")
+    wait_for(
+        lambda: all(d.get("weights_rejected", 0) >= 1 for d in zm.driver.stats() if d["role"] == "node"),
+        what="bad blob rejected by every node",
+    )
     assert fetch_weights(zm.session, "weights")[0].version == 2  # late joiners get v2, not the bad v3
     chan, seed = run_test_channel(zm.ckpt), channel_seed(zm.ckpt)
     x = inputs(2)

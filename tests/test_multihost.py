@@ -24,10 +24,10 @@ import subprocess
 import sys
 
 import pytest
+from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.mesh.runinfo import free_port
-from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
 
 pytestmark = pytest.mark.mesh
 M = "multihost"
@@ -40,8 +40,13 @@ HOSTS = {  # host -> (roles, node ids, identities whose certificates it gets)
 
 
 def _start(argv: list[str]) -> tuple[subprocess.Popen, queue.Queue]:
-    proc = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, process_group=0)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "airgnn_mesh.cli", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        process_group=0,
+    )
     lines = output_lines(proc)
     return proc, lines
 
@@ -83,8 +88,29 @@ def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transpo
             assert "part ready" in line and ("over mutual TLS" in line) == (transport == "tls"), line
         driver_run = tmp_path / "operator" / "run"
         shutil.copytree(model, driver_run)
-        assert main(["mesh", "infer", "--run", str(driver_run), "--mesh", M, "--connect", endpoint, *driver_flags,
-                     "--samples", "8", "--batch", "4", "--timeout", "60", "--json"]) == 0
+        assert (
+            main(
+                [
+                    "mesh",
+                    "infer",
+                    "--run",
+                    str(driver_run),
+                    "--mesh",
+                    M,
+                    "--connect",
+                    endpoint,
+                    *driver_flags,
+                    "--samples",
+                    "8",
+                    "--batch",
+                    "4",
+                    "--timeout",
+                    "60",
+                    "--json",
+                ]
+            )
+            == 0
+        )
         report = json.loads(capsys.readouterr().out)
         assert report["nodes"] == 12 and report["samples"] == 8 and report["missing_senders"] == []
         assert report["max_abs_diff"] < 1e-9
@@ -94,7 +120,7 @@ def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transpo
             assert state["endpoint"] == endpoint and state["secure"] == (transport == "tls")
         assert len(pids) == 14  # emulator, weights service, 12 node agents
         pids |= {p.pid for p in procs.values()}
-        for host, p in procs.items():
+        for p in procs.values():
             p.send_signal(signal.SIGTERM)
         for host, p in procs.items():
             assert p.wait(timeout=30) == 0, host

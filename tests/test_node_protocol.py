@@ -4,12 +4,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local, wire
 from airgnn_mesh.mesh import node_protocol as proto
 from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws, Topology
-from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 
 @pytest.fixture()

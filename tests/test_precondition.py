@@ -43,12 +43,20 @@ def graph_with_positions(n: int = 30, seed: int = 0) -> Graph:
     return Graph.from_dense(adj, positions=rng.uniform(-5.0, 5.0, size=(n, 2))).normalized()
 
 
-@pytest.mark.parametrize("cfg", [
-    ch.ChannelConfig(beta=0.8), ch.ChannelConfig(beta=2.0),
-    ch.ChannelConfig(beta=0.5, csi=True, gamma=0.5), ch.ChannelConfig(beta=1.5, csi=True, gamma=0.4),
-    ch.ChannelConfig(fading="gaussian", mu=0.9, delta=0.1), ch.IDEAL,
-    ch.ChannelConfig(beta=1.0, path_loss=True), ch.ChannelConfig(beta=1.0, path_loss=True, csi=True, gamma=0.3),
-], ids=lambda c: c.describe())
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ch.ChannelConfig(beta=0.8),
+        ch.ChannelConfig(beta=2.0),
+        ch.ChannelConfig(beta=0.5, csi=True, gamma=0.5),
+        ch.ChannelConfig(beta=1.5, csi=True, gamma=0.4),
+        ch.ChannelConfig(fading="gaussian", mu=0.9, delta=0.1),
+        ch.IDEAL,
+        ch.ChannelConfig(beta=1.0, path_loss=True),
+        ch.ChannelConfig(beta=1.0, path_loss=True, csi=True, gamma=0.3),
+    ],
+    ids=lambda c: c.describe(),
+)
 def test_mean_effective_gain_is_the_mean_of_the_drawn_gains(cfg):
     """E[g] (weighted by |w_e|) against 4000 draws of the channel the trainer and emulator use."""
     graph = graph_with_positions()
@@ -86,10 +94,23 @@ def test_preconditioned_model_computes_with_and_exports_the_plain_taps():
     assert np.allclose(weights.layers[0].taps, layer.taps.detach().numpy() / divisor, rtol=1e-14)
     plain = model_from_weights(cfg, weights)  # tap_gain 1: theta == alpha
     x = torch.as_tensor(np.random.default_rng(1).normal(size=(3, 12, 1)))
-    reals = [[ch.Realization(*(None if a is None else torch.as_tensor(a) for a in (r.edge_gain, r.noise, r.noise_scale)))
-              for r in (ch.draw_realization(np.random.default_rng([l, k]), graph, ch.ChannelConfig(beta=2.0, snr_db=20.0),
-                                            3, f, per_sample=True) for k in range(3))]
-             for l, f in enumerate(cfg.feature_sizes())]
+    reals = [
+        [
+            ch.Realization(*(None if a is None else torch.as_tensor(a) for a in (r.edge_gain, r.noise, r.noise_scale)))
+            for r in (
+                ch.draw_realization(
+                    np.random.default_rng([layer, k]),
+                    graph,
+                    ch.ChannelConfig(beta=2.0, snr_db=20.0),
+                    3,
+                    f,
+                    per_sample=True,
+                )
+                for k in range(3)
+            )
+        ]
+        for layer, f in enumerate(cfg.feature_sizes())
+    ]
     with torch.no_grad():
         assert torch.max(torch.abs(model(x, graph, realizations=reals) - plain(x, graph, realizations=reals))) < 1e-12
     again = model_from_weights(cfg, weights, tap_gain=2.3)  # rebuilt preconditioned: same effective taps
@@ -99,8 +120,9 @@ def test_preconditioned_model_computes_with_and_exports_the_plain_taps():
 def test_noiseless_nocsi_trainings_at_beta_half_one_two_are_the_same_computation(tmp_path):
     runs = {}
     for beta in (0.5, 1.0, 2.0):
-        runs[beta] = train_run(tiny_cfg("airgnn-nocsi", channel={"beta": beta, "snr_db": "inf"}), tmp_path / f"b{beta}",
-                               progress=False)
+        runs[beta] = train_run(
+            tiny_cfg("airgnn-nocsi", channel={"beta": beta, "snr_db": "inf"}), tmp_path / f"b{beta}", progress=False
+        )
         assert runs[beta]["tap_gain"] == pytest.approx(beta * math.sqrt(math.pi / 2))
     accs = {b: m["test_accuracy"] for b, m in runs.items()}
     assert accs[0.5] == accs[1.0] == accs[2.0], accs
@@ -108,17 +130,26 @@ def test_noiseless_nocsi_trainings_at_beta_half_one_two_are_the_same_computation
     # the exported taps differ by exactly beta^-k (the same theta)
     taps = {b: load_checkpoint(tmp_path / f"b{b}").weights.layers[0].taps for b in runs}
     k = np.arange(taps[1.0].shape[0])[:, None, None]
-    assert np.allclose(taps[2.0] * 2.0 ** k, taps[1.0], rtol=1e-6)
+    assert np.allclose(taps[2.0] * 2.0**k, taps[1.0], rtol=1e-6)
     # without the preconditioning the same three trainings are different problems for Adam
-    plain = {b: train_run(tiny_cfg("airgnn-nocsi", channel={"beta": b, "snr_db": "inf"}, train={"precondition": False}),
-                          tmp_path / f"p{b}", progress=False)["history"]["train_loss"] for b in (0.5, 2.0)}
+    plain = {
+        b: train_run(
+            tiny_cfg("airgnn-nocsi", channel={"beta": b, "snr_db": "inf"}, train={"precondition": False}),
+            tmp_path / f"p{b}",
+            progress=False,
+        )["history"]["train_loss"]
+        for b in (0.5, 2.0)
+    }
     assert plain[0.5] != plain[2.0]
 
 
 def test_preconditioned_checkpoint_on_the_mesh_equals_the_centralized_model(tmp_path):
     """A trained no-CSI run at beta = 2 (tap_gain 2.5) in float64, run by the node protocol."""
-    m = train_run(tiny_cfg("airgnn-nocsi", channel={"beta": 2.0, "snr_db": 20.0}, model={"dtype": "float64"}),
-                  tmp_path, progress=False)
+    m = train_run(
+        tiny_cfg("airgnn-nocsi", channel={"beta": 2.0, "snr_db": 20.0}, model={"dtype": "float64"}),
+        tmp_path,
+        progress=False,
+    )
     assert m["tap_gain"] > 2.0
     ckpt = load_checkpoint(tmp_path)
     channel = dataclasses.replace(ch.ChannelConfig(beta=2.0, snr_db=20.0))

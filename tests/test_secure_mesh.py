@@ -33,6 +33,8 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
+from mesh_fixtures import assert_no_process_left, inputs, make_run_dir, reap  # noqa: E402
+
 from airgnn_mesh import wire  # noqa: E402
 from airgnn_mesh.checkpoint import load_checkpoint  # noqa: E402
 from airgnn_mesh.mesh import secure  # noqa: E402
@@ -40,7 +42,6 @@ from airgnn_mesh.mesh.driver import ZenohDriver  # noqa: E402
 from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec  # noqa: E402
 from airgnn_mesh.mesh.reference import CentralizedReference  # noqa: E402
 from airgnn_mesh.mesh.runinfo import channel_seed, free_port, run_test_channel  # noqa: E402
-from mesh_fixtures import assert_no_process_left, inputs, make_run_dir, reap  # noqa: E402
 
 pytestmark = pytest.mark.mesh
 M = "secure"
@@ -76,8 +77,9 @@ def smesh(tmp_path_factory):
         driver = ZenohDriver(open_session(_conf(configs["driver"])), M, N, ckpt.weights.n_outputs)
         driver.wait_ready(N, timeout_s=60)
         ref = CentralizedReference(ckpt.weights, ckpt.graph, run_test_channel(ckpt), channel_seed(ckpt))
-        yield SimpleNamespace(mp=mp, configs=configs, root=root, port=port, ckpt=ckpt, driver=driver, ref=ref,
-                              open=open_session)
+        yield SimpleNamespace(
+            mp=mp, configs=configs, root=root, port=port, ckpt=ckpt, driver=driver, ref=ref, open=open_session
+        )
     finally:
         for s in reversed(sessions):
             s.close()
@@ -108,13 +110,26 @@ def test_no_certificate_foreign_ca_or_plain_tcp_cannot_connect(smesh):
     short = {"connect.timeout_ms": 2000}
     smesh.open(_conf(node0, **short))  # the legitimate certificate connects
     with pytest.raises(zenoh.ZError):
-        zenoh.open(_conf(node0, **short, **{"transport.link.tls.connect_certificate": None,
-                                           "transport.link.tls.connect_private_key": None})).close()
+        zenoh.open(
+            _conf(
+                node0,
+                **short,
+                **{"transport.link.tls.connect_certificate": None, "transport.link.tls.connect_private_key": None},
+            )
+        ).close()
     foreign = secure.make_pki(smesh.root / "foreign", ["node-0", "weights"], ca_name="someone else's CA")
     for name in ("node-0", "weights"):  # the right names, signed by the wrong CA
         with pytest.raises(zenoh.ZError):
-            zenoh.open(_conf(node0, **short, **{"transport.link.tls.connect_certificate": foreign[name][0],
-                                               "transport.link.tls.connect_private_key": foreign[name][1]})).close()
+            zenoh.open(
+                _conf(
+                    node0,
+                    **short,
+                    **{
+                        "transport.link.tls.connect_certificate": foreign[name][0],
+                        "transport.link.tls.connect_private_key": foreign[name][1],
+                    },
+                )
+            ).close()
     with pytest.raises(zenoh.ZError):
         zenoh.open(_conf(node0, **short, **{"connect.endpoints": [f"tcp/127.0.0.1:{smesh.port}"]})).close()
 
@@ -207,8 +222,13 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
     from airgnn_mesh.cli import main
 
     run = make_run_dir(tmp_path / "run", n_test=8)
-    up = subprocess.Popen([sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "sec-cli",
-                           "--secure"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, process_group=0)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "airgnn_mesh.cli", "mesh", "up", "--run", str(run), "--mesh", "sec-cli", "--secure"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        process_group=0,
+    )
     pids: list = []
     try:
         line = up.stdout.readline()

@@ -110,8 +110,9 @@ def test_compare_table_over_two_seeds_reuses_runs(tmp_path):
 
 
 def test_bayes_ceiling_is_high_without_noise_and_falls_with_it():
-    cfg = sl.SourceLocalizationConfig(n_nodes=20, n_communities=2, n_train=10, n_val=10, n_test=300, tau_max=10,
-                                      noise_std=1e-4)
+    cfg = sl.SourceLocalizationConfig(
+        n_nodes=20, n_communities=2, n_train=10, n_val=10, n_test=300, tau_max=10, noise_std=1e-4
+    )
     clean = sl.bayes_optimal_accuracy(sl.make_data(cfg, 0), 1e-4, 1, 10)
     noisy_cfg = sl.SourceLocalizationConfig(**{**cfg.__dict__, "noise_std": 0.05})
     noisy = sl.bayes_optimal_accuracy(sl.make_data(noisy_cfg, 0), 0.05, 1, 10)

@@ -35,8 +35,8 @@ def _parse_scenarios(text: str) -> list[str]:
 
 
 def cmd_chaos(args: Any) -> int:
-    from ..mesh.bench import _bench_run_dir
     from ..checkpoint import load_checkpoint
+    from ..mesh.bench import _bench_run_dir
     from .scenarios import ChaosMesh, run_scenarios
 
     names = _parse_scenarios(args.scenarios)
@@ -56,21 +56,34 @@ def cmd_chaos(args: Any) -> int:
                 raise ValueError(f"--nodes {args.nodes} differs from the run's graph ({n_graph} nodes)")
             args.nodes = n_graph
         log = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
-        with ChaosMesh(run_dir, args.nodes, batch=args.batch, seed=args.seed, log_dir=Path(tmp) / "logs",
-                       work_dir=Path(tmp)) as cm:  # nothing is written into a --run directory
-            log(f"chaos: {args.nodes}-node mesh ready in {cm.ready_s:.1f} s; {len(names)} scenarios x "
-                f"{args.inferences} inferences")
+        with ChaosMesh(
+            run_dir, args.nodes, batch=args.batch, seed=args.seed, log_dir=Path(tmp) / "logs", work_dir=Path(tmp)
+        ) as cm:  # nothing is written into a --run directory
+            log(
+                f"chaos: {args.nodes}-node mesh ready in {cm.ready_s:.1f} s; {len(names)} scenarios x "
+                f"{args.inferences} inferences"
+            )
             scenarios = run_scenarios(cm, names, args.inferences, progress=log)
     keys = ("attempted", "correct", "failed_clean", "wrong", "hung", "frames_rejected")
     total = {k: sum(s[k] for s in scenarios.values()) for k in keys}
     errors = {n: s["notes"]["error"] for n, s in scenarios.items() if "error" in s["notes"]}
-    report = {"nodes": args.nodes, "inferences_per_scenario": args.inferences, "batch": args.batch, "seed": args.seed,
-              "scenarios": scenarios, "total": total, "scenario_errors": errors}
+    report = {
+        "nodes": args.nodes,
+        "inferences_per_scenario": args.inferences,
+        "batch": args.batch,
+        "seed": args.seed,
+        "scenarios": scenarios,
+        "total": total,
+        "scenario_errors": errors,
+    }
     if args.json:
         print(json.dumps(report, indent=1, sort_keys=True, default=str))
     else:
-        print(f"total: {total['attempted']} attempted, {total['correct']} correct, {total['failed_clean']} failed cleanly, "
-              f"{total['wrong']} wrong, {total['hung']} hung, {total['frames_rejected']} frames rejected")
+        print(
+            f"total: {total['attempted']} attempted, {total['correct']} correct, {total['failed_clean']} "
+            "failed cleanly, "
+            f"{total['wrong']} wrong, {total['hung']} hung, {total['frames_rejected']} frames rejected"
+        )
         for name, err in errors.items():
             print(f"scenario {name} could not finish its script: {err}")
     return 0 if total["wrong"] == 0 and total["hung"] == 0 and not errors else 1

@@ -38,11 +38,16 @@ class HostileActor:
         self._subs: list = []
         self._thread = threading.Thread(target=self._loop, name="hostile", daemon=True)
 
-    def start(self) -> "HostileActor":
+    def start(self) -> HostileActor:
         for kind in ("in", "tx", "rx", "out"):
-            self._subs.append(self.session.declare_subscriber(
-                wire.key(self.mesh, kind, "*"),
-                lambda s: None if s.attachment is not None else self._on_sample(str(s.key_expr), s.payload.to_bytes())))
+            self._subs.append(
+                self.session.declare_subscriber(
+                    wire.key(self.mesh, kind, "*"),
+                    lambda s: (
+                        None if s.attachment is not None else self._on_sample(str(s.key_expr), s.payload.to_bytes())
+                    ),
+                )
+            )
         self._thread.start()
         return self
 
@@ -79,9 +84,17 @@ class HostileActor:
         """One garbage frame on every key kind (a node's, the weights, the topology)."""
         node = self._rng.randrange(n_nodes)
         now = time.monotonic()
-        for k in (wire.key(self.mesh, "in", node), wire.key(self.mesh, "tx", node), wire.key(self.mesh, "rx", node),
-                  wire.key(self.mesh, "out", node), wire.key(self.mesh, "weights"), wire.key(self.mesh, "topology")):
-            self._schedule(now, k, bytes(self._rng.randrange(256) for _ in range(self._rng.randrange(1, 64))), "garbage")
+        for k in (
+            wire.key(self.mesh, "in", node),
+            wire.key(self.mesh, "tx", node),
+            wire.key(self.mesh, "rx", node),
+            wire.key(self.mesh, "out", node),
+            wire.key(self.mesh, "weights"),
+            wire.key(self.mesh, "topology"),
+        ):
+            self._schedule(
+                now, k, bytes(self._rng.randrange(256) for _ in range(self._rng.randrange(1, 64))), "garbage"
+            )
 
     def _loop(self) -> None:
         while not self._stop.is_set():

@@ -37,7 +37,7 @@ class FaultSpec:
     seed: int = 0
 
     @classmethod
-    def parse(cls, text: str) -> "FaultSpec":
+    def parse(cls, text: str) -> FaultSpec:
         """``"drop=0.05,dup=0.1,seed=3"`` -> FaultSpec (ValueError naming the bad item)."""
         values: dict = {}
         for item in (t.strip() for t in text.split(",")):
@@ -45,7 +45,9 @@ class FaultSpec:
                 continue
             name, sep, raw = item.partition("=")
             if not sep or name not in (*_PROBS, "delay_s", "seed"):
-                raise ValueError(f"fault spec item {item!r}: expected one of {', '.join((*_PROBS, 'delay_s', 'seed'))}=VALUE")
+                raise ValueError(
+                    f"fault spec item {item!r}: expected one of {', '.join((*_PROBS, 'delay_s', 'seed'))}=VALUE"
+                )
             try:
                 value = int(raw) if name == "seed" else float(raw)
             except ValueError:

@@ -23,9 +23,10 @@ import random
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -60,9 +61,20 @@ class Tally:
 class ChaosMesh:
     """A mesh under test; use as a context manager (always stopped, no process left)."""
 
-    def __init__(self, run_dir: Path, n_nodes: int, mesh: str = "chaos", deadline_ms: float = 500.0,
-                 rx_timeout_s: float = 3.0, lease_ms: int = 2000, batch: int = 1, timeout_s: float = 8.0,
-                 seed: int = 0, log_dir: Path | None = None, work_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        n_nodes: int,
+        mesh: str = "chaos",
+        deadline_ms: float = 500.0,
+        rx_timeout_s: float = 3.0,
+        lease_ms: int = 2000,
+        batch: int = 1,
+        timeout_s: float = 8.0,
+        seed: int = 0,
+        log_dir: Path | None = None,
+        work_dir: Path | None = None,
+    ) -> None:
         from ..checkpoint import load_checkpoint
         from ..mesh.procs import MeshSpec
         from ..mesh.reference import CentralizedReference
@@ -72,21 +84,29 @@ class ChaosMesh:
         if n_nodes != self.ckpt.graph.n_nodes:
             raise ValueError(f"--nodes {n_nodes} differs from the run's graph ({self.ckpt.graph.n_nodes} nodes)")
         self.n, self.mesh, self.batch, self.timeout_s = n_nodes, mesh, batch, timeout_s
-        self.spec = MeshSpec(Path(run_dir), n_nodes, mesh=mesh, deadline_ms=deadline_ms, rx_timeout_s=rx_timeout_s,
-                             lease_ms=lease_ms, log_dir=log_dir,
-                             weights_state_dir=Path(work_dir or Path(run_dir) / "mesh") / f"weights-{mesh}")
+        self.spec = MeshSpec(
+            Path(run_dir),
+            n_nodes,
+            mesh=mesh,
+            deadline_ms=deadline_ms,
+            rx_timeout_s=rx_timeout_s,
+            lease_ms=lease_ms,
+            log_dir=log_dir,
+            weights_state_dir=Path(work_dir or Path(run_dir) / "mesh") / f"weights-{mesh}",
+        )
         self.rng = random.Random(seed)
         self.np_rng = np.random.default_rng(seed)
         self.channel, self.seed = run_test_channel(self.ckpt), channel_seed(self.ckpt)
-        self.references = {self.ckpt.weights.version: CentralizedReference(self.ckpt.weights, self.ckpt.graph,
-                                                                            self.channel, self.seed)}
+        self.references = {
+            self.ckpt.weights.version: CentralizedReference(self.ckpt.weights, self.ckpt.graph, self.channel, self.seed)
+        }
         self.n_rounds = sum(layer.n_shifts for layer in self.ckpt.weights.layers)
         self.next_inference = 0
         self.procs = None
         self.session = None
 
     # ---- lifecycle -------------------------------------------------------------------------
-    def __enter__(self) -> "ChaosMesh":
+    def __enter__(self) -> ChaosMesh:
         import shutil
 
         import zenoh
@@ -99,8 +119,9 @@ class ChaosMesh:
         self.procs = MeshProcesses(self.spec)
         try:
             self.procs.start()
-            self.session = zenoh.open(zenoh_config.build_config("client", connect=[self.spec.endpoint],
-                                                                lease_ms=self.spec.lease_ms))
+            self.session = zenoh.open(
+                zenoh_config.build_config("client", connect=[self.spec.endpoint], lease_ms=self.spec.lease_ms)
+            )
             self.driver = ZenohDriver(self.session, self.mesh, self.n, self.ckpt.weights.n_outputs)
             self.rounds = RoundLog(self.session, self.mesh)
             self.ready_s = self.driver.wait_ready(self.n, timeout_s=120)
@@ -247,8 +268,9 @@ def sigstop_node(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     finally:
         cm.signal(f"node-{victim}", signal.SIGCONT)
     try:
-        t.notes["rejoin_after_cont_s"] = round(cm.wait_for(lambda: victim in cm.alive_nodes(), 20,
-                                                           "the resumed node's token"), 3)
+        t.notes["rejoin_after_cont_s"] = round(
+            cm.wait_for(lambda: victim in cm.alive_nodes(), 20, "the resumed node's token"), 3
+        )
     except TimeoutError as exc:
         t.notes["rejoin_after_cont_s"] = str(exc)
     cm.run(t, n - 2 * (n // 3))
@@ -266,7 +288,9 @@ def hostile_frames(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.kill(f"node-{faulty}")
     cm.procs.restart(f"node-{faulty}")
     cm.wait_for(lambda: faulty in cm.alive_nodes(), 30, "the faulty node to join")
-    actor = HostileActor(cm.session, cm.mesh, late_s=cm.spec.deadline_ms / 1000.0 + 0.2, seed=cm.rng.randrange(1 << 16)).start()
+    actor = HostileActor(
+        cm.session, cm.mesh, late_s=cm.spec.deadline_ms / 1000.0 + 0.2, seed=cm.rng.randrange(1 << 16)
+    ).start()
     try:
         for _ in range(n):
             actor.garbage(cm.n)
@@ -294,8 +318,7 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
 
     current = cm.driver.weights_version or cm.ckpt.weights.version
     base = cm.references[current]
-    w_new = dataclasses.replace(cm.ckpt.weights, readout_bias=cm.ckpt.weights.readout_bias + 0.5,
-                                version=current + 1)
+    w_new = dataclasses.replace(cm.ckpt.weights, readout_bias=cm.ckpt.weights.readout_bias + 0.5, version=current + 1)
     cm.references[w_new.version] = CentralizedReference(w_new, cm.ckpt.graph, base.channel, base.seed)
     cm.run(t, n // 4)
     published = threading.Event()
@@ -314,23 +337,32 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
             break
     pub.join(10)
     cm.driver.weights_version = w_new.version  # from now on every inference runs the new version
-    cm.wait_for(lambda: all(s.get("weights_version") == w_new.version for s in cm.node_stats().values()),
-                20, "every node on the new version")
+    cm.wait_for(
+        lambda: all(s.get("weights_version") == w_new.version for s in cm.node_stats().values()),
+        20,
+        "every node on the new version",
+    )
     t.notes["switch_s"] = round(time.monotonic() - box["t0"], 3)  # publish -> all nodes report it (upper bound)
     cm.run(t, n // 4)
     before = {i: s.get("weights_rejected", 0) for i, s in cm.node_stats().items()}
     good = weights_frame(w_new, version=w_new.version + 1)
-    tampered = wire.WeightsFrame(good.version, good.sha256, good.header,
-                                 {**good.arrays, "readout/bias": good.arrays["readout/bias"] + 1.0})
+    tampered = wire.WeightsFrame(
+        good.version, good.sha256, good.header, {**good.arrays, "readout/bias": good.arrays["readout/bias"] + 1.0}
+    )
     arrays = dict(good.arrays)
     key0 = sorted(k for k in arrays if k.endswith("taps"))[0]
     arrays[key0] = arrays[key0][..., :1]  # wrong shape, with a checksum that matches it
     header = dict(good.header, version=good.version + 1)
     wrong_shape = wire.WeightsFrame(good.version + 1, digest(arrays, header), header, arrays)
     for frame in (tampered, wrong_shape):
-        cm.session.put(wire.key(cm.mesh, "weights"), wire.encode(frame), congestion_control=zenoh.CongestionControl.BLOCK)
-    cm.wait_for(lambda: all(s.get("weights_rejected", 0) >= before.get(i, 0) + 2 for i, s in cm.node_stats().items()),
-                20, "both bad blobs rejected by every node")
+        cm.session.put(
+            wire.key(cm.mesh, "weights"), wire.encode(frame), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+    cm.wait_for(
+        lambda: all(s.get("weights_rejected", 0) >= before.get(i, 0) + 2 for i, s in cm.node_stats().items()),
+        20,
+        "both bad blobs rejected by every node",
+    )
     t.notes["service_version_after_bad_blobs"] = current_version(cm.session, cm.mesh)
     t.notes["node_versions_after_bad_blobs"] = sorted({s.get("weights_version") for s in cm.node_stats().values()})
     cm.run(t, max(0, n - t.attempted))
@@ -350,10 +382,14 @@ def weights_service_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.run(t, n // 2)  # the mesh serves on without its weights service
     t.notes["late_node_alive_while_service_down"] = late in cm.alive_nodes()  # expected False: no weights
     cm.procs.restart("weights")
-    t.notes["service_back_s"] = round(cm.wait_for(lambda: current_version(cm.session, cm.mesh, 1.0) is not None, 30,
-                                                  "the weights service to answer"), 3)
+    t.notes["service_back_s"] = round(
+        cm.wait_for(lambda: current_version(cm.session, cm.mesh, 1.0) is not None, 30, "the weights service to answer"),
+        3,
+    )
     t.notes["version_before_after"] = [before, current_version(cm.session, cm.mesh)]
-    t.notes["late_node_join_s"] = round(cm.wait_for(lambda: late in cm.alive_nodes(), 30, "the late node"), 3)  # after the service answered
+    t.notes["late_node_join_s"] = round(
+        cm.wait_for(lambda: late in cm.alive_nodes(), 30, "the late node"), 3
+    )  # after the service answered
     t.notes["late_node_version"] = cm.node_stats().get(late, {}).get("weights_version")
     cm.run(t, n - n // 2)
     return t
@@ -401,7 +437,9 @@ SCENARIOS: dict[str, Callable[[ChaosMesh, int, Tally], Tally]] = {
 }
 
 
-def run_scenarios(cm: ChaosMesh, names: list[str], inferences: int, progress: Callable[[str], None] | None = None) -> dict:
+def run_scenarios(
+    cm: ChaosMesh, names: list[str], inferences: int, progress: Callable[[str], None] | None = None
+) -> dict:
     """Run ``names`` in order on ``cm``; returns ``{name: Tally.as_dict()}``. A scenario whose
     script itself fails (e.g. a process never rejoined) is recorded with ``error`` set."""
     out = {}
@@ -417,7 +455,9 @@ def run_scenarios(cm: ChaosMesh, names: list[str], inferences: int, progress: Ca
         tally.notes["seconds"] = round(time.monotonic() - t0, 2)
         out[name] = tally.as_dict()
         if progress is not None:
-            progress(f"{name}: {tally.attempted} attempted, {tally.correct} correct, {tally.failed_clean} failed cleanly, "
-                     f"{tally.wrong} wrong, {tally.hung} hung, {tally.frames_rejected} frames rejected "
-                     f"({tally.notes['seconds']:g} s)")
+            progress(
+                f"{name}: {tally.attempted} attempted, {tally.correct} correct, {tally.failed_clean} failed cleanly, "
+                f"{tally.wrong} wrong, {tally.hung} hung, {tally.frames_rejected} frames rejected "
+                f"({tally.notes['seconds']:g} s)"
+            )
     return out

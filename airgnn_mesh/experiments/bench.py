@@ -48,10 +48,18 @@ def bench_executors(figures: list[str], scale: str, seeds: int, jobs: int, repea
                 raise RuntimeError(f"bench sweep on {executor} failed: {next(iter(res.failed.values()), 'blocked')}")
     units = len(b.units)
     med = {e: statistics.median(w) for e, w in walls.items()}
-    return {"figures": figures, "scale": scale, "seeds": seeds, "jobs": jobs, "repeats": repeats, "units": units,
-            "wall_seconds": walls, "median_seconds": med,
-            "units_per_hour": {e: units * 3600.0 / med[e] for e in EXECUTORS},
-            "ratio_ray_over_local": med["ray"] / med["local"]}
+    return {
+        "figures": figures,
+        "scale": scale,
+        "seeds": seeds,
+        "jobs": jobs,
+        "repeats": repeats,
+        "units": units,
+        "wall_seconds": walls,
+        "median_seconds": med,
+        "units_per_hour": {e: units * 3600.0 / med[e] for e in EXECUTORS},
+        "ratio_ray_over_local": med["ray"] / med["local"],
+    }
 
 
 def cmd_bench_reproduce(args: Any) -> int:
@@ -64,8 +72,10 @@ def cmd_bench_reproduce(args: Any) -> int:
     if args.json:
         print(json.dumps(r, indent=1))
         return 0
-    print(f"sweep: {', '.join(r['figures'])} at scale {r['scale']}, {r['seeds']} seed(s), {r['units']} units, "
-          f"jobs {r['jobs']}, {r['repeats']} repeats per executor (interleaved, each from an empty cache)")
+    print(
+        f"sweep: {', '.join(r['figures'])} at scale {r['scale']}, {r['seeds']} seed(s), {r['units']} units, "
+        f"jobs {r['jobs']}, {r['repeats']} repeats per executor (interleaved, each from an empty cache)"
+    )
     for e in EXECUTORS:
         walls = ", ".join(f"{w:.1f}" for w in r["wall_seconds"][e])
         print(f"  {e:5s}: median {r['median_seconds'][e]:.1f} s ({walls}), {r['units_per_hour'][e]:.0f} units/h")

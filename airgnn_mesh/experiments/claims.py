@@ -26,8 +26,8 @@ what the claim says. With mean m and standard error se = std(d, ddof=1) / sqrt(S
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -145,8 +145,10 @@ def better(summary: list[dict], panel: str, a: str, b: str, higher: bool = True,
         status = HOLDS if n_plus > len(signs) / 2 else FAILS if n_minus >= len(signs) / 2 else INCONCLUSIVE
     head = f"{a} vs {b} ({'higher' if higher else 'lower'} is better; {n_plus}+ / {n_minus}- of {len(signs)} counted"
     if n_deg or n_chance:
-        head += (f"; not counted: {n_deg} point(s) where {b} is degenerate [d] (a win there only beats chance), "
-                 f"{n_chance} where both are at chance [c]")
+        head += (
+            f"; not counted: {n_deg} point(s) where {b} is degenerate [d] (a win there only beats chance), "
+            f"{n_chance} where both are at chance [c]"
+        )
     return Verdict(status, head + "): " + "; ".join(parts))
 
 
@@ -163,10 +165,15 @@ def trend(summary: list[dict], panel: str, method: str, direction: int) -> Verdi
         good = -1 if direction > 0 else 0  # the end the claim says is better
         if at_chance(y[good]) or mean_entropy(summary, panel, method).get(x[good], 1.0) < DEGENERATE_ENTROPY:
             status = UNTESTABLE
-            note = (f" (at the end the claim says is better, {panel}={x[good]:g}, {method} is "
-                    f"{'at chance' if at_chance(y[good]) else 'degenerate'}: nothing to degrade)")
-    return Verdict(status, f"{method} over {panel} [{curve}]; last - first = {_diff(direction * m, se)} "
-                           f"in the claimed direction [{_mark(sign)}]{note}")
+            note = (
+                f" (at the end the claim says is better, {panel}={x[good]:g}, {method} is "
+                f"{'at chance' if at_chance(y[good]) else 'degenerate'}: nothing to degrade)"
+            )
+    return Verdict(
+        status,
+        f"{method} over {panel} [{curve}]; last - first = {_diff(direction * m, se)} "
+        f"in the claimed direction [{_mark(sign)}]{note}",
+    )
 
 
 def peak(summary: list[dict], panel: str, method: str, higher: bool = True) -> Verdict:
@@ -185,13 +192,19 @@ def peak(summary: list[dict], panel: str, method: str, higher: bool = True) -> V
         j = 1 + int(np.argmax(mean[1:-1]))
         _, se, sign = paired(yo[i] - yo[j])
         status = FAILS if sign == 1 else INCONCLUSIVE
-        return Verdict(status, f"{method} over {panel} [{curve}]; best at the end {panel}={x[i]:g} "
-                               f"({'beyond' if sign == 1 else 'within'} the spread of the best interior point)")
+        return Verdict(
+            status,
+            f"{method} over {panel} [{curve}]; best at the end {panel}={x[i]:g} "
+            f"({'beyond' if sign == 1 else 'within'} the spread of the best interior point)",
+        )
     _, _, s_left = paired(yo[i] - yo[0])
     _, _, s_right = paired(yo[i] - yo[-1])
     status = HOLDS if s_left == 1 and s_right == 1 else FAILS if -1 in (s_left, s_right) else INCONCLUSIVE
-    return Verdict(status, f"{method} over {panel} [{curve}]; best at {panel}={x[i]:g}, vs first "
-                           f"[{_mark(s_left)}], vs last [{_mark(s_right)}]")
+    return Verdict(
+        status,
+        f"{method} over {panel} [{curve}]; best at {panel}={x[i]:g}, vs first "
+        f"[{_mark(s_left)}], vs last [{_mark(s_right)}]",
+    )
 
 
 def worst_vs(summary: list[dict], panel: str, method: str, level: float, above: bool) -> Verdict:
@@ -202,9 +215,11 @@ def worst_vs(summary: list[dict], panel: str, method: str, level: float, above: 
     worst = y.min(axis=0)  # (S,)
     m, se, sign = paired((worst - level) if above else (level - worst))
     i = int(np.argmin(y.mean(axis=1)))
-    return Verdict({1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
-                   f"{method}: worst point {_ms(worst)} (seed-mean worst at {panel}={x[i]:g}); "
-                   f"{'above' if above else 'below'} {level:g} by {_diff(m, se)} [{_mark(sign)}]")
+    return Verdict(
+        {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
+        f"{method}: worst point {_ms(worst)} (seed-mean worst at {panel}={x[i]:g}); "
+        f"{'above' if above else 'below'} {level:g} by {_diff(m, se)} [{_mark(sign)}]",
+    )
 
 
 def close_at(summary: list[dict], panel: str, x: float, a: str, ref: str, tol: float) -> Verdict:
@@ -220,8 +235,9 @@ def close_at(summary: list[dict], panel: str, x: float, a: str, ref: str, tol: f
         status = FAILS
     else:
         status = INCONCLUSIVE
-    return Verdict(status, f"{panel}={x:g}: {a} {_ms(ya[i])} vs {ref} {_ms(yr[i])}; gap {_diff(m, se)}, "
-                           f"tolerance {tol:g}")
+    return Verdict(
+        status, f"{panel}={x:g}: {a} {_ms(ya[i])} vs {ref} {_ms(yr[i])}; gap {_diff(m, se)}, tolerance {tol:g}"
+    )
 
 
 def slope_near(slopes: list[float], target: float, tol: float, what: str) -> Verdict:
@@ -231,8 +247,9 @@ def slope_near(slopes: list[float], target: float, tol: float, what: str) -> Ver
         return Verdict(NOT_RUN, f"no {what} slopes")
     m, se, _ = paired(s - target)
     status = HOLDS if abs(m) <= tol else FAILS if np.all(np.abs(s - target) > tol) else INCONCLUSIVE
-    return Verdict(status, f"{what}: fitted slope {_ms(s)} over {s.size} seed(s) (Theorem 1: {target:g}, "
-                           f"tolerance ±{tol:g})")
+    return Verdict(
+        status, f"{what}: fitted slope {_ms(s)} over {s.size} seed(s) (Theorem 1: {target:g}, tolerance ±{tol:g})"
+    )
 
 
 def theory_slopes(summary: list[dict], panel: str) -> list[float]:
@@ -260,7 +277,9 @@ def _bound_holds(summary: list[dict]) -> Verdict:
         if x.size == 0:
             return Verdict(NOT_RUN, f"no bound series in panel {panel}")
         worst = max(worst, float(r.max()))
-        parts.append(f"{what}: measured / bound {r.min():.3g} .. {r.max():.3g} over {x.size} points x {r.shape[1]} seeds")
+        parts.append(
+            f"{what}: measured / bound {r.min():.3g} .. {r.max():.3g} over {x.size} points x {r.shape[1]} seeds"
+        )
     status = HOLDS if worst <= 1.0 else FAILS
     return Verdict(status, "; ".join(parts) + f"; largest ratio {worst:.3g} (the bound holds where <= 1)")
 
@@ -294,10 +313,12 @@ def _cost_decreases(summary: list[dict]) -> Verdict:
         late = abs(mean[-1] - mean[-k]) / max(mean[0] - mean[-1], 1e-12)
         signs.append(sign)
         stationary.append(late < STATIONARY)
-        parts.append(f"{method}: validation cost {_ms(y[0])} at t={x[0]:g} -> {_ms(y[-1])} at t={x[-1]:g} "
-                     f"(drop {_diff(m, se)} [{_mark(sign)}]); over the last third (t={x[-k]:g}..{x[-1]:g}) it moves "
-                     f"{late:.0%} of the drop ({'stationary' if late < STATIONARY else 'still moving'}: "
-                     f"threshold {STATIONARY:.0%})")
+        parts.append(
+            f"{method}: validation cost {_ms(y[0])} at t={x[0]:g} -> {_ms(y[-1])} at t={x[-1]:g} "
+            f"(drop {_diff(m, se)} [{_mark(sign)}]); over the last third (t={x[-k]:g}..{x[-1]:g}) it moves "
+            f"{late:.0%} of the drop ({'stationary' if late < STATIONARY else 'still moving'}: "
+            f"threshold {STATIONARY:.0%})"
+        )
     if -1 in signs:
         status = FAILS
     elif all(s == 1 for s in signs) and all(stationary):
@@ -321,8 +342,11 @@ def _trainings_converged(summary: list[dict]) -> Verdict:
         n_all += gaps.size
         parts.append(f"{method}: best - worst late validation accuracy per seed {', '.join(f'{g:.3f}' for g in gaps)}")
     status = HOLDS if n_ok == n_all else FAILS
-    return Verdict(status, f"{n_ok} of {n_all} trainings converged (tolerance {CONVERGED_TOL:g} over the last "
-                           f"{CONVERGED_WINDOW:.0%} of the steps); " + "; ".join(parts))
+    return Verdict(
+        status,
+        f"{n_ok} of {n_all} trainings converged (tolerance {CONVERGED_TOL:g} over the last "
+        f"{CONVERGED_WINDOW:.0%} of the steps); " + "; ".join(parts),
+    )
 
 
 def _csi_lower_cost(summary: list[dict]) -> Verdict:
@@ -334,8 +358,10 @@ def _csi_lower_cost(summary: list[dict]) -> Verdict:
     a = np.array([y1[-1, s1.index(s)] for s in seeds])
     b = np.array([y2[-1, s2.index(s)] for s in seeds])
     m, se, sign = paired(a - b)
-    return Verdict({1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
-                   f"final validation cost without CSI {_ms(a)}, with CSI {_ms(b)}; difference {_diff(m, se)} [{_mark(sign)}]")
+    return Verdict(
+        {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
+        f"final validation cost without CSI {_ms(a)}, with CSI {_ms(b)}; difference {_diff(m, se)} [{_mark(sign)}]",
+    )
 
 
 def _all_of(*verdicts: Verdict) -> Verdict:
@@ -352,132 +378,282 @@ def _all_of(*verdicts: Verdict) -> Verdict:
 
 Q_BEST = "The GNN without fading and noise exhibits the best performance as expected"
 Q_CONSISTENT = "The AirGNN either with or without CSI consistently outperforms the GNN with fading and noise."
-Q_CSI = ("The AirGNN with CSI exhibits a better performance than the AirGNN without CSI, when the cut-off threshold "
-         "of truncated power control strategy gamma is appropriately selected based on the channel condition.")
-Q_SEVERE = ("the AirGNN maintains a good performance in different channel conditions, while the GNN suffers more "
-            "degradation in severe channels when beta is small / large or SNR is small and yields a performance close "
-            "to a random classifier.")
-Q_FL = ("The GNN without fading and noise performs best [...] The AirGNN without CSI consistently outperforms the GNN "
-        "with fading and noise [...] The AirGNN with CSI achieves a lower velocity variance than the GNN with fading and "
-        "noise in most cases, but performs worse in communication scenarios with small beta.")
-Q_THR = ("the performance of the AirGNN with CSI decreases as the threshold gamma increases for beta = 0.5 [...] its "
-         "performance increases with the threshold gamma for beta=1.5 [...] The performance for beta = 1 first "
-         "increases with gamma and then decreases at large gamma [...] the AirGNN with CSI does not always outperform "
-         "the AirGNN without CSI")
-Q_FL_THR = ("the performance of the AirGNN with CSI improves rapidly with the decreasing of gamma for [...] beta = 0.5 "
-            "[...] Similar phenomenon is observed for [...] beta=1 [...] the performance for [...] beta=1.5 first "
-            "increases and then decreases as the threshold gamma decreases. It achieves the lowest velocity variance "
-            "at gamma = 0.4")
-Q_STAB = ("when channel conditions are stable, i.e., mean mu approaches one, standard deviation delta approaches zero, "
-          "and SNR becomes large, the GNN under channel impairments maintains a comparable classification accuracy to "
-          "that assuming ideal communications [...] However, the performance degrades when channel conditions get "
-          "worse, i.e., mu decreases, delta increases, and SNR decreases.")
-Q_THM1 = ("Theorem 1: E||H_air(S) x - H(S) x||^2 <= (C1 (1-mu)^2 + C2 delta^2) ||x||^2 + C3 eps^2 + h.o.t., "
-          "C1 = (n+K-1) C_L^2, C2 = n d C_L^2, C3 = n C_L^2, for an integral Lipschitz AirGF with |f| <= 1.")
+Q_CSI = (
+    "The AirGNN with CSI exhibits a better performance than the AirGNN without CSI, when the cut-off threshold "
+    "of truncated power control strategy gamma is appropriately selected based on the channel condition."
+)
+Q_SEVERE = (
+    "the AirGNN maintains a good performance in different channel conditions, while the GNN suffers more "
+    "degradation in severe channels when beta is small / large or SNR is small and yields a performance close "
+    "to a random classifier."
+)
+Q_FL = (
+    "The GNN without fading and noise performs best [...] The AirGNN without CSI consistently outperforms the GNN "
+    "with fading and noise [...] The AirGNN with CSI achieves a lower velocity variance than the GNN with fading and "
+    "noise in most cases, but performs worse in communication scenarios with small beta."
+)
+Q_THR = (
+    "the performance of the AirGNN with CSI decreases as the threshold gamma increases for beta = 0.5 [...] its "
+    "performance increases with the threshold gamma for beta=1.5 [...] The performance for beta = 1 first "
+    "increases with gamma and then decreases at large gamma [...] the AirGNN with CSI does not always outperform "
+    "the AirGNN without CSI"
+)
+Q_FL_THR = (
+    "the performance of the AirGNN with CSI improves rapidly with the decreasing of gamma for [...] beta = 0.5 "
+    "[...] Similar phenomenon is observed for [...] beta=1 [...] the performance for [...] beta=1.5 first "
+    "increases and then decreases as the threshold gamma decreases. It achieves the lowest velocity variance "
+    "at gamma = 0.4"
+)
+Q_STAB = (
+    "when channel conditions are stable, i.e., mean mu approaches one, standard deviation delta approaches zero, "
+    "and SNR becomes large, the GNN under channel impairments maintains a comparable classification accuracy to "
+    "that assuming ideal communications [...] However, the performance degrades when channel conditions get "
+    "worse, i.e., mu decreases, delta increases, and SNR decreases."
+)
+Q_THM1 = (
+    "Theorem 1: E||H_air(S) x - H(S) x||^2 <= (C1 (1-mu)^2 + C2 delta^2) ||x||^2 + C3 eps^2 + h.o.t., "
+    "C1 = (n+K-1) C_L^2, C2 = n d C_L^2, C3 = n C_L^2, for an integral Lipschitz AirGF with |f| <= 1."
+)
 
 
 def claims() -> list[Claim]:
     out = [
-        Claim("fig1", "The training / validation cost decreases with the iterations and approaches a stationary "
-                      "solution, with and without CSI (beta = 1).", _cost_decreases,
-              quote="We see that the training / validation cost decreases with the number of iterations t and "
-                    "approaches a stationary solution in both cases"),
-        Claim("fig1", "The convergent cost is lower with CSI than without CSI.", _csi_lower_cost,
-              quote="The convergent cost increases from the AirGNN with CSI to the one without CSI."),
-        Claim("fig1", "Every training of Fig. 1 meets the convergence criterion (validation accuracy over the last 20% "
-                      "of the steps within 0.01 of its best).", _trainings_converged, source="added",
-              quote="an audit of this reproduction: a verdict on undertrained models says nothing about the paper"),
+        Claim(
+            "fig1",
+            "The training / validation cost decreases with the iterations and approaches a stationary "
+            "solution, with and without CSI (beta = 1).",
+            _cost_decreases,
+            quote="We see that the training / validation cost decreases with the number of iterations t and "
+            "approaches a stationary solution in both cases",
+        ),
+        Claim(
+            "fig1",
+            "The convergent cost is lower with CSI than without CSI.",
+            _csi_lower_cost,
+            quote="The convergent cost increases from the AirGNN with CSI to the one without CSI.",
+        ),
+        Claim(
+            "fig1",
+            "Every training of Fig. 1 meets the convergence criterion (validation accuracy over the last 20% "
+            "of the steps within 0.01 of its best).",
+            _trainings_converged,
+            source="added",
+            quote="an audit of this reproduction: a verdict on undertrained models says nothing about the paper",
+        ),
     ]
     for fig, panel, what in (("fig2", "beta", "Rayleigh scale"), ("fig3", "snr_db", "SNR")):
         out += [
-            Claim(fig, f"The GNN with ideal communications performs best (vs {what}).",
-                  lambda s, p=panel: _all_of(*(better(s, p, "ideal", m) for m in ("gnn-air", "airgnn-nocsi", "airgnn-csi"))),
-                  quote=Q_BEST),
-            Claim(fig, f"The AirGNN without CSI consistently outperforms the GNN with fading and noise (vs {what}).",
-                  lambda s, p=panel: better(s, p, "airgnn-nocsi", "gnn-air"), quote=Q_CONSISTENT),
-            Claim(fig, f"The AirGNN with CSI consistently outperforms the GNN with fading and noise (vs {what}).",
-                  lambda s, p=panel: better(s, p, "airgnn-csi", "gnn-air"), quote=Q_CONSISTENT),
-            Claim(fig, f"The AirGNN with CSI (gamma = 0.5) performs better than without CSI (vs {what}; the paper: "
-                       "when gamma suits the channel, so tested as 'in most cases').",
-                  lambda s, p=panel: better(s, p, "airgnn-csi", "airgnn-nocsi", quantifier="most"), quote=Q_CSI),
+            Claim(
+                fig,
+                f"The GNN with ideal communications performs best (vs {what}).",
+                lambda s, p=panel: _all_of(
+                    *(better(s, p, "ideal", m) for m in ("gnn-air", "airgnn-nocsi", "airgnn-csi"))
+                ),
+                quote=Q_BEST,
+            ),
+            Claim(
+                fig,
+                f"The AirGNN without CSI consistently outperforms the GNN with fading and noise (vs {what}).",
+                lambda s, p=panel: better(s, p, "airgnn-nocsi", "gnn-air"),
+                quote=Q_CONSISTENT,
+            ),
+            Claim(
+                fig,
+                f"The AirGNN with CSI consistently outperforms the GNN with fading and noise (vs {what}).",
+                lambda s, p=panel: better(s, p, "airgnn-csi", "gnn-air"),
+                quote=Q_CONSISTENT,
+            ),
+            Claim(
+                fig,
+                f"The AirGNN with CSI (gamma = 0.5) performs better than without CSI (vs {what}; the paper: "
+                "when gamma suits the channel, so tested as 'in most cases').",
+                lambda s, p=panel: better(s, p, "airgnn-csi", "airgnn-nocsi", quantifier="most"),
+                quote=Q_CSI,
+            ),
         ]
     out += [
-        Claim("fig2", f"The AirGNN (with and without CSI) maintains a good performance over all beta: its worst "
-                      f"grid point stays above chance ({CHANCE:g}) + {GOOD_MARGIN:g}.",
-              lambda s: _all_of(worst_vs(s, "beta", "airgnn-nocsi", CHANCE + GOOD_MARGIN, above=True),
-                                worst_vs(s, "beta", "airgnn-csi", CHANCE + GOOD_MARGIN, above=True)), quote=Q_SEVERE),
-        Claim("fig2", "The GNN over the channel degrades when beta is small or large: its best beta is inside the grid, "
-                      "better than both ends.", lambda s: peak(s, "beta", "gnn-air"), quote=Q_SEVERE),
-        Claim("fig2", f"The GNN over the channel yields a performance close to a random classifier in severe channels: "
-                      f"its worst grid point is below chance + {NEAR_CHANCE:g}.",
-              lambda s: worst_vs(s, "beta", "gnn-air", CHANCE + NEAR_CHANCE, above=False), quote=Q_SEVERE),
-        Claim("fig3", "The GNN over the channel degrades as the SNR decreases.",
-              lambda s: trend(s, "snr_db", "gnn-air", +1), quote=Q_SEVERE),
-        Claim("fig4", "For beta = 0.5 the accuracy with CSI decreases as gamma grows.",
-              lambda s: trend(s, "gamma", "airgnn-csi beta=0.5", -1), quote=Q_THR),
-        Claim("fig4", "For beta = 1.5 the accuracy with CSI increases as gamma grows.",
-              lambda s: trend(s, "gamma", "airgnn-csi beta=1.5", +1), quote=Q_THR),
-        Claim("fig4", "For beta = 1 the accuracy with CSI first increases then decreases with gamma.",
-              lambda s: peak(s, "gamma", "airgnn-csi beta=1"), quote=Q_THR),
-        Claim("fig4", "The AirGNN with CSI does not always outperform the AirGNN without CSI (some (beta, gamma) "
-                      "where no-CSI is at least as good).", _csi_not_always_better, quote=Q_THR),
-        Claim("fig5", "The accuracy first increases and then decreases with the number of filters F.",
-              lambda s: _all_of(peak(s, "F", "airgnn-nocsi"), peak(s, "F", "airgnn-csi")),
-              quote="the classification accuracy first increases and then decreases with the number of filters F"),
-        Claim("fig6", "The accuracy decreases with the number of nodes n.",
-              lambda s: _all_of(trend(s, "n", "airgnn-nocsi", -1), trend(s, "n", "airgnn-csi", -1)),
-              quote="the classification accuracy decreases with the number of nodes n"),
+        Claim(
+            "fig2",
+            f"The AirGNN (with and without CSI) maintains a good performance over all beta: its worst "
+            f"grid point stays above chance ({CHANCE:g}) + {GOOD_MARGIN:g}.",
+            lambda s: _all_of(
+                worst_vs(s, "beta", "airgnn-nocsi", CHANCE + GOOD_MARGIN, above=True),
+                worst_vs(s, "beta", "airgnn-csi", CHANCE + GOOD_MARGIN, above=True),
+            ),
+            quote=Q_SEVERE,
+        ),
+        Claim(
+            "fig2",
+            "The GNN over the channel degrades when beta is small or large: its best beta is inside the grid, "
+            "better than both ends.",
+            lambda s: peak(s, "beta", "gnn-air"),
+            quote=Q_SEVERE,
+        ),
+        Claim(
+            "fig2",
+            f"The GNN over the channel yields a performance close to a random classifier in severe channels: "
+            f"its worst grid point is below chance + {NEAR_CHANCE:g}.",
+            lambda s: worst_vs(s, "beta", "gnn-air", CHANCE + NEAR_CHANCE, above=False),
+            quote=Q_SEVERE,
+        ),
+        Claim(
+            "fig3",
+            "The GNN over the channel degrades as the SNR decreases.",
+            lambda s: trend(s, "snr_db", "gnn-air", +1),
+            quote=Q_SEVERE,
+        ),
+        Claim(
+            "fig4",
+            "For beta = 0.5 the accuracy with CSI decreases as gamma grows.",
+            lambda s: trend(s, "gamma", "airgnn-csi beta=0.5", -1),
+            quote=Q_THR,
+        ),
+        Claim(
+            "fig4",
+            "For beta = 1.5 the accuracy with CSI increases as gamma grows.",
+            lambda s: trend(s, "gamma", "airgnn-csi beta=1.5", +1),
+            quote=Q_THR,
+        ),
+        Claim(
+            "fig4",
+            "For beta = 1 the accuracy with CSI first increases then decreases with gamma.",
+            lambda s: peak(s, "gamma", "airgnn-csi beta=1"),
+            quote=Q_THR,
+        ),
+        Claim(
+            "fig4",
+            "The AirGNN with CSI does not always outperform the AirGNN without CSI (some (beta, gamma) "
+            "where no-CSI is at least as good).",
+            _csi_not_always_better,
+            quote=Q_THR,
+        ),
+        Claim(
+            "fig5",
+            "The accuracy first increases and then decreases with the number of filters F.",
+            lambda s: _all_of(peak(s, "F", "airgnn-nocsi"), peak(s, "F", "airgnn-csi")),
+            quote="the classification accuracy first increases and then decreases with the number of filters F",
+        ),
+        Claim(
+            "fig6",
+            "The accuracy decreases with the number of nodes n.",
+            lambda s: _all_of(trend(s, "n", "airgnn-nocsi", -1), trend(s, "n", "airgnn-csi", -1)),
+            quote="the classification accuracy decreases with the number of nodes n",
+        ),
     ]
     for fig, panel, what in (("fig7", "beta", "Rayleigh scale"), ("fig8", "snr_db", "SNR")):
         out += [
-            Claim(fig, f"Flocking: the GNN without fading and noise performs best (lowest velocity variance; vs {what}).",
-                  lambda s, p=panel: _all_of(*(better(s, p, "ideal", m, higher=False)
-                                               for m in ("gnn-air", "airgnn-nocsi", "airgnn-csi"))), quote=Q_FL),
-            Claim(fig, f"Flocking: the AirGNN without CSI consistently outperforms the GNN with fading and noise (vs {what}).",
-                  lambda s, p=panel: better(s, p, "airgnn-nocsi", "gnn-air", higher=False), quote=Q_FL),
-            Claim(fig, f"Flocking: the AirGNN with CSI beats the GNN with fading and noise in most cases (vs {what}).",
-                  lambda s, p=panel: better(s, p, "airgnn-csi", "gnn-air", higher=False, quantifier="most"), quote=Q_FL),
+            Claim(
+                fig,
+                f"Flocking: the GNN without fading and noise performs best (lowest velocity variance; vs {what}).",
+                lambda s, p=panel: _all_of(
+                    *(better(s, p, "ideal", m, higher=False) for m in ("gnn-air", "airgnn-nocsi", "airgnn-csi"))
+                ),
+                quote=Q_FL,
+            ),
+            Claim(
+                fig,
+                f"Flocking: the AirGNN without CSI consistently outperforms the GNN with fading and noise (vs {what}).",
+                lambda s, p=panel: better(s, p, "airgnn-nocsi", "gnn-air", higher=False),
+                quote=Q_FL,
+            ),
+            Claim(
+                fig,
+                f"Flocking: the AirGNN with CSI beats the GNN with fading and noise in most cases (vs {what}).",
+                lambda s, p=panel: better(s, p, "airgnn-csi", "gnn-air", higher=False, quantifier="most"),
+                quote=Q_FL,
+            ),
         ]
     out += [
-        Claim("fig7", "Flocking: the AirGNN with CSI (gamma = 0.5) performs worse than the GNN with fading and noise "
-                      "at small beta.", _csi_worse_small_beta, quote=Q_FL),
-        Claim("fig9", "Flocking, beta = 0.5: the velocity variance with CSI improves (decreases) as gamma decreases.",
-              lambda s: trend(s, "gamma", "airgnn-csi beta=0.5", +1), quote=Q_FL_THR),
-        Claim("fig9", "Flocking, beta = 1: the same (improves as gamma decreases).",
-              lambda s: trend(s, "gamma", "airgnn-csi beta=1", +1), quote=Q_FL_THR),
-        Claim("fig9", "Flocking, beta = 1.5: the velocity variance first improves then worsens as gamma decreases "
-                      "(an interior best gamma; the paper: 0.4).",
-              lambda s: peak(s, "gamma", "airgnn-csi beta=1.5", higher=False), quote=Q_FL_THR),
-        Claim("fig10", "Stability: at the mildest point of each sweep (largest mu, smallest delta, largest SNR; the other "
-                       "two at mu = 0.9, delta = 0.1, SNR 50 dB) the ideal-trained GNN keeps an accuracy comparable "
-                       "to ideal communications (within 0.02).",
-              lambda s: _all_of(close_at(s, "mu", _end(s, "mu", max), "gnn-air", "ideal", 0.02),
-                                close_at(s, "delta", _end(s, "delta", min), "gnn-air", "ideal", 0.02),
-                                close_at(s, "snr_db", _end(s, "snr_db", max), "gnn-air", "ideal", 0.02)), quote=Q_STAB),
-        Claim("fig10", "Stability: the accuracy degrades as mu decreases, as delta increases and as the SNR decreases.",
-              lambda s: _all_of(trend(s, "mu", "gnn-air", +1), trend(s, "delta", "gnn-air", -1),
-                                trend(s, "snr_db", "gnn-air", +1)), quote=Q_STAB),
-        Claim("fig10", "Stability, each sweep with the other fading parameter ideal (delta = 0 for the mu sweep, mu = 1 "
-                       "for the delta and SNR sweeps): comparable to ideal at the mildest point (within 0.02).",
-              lambda s: _all_of(close_at(s, "mu", _end(s, "mu", max), "gnn-air delta=0", "ideal", 0.02),
-                                close_at(s, "delta", _end(s, "delta", min), "gnn-air mu=1", "ideal", 0.02),
-                                close_at(s, "snr_db", _end(s, "snr_db", max), "gnn-air mu=1,delta=0", "ideal", 0.02)),
-              source="added", quote="separates the effects: around the paper's default mu = 0.9 a gain bias alone "
-                                    "moves this task's features past its class margins"),
-        Claim("fig10", "Stability, the same sweeps: the accuracy degrades as mu decreases, as delta increases and as the "
-                       "SNR decreases.",
-              lambda s: _all_of(trend(s, "mu", "gnn-air delta=0", +1), trend(s, "delta", "gnn-air mu=1", -1),
-                                trend(s, "snr_db", "gnn-air mu=1,delta=0", +1)),
-              source="added", quote="as above"),
-        Claim("fig11", "Theorem 1: the measured E||H_air x - H x||^2 is below the bound's leading terms with the paper's "
-                       "constants C1, C2, C3 (a filter with |f| <= 1 on [-1, 1]^K, symmetric fading; theory.py).",
-              _bound_holds, quote=Q_THM1),
+        Claim(
+            "fig7",
+            "Flocking: the AirGNN with CSI (gamma = 0.5) performs worse than the GNN with fading and noise "
+            "at small beta.",
+            _csi_worse_small_beta,
+            quote=Q_FL,
+        ),
+        Claim(
+            "fig9",
+            "Flocking, beta = 0.5: the velocity variance with CSI improves (decreases) as gamma decreases.",
+            lambda s: trend(s, "gamma", "airgnn-csi beta=0.5", +1),
+            quote=Q_FL_THR,
+        ),
+        Claim(
+            "fig9",
+            "Flocking, beta = 1: the same (improves as gamma decreases).",
+            lambda s: trend(s, "gamma", "airgnn-csi beta=1", +1),
+            quote=Q_FL_THR,
+        ),
+        Claim(
+            "fig9",
+            "Flocking, beta = 1.5: the velocity variance first improves then worsens as gamma decreases "
+            "(an interior best gamma; the paper: 0.4).",
+            lambda s: peak(s, "gamma", "airgnn-csi beta=1.5", higher=False),
+            quote=Q_FL_THR,
+        ),
+        Claim(
+            "fig10",
+            "Stability: at the mildest point of each sweep (largest mu, smallest delta, largest SNR; the other "
+            "two at mu = 0.9, delta = 0.1, SNR 50 dB) the ideal-trained GNN keeps an accuracy comparable "
+            "to ideal communications (within 0.02).",
+            lambda s: _all_of(
+                close_at(s, "mu", _end(s, "mu", max), "gnn-air", "ideal", 0.02),
+                close_at(s, "delta", _end(s, "delta", min), "gnn-air", "ideal", 0.02),
+                close_at(s, "snr_db", _end(s, "snr_db", max), "gnn-air", "ideal", 0.02),
+            ),
+            quote=Q_STAB,
+        ),
+        Claim(
+            "fig10",
+            "Stability: the accuracy degrades as mu decreases, as delta increases and as the SNR decreases.",
+            lambda s: _all_of(
+                trend(s, "mu", "gnn-air", +1), trend(s, "delta", "gnn-air", -1), trend(s, "snr_db", "gnn-air", +1)
+            ),
+            quote=Q_STAB,
+        ),
+        Claim(
+            "fig10",
+            "Stability, each sweep with the other fading parameter ideal (delta = 0 for the mu sweep, mu = 1 "
+            "for the delta and SNR sweeps): comparable to ideal at the mildest point (within 0.02).",
+            lambda s: _all_of(
+                close_at(s, "mu", _end(s, "mu", max), "gnn-air delta=0", "ideal", 0.02),
+                close_at(s, "delta", _end(s, "delta", min), "gnn-air mu=1", "ideal", 0.02),
+                close_at(s, "snr_db", _end(s, "snr_db", max), "gnn-air mu=1,delta=0", "ideal", 0.02),
+            ),
+            source="added",
+            quote="separates the effects: around the paper's default mu = 0.9 a gain bias alone "
+            "moves this task's features past its class margins",
+        ),
+        Claim(
+            "fig10",
+            "Stability, the same sweeps: the accuracy degrades as mu decreases, as delta increases and as the "
+            "SNR decreases.",
+            lambda s: _all_of(
+                trend(s, "mu", "gnn-air delta=0", +1),
+                trend(s, "delta", "gnn-air mu=1", -1),
+                trend(s, "snr_db", "gnn-air mu=1,delta=0", +1),
+            ),
+            source="added",
+            quote="as above",
+        ),
+        Claim(
+            "fig11",
+            "Theorem 1: the measured E||H_air x - H x||^2 is below the bound's leading terms with the paper's "
+            "constants C1, C2, C3 (a filter with |f| <= 1 on [-1, 1]^K, symmetric fading; theory.py).",
+            _bound_holds,
+            quote=Q_THM1,
+        ),
     ]
     for panel, what in THEORY_PANELS:
-        out.append(Claim("fig11", f"The measured deviation grows quadratically in {what} (log-log slope 2 within ±0.25).",
-                         lambda s, p=panel, w=what: slope_near(theory_slopes(s, p), 2.0, 0.25, w), source="added",
-                         quote="a check of the simulation, not of the theorem: by a Taylor expansion the slope is 2 "
-                               "for any filter"))
+        out.append(
+            Claim(
+                "fig11",
+                f"The measured deviation grows quadratically in {what} (log-log slope 2 within ±0.25).",
+                lambda s, p=panel, w=what: slope_near(theory_slopes(s, p), 2.0, 0.25, w),
+                source="added",
+                quote="a check of the simulation, not of the theorem: by a Taylor expansion the slope is 2 "
+                "for any filter",
+            )
+        )
     return out
 
 

@@ -29,24 +29,48 @@ FLOCKING_FIGURES = ("fig7", "fig8", "fig9")
 
 def register(sub: Any, bench_sub: Any) -> None:
     register_bench(bench_sub)
-    p = sub.add_parser("reproduce", help="run the paper's experiments (Sec. VII): sweeps, figures, REPORT.md",
-                       description="Reproduce the figures of Sec. VII as cached units; writes CSV + PNG per figure "
-                                   "and DIR/REPORT.md. A rerun skips done units; an interrupted run resumes.")
-    p.add_argument("figures", nargs="*", default=["all"], metavar="FIGURE",
-                   help=f"figures to reproduce: {', '.join(F.FIGURE_NAMES)} (or 1..11), or all (default)")
-    p.add_argument("--scale", default="quick", choices=tuple(F.SCALES),
-                   help="quick (smoke scale, minutes on a CPU; default), standard (converged trainings, the "
-                        "committed reference results), long (standard with twice the steps: the check of a "
-                        "verdict against the training budget), paper (Sec. VII sizes, 10 seeds), tiny (tests only)")
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments (Sec. VII): sweeps, figures, REPORT.md",
+        description="Reproduce the figures of Sec. VII as cached units; writes CSV + PNG per figure "
+        "and DIR/REPORT.md. A rerun skips done units; an interrupted run resumes.",
+    )
+    p.add_argument(
+        "figures",
+        nargs="*",
+        default=["all"],
+        metavar="FIGURE",
+        help=f"figures to reproduce: {', '.join(F.FIGURE_NAMES)} (or 1..11), or all (default)",
+    )
+    p.add_argument(
+        "--scale",
+        default="quick",
+        choices=tuple(F.SCALES),
+        help="quick (smoke scale, minutes on a CPU; default), standard (converged trainings, the "
+        "committed reference results), long (standard with twice the steps: the check of a "
+        "verdict against the training budget), paper (Sec. VII sizes, 10 seeds), tiny (tests only)",
+    )
     p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="units in flight: worker processes of the local pool, or Ray tasks (default 1)")
-    p.add_argument("--executor", default="local", choices=EXECUTORS,
-                   help="local: a pool of --jobs processes on this machine (default); ray: every unit a Ray task "
-                        f"(one CPU, one GPU with --device cuda) on a Ray cluster (needs {RAY_EXTRA})")
-    p.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="with --executor ray: the cluster to join (auto, or HOST:PORT of the head); default: "
-                        "start a local Ray instance of --jobs CPUs")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="units in flight: worker processes of the local pool, or Ray tasks (default 1)",
+    )
+    p.add_argument(
+        "--executor",
+        default="local",
+        choices=EXECUTORS,
+        help="local: a pool of --jobs processes on this machine (default); ray: every unit a Ray task "
+        f"(one CPU, one GPU with --device cuda) on a Ray cluster (needs {RAY_EXTRA})",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="with --executor ray: the cluster to join (auto, or HOST:PORT of the head); default: "
+        "start a local Ray instance of --jobs CPUs",
+    )
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
@@ -77,8 +101,11 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 def command_line() -> str:
     """The reproduce command as typed (``airgnn-mesh reproduce ...``)."""
-    return " ".join(["airgnn-mesh", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("airgnn-mesh") else \
-        " ".join(["airgnn-mesh", "reproduce", *(a for a in sys.argv[1:] if a != "reproduce")])
+    return (
+        " ".join(["airgnn-mesh", *sys.argv[1:]])
+        if sys.argv and sys.argv[0].endswith("airgnn-mesh")
+        else " ".join(["airgnn-mesh", "reproduce", *(a for a in sys.argv[1:] if a != "reproduce")])
+    )
 
 
 def code_revision() -> str:
@@ -86,8 +113,13 @@ def code_revision() -> str:
     import subprocess
 
     try:
-        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], cwd=Path(__file__).parent,
-                           capture_output=True, text=True, timeout=10)
+        r = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
@@ -147,29 +179,51 @@ def handler(args: Any) -> int:
         if unknown and not known:
             print(f"no estimate: no cached unit of {', '.join(unknown)} to time (run a few units first)")
         else:
-            print(f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
-                  + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else ""))
+            print(
+                f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
+                + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else "")
+            )
         return 0
     if args.jobs == 1 and args.executor == "local":
         import torch
 
         torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
-    call = {"command": command_line(), "revision": code_revision(), "figures": figures, "scale": scale.name,
-            "seeds": n_seeds, "jobs": args.jobs, "executor": args.executor, "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "status": "running"}
+    call = {
+        "command": command_line(),
+        "revision": code_revision(),
+        "figures": figures,
+        "scale": scale.name,
+        "seeds": n_seeds,
+        "jobs": args.jobs,
+        "executor": args.executor,
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "status": "running",
+    }
     index = log_call(out, call)
     t0 = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the sweep like Ctrl-C
     try:
-        res = run_sweep(b.units, out, jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
-                        device=args.device)
+        res = run_sweep(
+            b.units, out, jobs=args.jobs, executor=args.executor, ray_address=args.ray_address, device=args.device
+        )
     except BaseException:
         log_call(out, {**call, "status": "interrupted", "wall_seconds": time.perf_counter() - t0}, index)
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
-    log_call(out, {**call, "status": "failed" if (res.failed or res.blocked) else "finished", "wall_seconds": wall,
-                   "units_computed": res.computed, "units_cached": res.cached, "units_failed": len(res.failed)}, index)
+    log_call(
+        out,
+        {
+            **call,
+            "status": "failed" if (res.failed or res.blocked) else "finished",
+            "wall_seconds": wall,
+            "units_computed": res.computed,
+            "units_cached": res.cached,
+            "units_failed": len(res.failed),
+        },
+        index,
+    )
     for fig in figures:
         spec = F.FIGURES[fig]
         pts = [p for p in b.points if p.figure == fig]
@@ -183,21 +237,34 @@ def handler(args: Any) -> int:
         done = [read_result(out, k) for k in keys if is_done(out, k)]
         compute = sum(r.get("seconds", 0.0) for r in done)
         trainings = [r for r in done if "convergence" in r]
-        meta = {"scale": scale.name, "n_seeds": n_seeds, "units": len(keys), "compute_seconds": compute,
-                "units_done": len(done), "device": args.device, "command": call["command"],
-                "revision": call["revision"],
-                "trainings_converged": [sum(bool(r["convergence"]["converged"]) for r in trainings), len(trainings)]}
+        meta = {
+            "scale": scale.name,
+            "n_seeds": n_seeds,
+            "units": len(keys),
+            "compute_seconds": compute,
+            "units_done": len(done),
+            "device": args.device,
+            "command": call["command"],
+            "revision": call["revision"],
+            "trainings_converged": [sum(bool(r["convergence"]["converged"]) for r in trainings), len(trainings)],
+        }
         theory = [r for r in done if "constants" in r]
         if theory:
             unique = {json.dumps(r["constants"], sort_keys=True) for r in theory}  # one per seed (its graph)
             meta["theory_constants"] = [json.loads(c) for c in sorted(unique)]
         write_csv(out / f"{spec.slug}.csv", fig, summary)
         write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
-        plot_figure(out / f"{spec.slug}.png", spec, summary,
-                    subtitle=f"scale {scale.name}, {n_seeds} seed(s), mean ± std (shaded)")
+        plot_figure(
+            out / f"{spec.slug}.png",
+            spec,
+            summary,
+            subtitle=f"scale {scale.name}, {n_seeds} seed(s), mean ± std (shaded)",
+        )
     report = write_report(out)
-    print(f"reproduce: {len(figures)} figure(s), {res.computed} units computed, {res.cached} cached, "
-          f"{len(res.failed)} failed, {len(res.blocked)} blocked, wall {wall:.0f} s; wrote {report}")
+    print(
+        f"reproduce: {len(figures)} figure(s), {res.computed} units computed, {res.cached} cached, "
+        f"{len(res.failed)} failed, {len(res.blocked)} blocked, wall {wall:.0f} s; wrote {report}"
+    )
     if res.failed or res.blocked:
         for k, err in res.failed.items():
             print(f"  failed {b.units[k].label or k}: {err}", file=sys.stderr)

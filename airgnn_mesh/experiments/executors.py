@@ -23,10 +23,11 @@ import os
 import signal
 import tempfile
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .units import RESULT_NAME, WORKER_ENV, Unit, run_unit, unit_dir
 
@@ -60,8 +61,9 @@ class LocalPool:
         self._pool: ProcessPoolExecutor | None = None
 
     def __enter__(self) -> LocalPool:
-        self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
-                                         initializer=_init_worker)
+        self._pool = ProcessPoolExecutor(
+            max_workers=self.jobs, mp_context=get_context("spawn"), initializer=_init_worker
+        )
         return self
 
     def __exit__(self, exc_type: Any, *exc: Any) -> None:
@@ -120,8 +122,9 @@ def run_unit_portable(kind: str, spec: dict, deps: dict[str, dict[str, bytes]], 
 class RayPool:
     """Units as Ray tasks; ``address`` None starts (and later stops) a local instance of ``jobs`` CPUs."""
 
-    def __init__(self, root: Path, jobs: int, address: str | None = None, device: str = "cpu",
-                 compute: Callable = run_unit):
+    def __init__(
+        self, root: Path, jobs: int, address: str | None = None, device: str = "cpu", compute: Callable = run_unit
+    ):
         if not ray_available():
             raise RuntimeError(f"--executor ray needs the ray package: {RAY_EXTRA}")
         self.root, self.jobs, self.address, self.compute = Path(root), jobs, address, compute
@@ -135,21 +138,26 @@ class RayPool:
 
         if not ray.is_initialized():
             sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own; the caller's stays
-            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                      "logging_level": logging.WARNING}
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "logging_level": logging.WARNING,
+            }
             if self.address:
                 ray.init(address=self.address, **kwargs)
             else:
                 # this machine only; workers at niceness 0 like the local pool's (Ray's default, 15,
                 # starves the units whenever anything else runs on the machine: measured 54 s instead
                 # of 4 s for `import torch` next to two busy processes)
-                ray.init(num_cpus=self.jobs, _node_ip_address="127.0.0.1",
-                         _system_config={"worker_niceness": 0}, **kwargs)
+                ray.init(
+                    num_cpus=self.jobs, _node_ip_address="127.0.0.1", _system_config={"worker_niceness": 0}, **kwargs
+                )
             if threading.current_thread() is threading.main_thread():
                 signal.signal(signal.SIGTERM, sigterm)
             self._owns_ray = True
-        self._task = ray.remote(run_unit_portable).options(num_cpus=1, num_gpus=self.num_gpus,
-                                                           max_retries=RAY_MAX_RETRIES, retry_exceptions=False)
+        self._task = ray.remote(run_unit_portable).options(
+            num_cpus=1, num_gpus=self.num_gpus, max_retries=RAY_MAX_RETRIES, retry_exceptions=False
+        )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -183,8 +191,9 @@ def error_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
 
 
-def open_pool(executor: str, root: Path, jobs: int, address: str | None = None, device: str = "cpu",
-              compute: Callable = run_unit) -> LocalPool | RayPool:
+def open_pool(
+    executor: str, root: Path, jobs: int, address: str | None = None, device: str = "cpu", compute: Callable = run_unit
+) -> LocalPool | RayPool:
     """The pool named by ``--executor``."""
     if executor == "local":
         return LocalPool(root, jobs, compute)

@@ -69,28 +69,58 @@ def _logspace(a: float, b: float, n: int) -> tuple:
 SCALES = {
     # Tests: seconds per training; the numbers mean nothing.
     "tiny": Scale(
-        name="tiny", preset="quick", seeds=2,
-        sl={"data": {"n_train": 100, "n_val": 50, "n_test": 50}, "train": {"epochs": 1, "lr": 5e-3},
-            "model": {"hidden": [8, 8], "n_shifts": 2}},
-        fl={"data": {"n_train": 2, "n_val": 1, "n_test": 1, "eval_trajectories": 1, "n_steps": 10},
-            "train": {"epochs": 1}},
-        betas=(0.5, 1.5), snrs_db=(10.0, 40.0), gammas=(0.3, 0.7), gamma_betas=(0.5, 1.5), filters=(4, 8),
-        nodes=(20, 40), fl_betas=(0.5, 1.5), fl_snrs_db=(10.0, 40.0), fl_gammas=(0.3, 0.7),
-        stab_mu=(0.7, 1.0), stab_delta=(0.0, 0.3), stab_snrs_db=(10.0, 50.0),
-        theory_values=_logspace(-3, -1, 3), theory_draws=50, stab_nodes=20),
+        name="tiny",
+        preset="quick",
+        seeds=2,
+        sl={
+            "data": {"n_train": 100, "n_val": 50, "n_test": 50},
+            "train": {"epochs": 1, "lr": 5e-3},
+            "model": {"hidden": [8, 8], "n_shifts": 2},
+        },
+        fl={
+            "data": {"n_train": 2, "n_val": 1, "n_test": 1, "eval_trajectories": 1, "n_steps": 10},
+            "train": {"epochs": 1},
+        },
+        betas=(0.5, 1.5),
+        snrs_db=(10.0, 40.0),
+        gammas=(0.3, 0.7),
+        gamma_betas=(0.5, 1.5),
+        filters=(4, 8),
+        nodes=(20, 40),
+        fl_betas=(0.5, 1.5),
+        fl_snrs_db=(10.0, 40.0),
+        fl_gammas=(0.3, 0.7),
+        stab_mu=(0.7, 1.0),
+        stab_delta=(0.0, 0.3),
+        stab_snrs_db=(10.0, 50.0),
+        theory_values=_logspace(-3, -1, 3),
+        theory_draws=50,
+        stab_nodes=20,
+    ),
     # Quick: the smoke scale (CI, docs examples; its trainings are NOT converged and its verdicts
     # are not results). The paper's task and model; fewer samples, epochs, grid points and seeds,
     # and a larger learning rate (5e-3) so that 240 steps learn something (docs/reproduce.md).
     "quick": Scale(
-        name="quick", preset="quick", seeds=2,
+        name="quick",
+        preset="quick",
+        seeds=2,
         sl={"data": {"n_train": 2000, "n_val": 250, "n_test": 500}, "train": {"epochs": 6, "lr": 5e-3}},
         fl={"data": {"n_train": 15, "n_val": 5, "n_test": 5, "eval_trajectories": 5}, "train": {"epochs": 2}},
-        betas=(0.5, 0.8, 1.0, 2.0), snrs_db=(0.0, 20.0, 40.0), gammas=(0.3, 0.4, 0.5, 0.7),
-        gamma_betas=(0.5, 1.0, 1.5), filters=(8, 32, 64), nodes=(50, 100, 150),
-        fl_betas=(0.5, 1.0, 1.5), fl_snrs_db=(10.0, 20.0, 40.0), fl_gammas=(0.3, 0.5, 0.7),
-        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
+        betas=(0.5, 0.8, 1.0, 2.0),
+        snrs_db=(0.0, 20.0, 40.0),
+        gammas=(0.3, 0.4, 0.5, 0.7),
+        gamma_betas=(0.5, 1.0, 1.5),
+        filters=(8, 32, 64),
+        nodes=(50, 100, 150),
+        fl_betas=(0.5, 1.0, 1.5),
+        fl_snrs_db=(10.0, 20.0, 40.0),
+        fl_gammas=(0.3, 0.5, 0.7),
+        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0),
+        stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
         stab_snrs_db=(10.0, 20.0, 30.0, 40.0, 50.0),
-        theory_values=_logspace(-3, -1, 5), theory_draws=500),
+        theory_values=_logspace(-3, -1, 5),
+        theory_draws=500,
+    ),
     # Standard: the scale of the committed reference results (docs/reproduce/). The quick
     # preset's data (1e4 / 2.5e3 / 2.5e3 samples, the paper's sizes) and model; Adam lr 3e-3 with a
     # cosine decay over 10 epochs (2000 steps), chosen by measurement so that the trainings meet
@@ -98,35 +128,70 @@ SCALES = {
     # beta = 0.8 (E[h] = beta sqrt(pi/2) = 1) with points on both sides, gamma = 0.4, SNR to 0 dB.
     # Flocking: behaviour cloning + 2 DAgger rounds (docs/flocking.md).
     "standard": Scale(
-        name="standard", preset="quick", seeds=10,
+        name="standard",
+        preset="quick",
+        seeds=10,
         sl={"train": {"epochs": 10, "lr": 3e-3, "lr_schedule": "cosine"}},
-        fl={"data": {"n_train": 100, "n_val": 10, "n_test": 25, "eval_trajectories": 10, "dagger_rounds": 2,
-                     "dagger_trajectories": 50, "dagger_epochs": 1},
-            "train": {"epochs": 4}},
-        betas=(0.5, 0.65, 0.8, 1.0, 1.5, 2.0), snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0), gammas=(0.3, 0.4, 0.5, 0.6, 0.7),
-        gamma_betas=(0.5, 1.0, 1.5), filters=(8, 16, 32, 64), nodes=(50, 100, 150),
-        fl_betas=(0.5, 0.8, 1.0, 1.5), fl_snrs_db=(0.0, 10.0, 20.0, 40.0), fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
-        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
+        fl={
+            "data": {
+                "n_train": 100,
+                "n_val": 10,
+                "n_test": 25,
+                "eval_trajectories": 10,
+                "dagger_rounds": 2,
+                "dagger_trajectories": 50,
+                "dagger_epochs": 1,
+            },
+            "train": {"epochs": 4},
+        },
+        betas=(0.5, 0.65, 0.8, 1.0, 1.5, 2.0),
+        snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0),
+        gammas=(0.3, 0.4, 0.5, 0.6, 0.7),
+        gamma_betas=(0.5, 1.0, 1.5),
+        filters=(8, 16, 32, 64),
+        nodes=(50, 100, 150),
+        fl_betas=(0.5, 0.8, 1.0, 1.5),
+        fl_snrs_db=(0.0, 10.0, 20.0, 40.0),
+        fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
+        stab_mu=(0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0),
+        stab_delta=(0.0, 0.1, 0.2, 0.3, 0.4),
         stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
-        theory_values=_logspace(-3, -1, 5), theory_draws=2000),
+        theory_values=_logspace(-3, -1, 5),
+        theory_draws=2000,
+    ),
 }
 # Long: the standard scale with twice the steps (20 epochs, the same lr and cosine decay): the
 # check that a standard-scale verdict is not an artifact of the training budget.
 SCALES["long"] = dataclasses.replace(
-    SCALES["standard"], name="long", seeds=2,
+    SCALES["standard"],
+    name="long",
+    seeds=2,
     sl={"train": {**SCALES["standard"].sl["train"], "epochs": 20}},
-    fl={**SCALES["standard"].fl, "train": {**SCALES["standard"].fl["train"], "epochs": 8}})
+    fl={**SCALES["standard"].fl, "train": {**SCALES["standard"].fl["train"], "epochs": 8}},
+)
 SCALES |= {
     # Paper: Sec. VII sizes (the paper presets), 10 seeds; grids where the paper gives none.
     "paper": Scale(
-        name="paper", preset="paper", seeds=10, sl={}, fl={},
-        betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0), snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
-        gammas=(0.3, 0.4, 0.5, 0.6, 0.7), gamma_betas=(0.5, 1.0, 1.5), filters=(4, 8, 16, 32, 64, 128),
-        nodes=(50, 100, 150, 200, 300), fl_betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
-        fl_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0), fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
-        stab_mu=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0), stab_delta=(0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5),
+        name="paper",
+        preset="paper",
+        seeds=10,
+        sl={},
+        fl={},
+        betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0),
+        snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0),
+        gammas=(0.3, 0.4, 0.5, 0.6, 0.7),
+        gamma_betas=(0.5, 1.0, 1.5),
+        filters=(4, 8, 16, 32, 64, 128),
+        nodes=(50, 100, 150, 200, 300),
+        fl_betas=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
+        fl_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0),
+        fl_gammas=(0.2, 0.3, 0.4, 0.5, 0.6, 0.7),
+        stab_mu=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 1.0),
+        stab_delta=(0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5),
         stab_snrs_db=(0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0),
-        theory_values=_logspace(-3, -0.5, 8), theory_draws=5000),
+        theory_values=_logspace(-3, -0.5, 8),
+        theory_draws=5000,
+    ),
 }
 
 
@@ -163,31 +228,89 @@ class FigureSpec:
 
 
 FIGURES = {
-    "fig1": FigureSpec("fig1", "fig1_convergence", "Convergence of AirGNN training (beta = 1)", SL,
-                       (("train cost", "iteration t"), ("validation cost", "iteration t"),
-                        ("validation accuracy", "iteration t")), "cost / accuracy"),
-    "fig2": FigureSpec("fig2", "fig2_accuracy_vs_beta", "Source localization vs Rayleigh scale", SL,
-                       (("beta", "Rayleigh scale beta"),), "accuracy"),
-    "fig3": FigureSpec("fig3", "fig3_accuracy_vs_snr", "Source localization vs SNR", SL,
-                       (("snr_db", "SNR (dB)"),), "accuracy"),
-    "fig4": FigureSpec("fig4", "fig4_accuracy_vs_gamma", "AirGNN with CSI vs threshold gamma", SL,
-                       (("gamma", "cut-off threshold gamma"),), "accuracy"),
-    "fig5": FigureSpec("fig5", "fig5_accuracy_vs_filters", "AirGNN vs number of filters F", SL,
-                       (("F", "filters per layer F"),), "accuracy", xlog=("F",)),
-    "fig6": FigureSpec("fig6", "fig6_accuracy_vs_nodes", "AirGNN vs number of nodes n", SL,
-                       (("n", "nodes n"),), "accuracy"),
-    "fig7": FigureSpec("fig7", "fig7_flocking_vs_beta", "Flocking vs Rayleigh scale", FL,
-                       (("beta", "Rayleigh scale beta"),), "velocity variance (m^2/s^2)", ylog=True),
-    "fig8": FigureSpec("fig8", "fig8_flocking_vs_snr", "Flocking vs SNR", FL,
-                       (("snr_db", "SNR (dB)"),), "velocity variance (m^2/s^2)", ylog=True),
-    "fig9": FigureSpec("fig9", "fig9_flocking_vs_gamma", "Flocking, AirGNN with CSI vs gamma", FL,
-                       (("gamma", "cut-off threshold gamma"),), "velocity variance (m^2/s^2)", ylog=True),
-    "fig10": FigureSpec("fig10", "fig10_stability", "GNN trained ideal over a Gaussian channel (Sec. VII-C, n = 50)", SL,
-                        (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
-                        "accuracy"),
-    "fig11": FigureSpec("fig11", "fig11_theory_check", "Theorem 1: E||H_air x - H x||^2 (||x|| = 1)", "theory",
-                        (("mu", "1 - mu"), ("delta", "delta"), ("noise", "noise std eps (relative)")),
-                        "output deviation", loglog=True),
+    "fig1": FigureSpec(
+        "fig1",
+        "fig1_convergence",
+        "Convergence of AirGNN training (beta = 1)",
+        SL,
+        (("train cost", "iteration t"), ("validation cost", "iteration t"), ("validation accuracy", "iteration t")),
+        "cost / accuracy",
+    ),
+    "fig2": FigureSpec(
+        "fig2",
+        "fig2_accuracy_vs_beta",
+        "Source localization vs Rayleigh scale",
+        SL,
+        (("beta", "Rayleigh scale beta"),),
+        "accuracy",
+    ),
+    "fig3": FigureSpec(
+        "fig3", "fig3_accuracy_vs_snr", "Source localization vs SNR", SL, (("snr_db", "SNR (dB)"),), "accuracy"
+    ),
+    "fig4": FigureSpec(
+        "fig4",
+        "fig4_accuracy_vs_gamma",
+        "AirGNN with CSI vs threshold gamma",
+        SL,
+        (("gamma", "cut-off threshold gamma"),),
+        "accuracy",
+    ),
+    "fig5": FigureSpec(
+        "fig5",
+        "fig5_accuracy_vs_filters",
+        "AirGNN vs number of filters F",
+        SL,
+        (("F", "filters per layer F"),),
+        "accuracy",
+        xlog=("F",),
+    ),
+    "fig6": FigureSpec(
+        "fig6", "fig6_accuracy_vs_nodes", "AirGNN vs number of nodes n", SL, (("n", "nodes n"),), "accuracy"
+    ),
+    "fig7": FigureSpec(
+        "fig7",
+        "fig7_flocking_vs_beta",
+        "Flocking vs Rayleigh scale",
+        FL,
+        (("beta", "Rayleigh scale beta"),),
+        "velocity variance (m^2/s^2)",
+        ylog=True,
+    ),
+    "fig8": FigureSpec(
+        "fig8",
+        "fig8_flocking_vs_snr",
+        "Flocking vs SNR",
+        FL,
+        (("snr_db", "SNR (dB)"),),
+        "velocity variance (m^2/s^2)",
+        ylog=True,
+    ),
+    "fig9": FigureSpec(
+        "fig9",
+        "fig9_flocking_vs_gamma",
+        "Flocking, AirGNN with CSI vs gamma",
+        FL,
+        (("gamma", "cut-off threshold gamma"),),
+        "velocity variance (m^2/s^2)",
+        ylog=True,
+    ),
+    "fig10": FigureSpec(
+        "fig10",
+        "fig10_stability",
+        "GNN trained ideal over a Gaussian channel (Sec. VII-C, n = 50)",
+        SL,
+        (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
+        "accuracy",
+    ),
+    "fig11": FigureSpec(
+        "fig11",
+        "fig11_theory_check",
+        "Theorem 1: E||H_air x - H x||^2 (||x|| = 1)",
+        "theory",
+        (("mu", "1 - mu"), ("delta", "delta"), ("noise", "noise std eps (relative)")),
+        "output deviation",
+        loglog=True,
+    ),
 }
 FIGURE_NAMES = tuple(FIGURES)
 ENTROPY_SUFFIX = ":entropy"
@@ -238,8 +361,15 @@ class Builder:
         self.units.setdefault(unit.key, unit)
         return unit.key
 
-    def train(self, task: str, mode: str, seed: int, channel: dict | None = None, model: dict | None = None,
-              data: dict | None = None) -> str:
+    def train(
+        self,
+        task: str,
+        mode: str,
+        seed: int,
+        channel: dict | None = None,
+        model: dict | None = None,
+        data: dict | None = None,
+    ) -> str:
         """The key of a training unit (the ideal GNN ignores ``channel``)."""
         ov: dict[str, dict[str, Any]] = copy.deepcopy(self.scale.sl if task == SL else self.scale.fl)
         for section, extra in (("model", model), ("data", data), ("channel", None if mode == "ideal" else channel)):
@@ -253,8 +383,11 @@ class Builder:
         cfg = self._resolved[memo]
         spec = {"task": task, "mode": mode, "seed": int(seed), "config": cfg}
         label = f"train {task} {mode} seed={seed} " + " ".join(
-            f"{k}={v}" for s in ("channel", "model", "data") for k, v in (ov.get(s) or {}).items()
-            if s != "data" or k == "n_nodes")
+            f"{k}={v}"
+            for s in ("channel", "model", "data")
+            for k, v in (ov.get(s) or {}).items()
+            if s != "data" or k == "n_nodes"
+        )
         return self._add(Unit("train", spec, label=label.strip()))
 
     def evaluate(self, task: str, train_key: str, channel: dict, test_channel: str = "nocsi") -> str:
@@ -266,8 +399,9 @@ class Builder:
         self.points.append(Point(figure, panel, float(x), method, int(seed), key, metric))
         if figure in FIGURES and FIGURES[figure].task == SL and metric == "value":
             # source localization: also the entropy of the predicted classes (degenerate baselines)
-            self.points.append(Point(figure, entropy_panel(panel), float(x), method, int(seed), key,
-                                     "prediction_entropy"))
+            self.points.append(
+                Point(figure, entropy_panel(panel), float(x), method, int(seed), key, "prediction_entropy")
+            )
 
     # ---- figures ---------------------------------------------------------------------------
     def four_methods(self, fig: str, task: str, panel: str, param: str, grid: tuple) -> None:
@@ -289,8 +423,14 @@ class Builder:
             for b in self.scale.gamma_betas:
                 nocsi = self.train(task, "airgnn-nocsi", s, {"beta": b})
                 for g in gammas:
-                    self.point(fig, "gamma", g, f"airgnn-csi beta={b:g}", s,
-                               self.train(task, "airgnn-csi", s, {"beta": b, "gamma": g}))
+                    self.point(
+                        fig,
+                        "gamma",
+                        g,
+                        f"airgnn-csi beta={b:g}",
+                        s,
+                        self.train(task, "airgnn-csi", s, {"beta": b, "gamma": g}),
+                    )
                     self.point(fig, "gamma", g, f"airgnn-nocsi beta={b:g}", s, nocsi)
 
     def build(self, fig: str) -> None:
@@ -327,8 +467,11 @@ class Builder:
                 ideal = self.train(SL, "ideal", s, data={"n_nodes": sc.stab_nodes})
                 # the paper's sweeps (the other two parameters at their defaults), and each sweep
                 # again with the other fading parameter at its ideal value (delta = 0 resp. mu = 1)
-                for panel, grid, mild in (("mu", sc.stab_mu, {"delta": 0.0}), ("delta", sc.stab_delta, {"mu": 1.0}),
-                                          ("snr_db", sc.stab_snrs_db, {"mu": 1.0, "delta": 0.0})):
+                for panel, grid, mild in (
+                    ("mu", sc.stab_mu, {"delta": 0.0}),
+                    ("delta", sc.stab_delta, {"mu": 1.0}),
+                    ("snr_db", sc.stab_snrs_db, {"mu": 1.0, "delta": 0.0}),
+                ):
                     tag = "gnn-air " + ",".join(f"{k}={v:g}" for k, v in mild.items())
                     for v in grid:
                         self.point(fig, panel, v, "gnn-air", s, self.evaluate(SL, ideal, {**base, panel: v}))
@@ -337,9 +480,16 @@ class Builder:
         elif fig == "fig11":
             for s in self.seeds:
                 for panel in ("mu", "delta", "noise"):
-                    spec = {"sweep": panel, "values": list(sc.theory_values), "seed": int(s),
-                            "n_nodes": sc.stab_nodes, "n_shifts": 5, "n_draws": sc.theory_draws,
-                            "filter": "alpha_k = 2^-(k+1)", "fading": "reciprocal"}  # theory.py's setting
+                    spec = {
+                        "sweep": panel,
+                        "values": list(sc.theory_values),
+                        "seed": int(s),
+                        "n_nodes": sc.stab_nodes,
+                        "n_shifts": 5,
+                        "n_draws": sc.theory_draws,
+                        "filter": "alpha_k = 2^-(k+1)",
+                        "fading": "reciprocal",
+                    }  # theory.py's setting
                     key = self._add(Unit("theory", spec, label=f"theory {panel} seed={s}"))
                     self.point(fig, panel, 0, "measured", s, key, "series:deviation")
                     self.point(fig, panel, 0, "bound", s, key, "series:bound")

@@ -13,8 +13,15 @@ import numpy as np
 from .figures import METHOD_LABELS, FigureSpec
 from .theory import PREDICTED_SLOPE, fit_loglog_slope
 
-COLORS = {"ideal": "k", "gnn-air": "tab:red", "airgnn-nocsi": "tab:blue", "airgnn-csi": "tab:green",
-          "measured": "tab:purple", "bound": "tab:gray", "expert": "0.45"}
+COLORS = {
+    "ideal": "k",
+    "gnn-air": "tab:red",
+    "airgnn-nocsi": "tab:blue",
+    "airgnn-csi": "tab:green",
+    "measured": "tab:purple",
+    "bound": "tab:gray",
+    "expert": "0.45",
+}
 BETA_COLORS = ["tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple"]
 
 

@@ -53,18 +53,28 @@ def results_block(report_dir: Path, link: str) -> str:
         if fig not in summaries:
             continue
         m = metas[fig]
-        what, extra, methods = (("Flocking, velocity variance in m^2/s^2, lower is better",
-                                 "50 robots, mean over time and test trajectories", (*METHODS, "expert"))
-                                if fig in ("fig7", "fig8") else
-                                ("Source localization, per-node test accuracy", "chance is 0.1", METHODS))
+        what, extra, methods = (
+            (
+                "Flocking, velocity variance in m^2/s^2, lower is better",
+                "50 robots, mean over time and test trajectories",
+                (*METHODS, "expert"),
+            )
+            if fig in ("fig7", "fig8")
+            else ("Source localization, per-node test accuracy", "chance is 0.1", METHODS)
+        )
         lines += ["", f"{what} (mean ± std over {m['n_seeds']} seeds, {m['scale']} scale; {setting}; {extra}):", ""]
         lines += _curve_table(summaries[fig], panel, xlabel, methods)
     verdicts = evaluate_claims(summaries)
     paper = [v for c, v in verdicts if c.source == "paper"]
     plural = {"holds": "hold", "does not hold": "do not hold"}
     counts = ", ".join(f"{sum(v.status == s for v in paper)} {plural.get(s, s)}" for s in STATUSES)
-    lines += ["", f"The paper's {len(paper)} claims of Sec. VII on these outputs: {counts} "
-                  f"([REPORT.md]({link}), generated with the figures).", "", END]
+    lines += [
+        "",
+        f"The paper's {len(paper)} claims of Sec. VII on these outputs: {counts} "
+        f"([REPORT.md]({link}), generated with the figures).",
+        "",
+        END,
+    ]
     return "\n".join(lines)
 
 

@@ -11,8 +11,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .claims import (DEGENERATE_ENTROPY, FAILS, HOLDS, INCONCLUSIVE, NEAR_CHANCE, NOT_RUN, STATUSES, THEORY_PANELS,
-                     UNTESTABLE, Z, bound_ratios, evaluate_claims, theory_slopes)
+from .claims import (
+    DEGENERATE_ENTROPY,
+    FAILS,
+    HOLDS,
+    INCONCLUSIVE,
+    NEAR_CHANCE,
+    NOT_RUN,
+    STATUSES,
+    THEORY_PANELS,
+    UNTESTABLE,
+    Z,
+    bound_ratios,
+    evaluate_claims,
+    theory_slopes,
+)
 from .figures import FIGURE_NAMES, FIGURES
 from .tables import read_summary_json
 
@@ -38,29 +51,46 @@ def load_summaries(out: Path) -> tuple[dict[str, list[dict]], dict[str, dict]]:
 def _counts(verdicts: list, source: str | None = None) -> str:
     sel = [v for c, v in verdicts if source is None or c.source == source]
     n = {s: sum(1 for v in sel if v.status == s) for s in STATUSES}
-    return (f"**{n[HOLDS]} hold**, **{n[FAILS]} do not hold**, **{n[INCONCLUSIVE]} inconclusive**, "
-            f"**{n[UNTESTABLE]} untestable**, {n[NOT_RUN]} not run")
+    return (
+        f"**{n[HOLDS]} hold**, **{n[FAILS]} do not hold**, **{n[INCONCLUSIVE]} inconclusive**, "
+        f"**{n[UNTESTABLE]} untestable**, {n[NOT_RUN]} not run"
+    )
 
 
 def _theory_section(summary: list[dict], meta: dict) -> list[str]:
-    lines = ["## Theory check (Fig. 11)", "",
-             "Theorem 1's right side (leading terms, the paper's constants) against the measured left side, for "
-             "the filter alpha_k = 2^-(k+1) (|f| <= 1 - 2^-6 on [-1, 1]^5; C_L on that domain) and symmetric fading "
-             "(`airgnn_mesh/experiments/theory.py`). Constants (each seed has its own SBM graph, n = 50; one row per distinct set):", ""]
+    lines = [
+        "## Theory check (Fig. 11)",
+        "",
+        "Theorem 1's right side (leading terms, the paper's constants) against the measured left side, for "
+        "the filter alpha_k = 2^-(k+1) (|f| <= 1 - 2^-6 on [-1, 1]^5; C_L on that domain) and symmetric fading "
+        "(`airgnn_mesh/experiments/theory.py`). Constants (each seed has its own SBM graph, n = 50; one row "
+        "per distinct set):",
+        "",
+    ]
     consts = meta.get("theory_constants") or []
     if consts:
-        lines += ["| C_L | C1 = (n+K-1) C_L^2 | C2 = n d C_L^2 | C3 = n C_L^2 | max degree d | eps_abs / eps |",
-                  "|---|---|---|---|---|---|"]
-        lines += [f"| {c['C_L']:.4g} | {c['C1']:.4g} | {c['C2']:.4g} | {c['C3']:.4g} | {c['max_degree']} "
-                  f"| {c['eps_abs_factor']:.4g} |" for c in consts]
+        lines += [
+            "| C_L | C1 = (n+K-1) C_L^2 | C2 = n d C_L^2 | C3 = n C_L^2 | max degree d | eps_abs / eps |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {c['C_L']:.4g} | {c['C1']:.4g} | {c['C2']:.4g} | {c['C3']:.4g} | {c['max_degree']} "
+            f"| {c['eps_abs_factor']:.4g} |"
+            for c in consts
+        ]
         lines.append("")
     for panel, what in THEORY_PANELS:
         x, r = bound_ratios(summary, panel)
         if x.size:
-            lines.append(f"* {what}: measured / bound per point (seed mean) "
-                         + ", ".join(f"{xi:g}: {ri:.3g}" for xi, ri in zip(x, r.mean(axis=1))))
-    lines += ["", "Log-log least-squares slope of the measured deviation per seed (2 for any filter, to leading order):",
-              ""]
+            lines.append(
+                f"* {what}: measured / bound per point (seed mean) "
+                + ", ".join(f"{xi:g}: {ri:.3g}" for xi, ri in zip(x, r.mean(axis=1)))
+            )
+    lines += [
+        "",
+        "Log-log least-squares slope of the measured deviation per seed (2 for any filter, to leading order):",
+        "",
+    ]
     for panel, what in THEORY_PANELS:
         s = theory_slopes(summary, panel)
         if s:
@@ -86,13 +116,19 @@ def _expert_section(summaries: dict[str, list[dict]]) -> list[str]:
     seeds = sorted(set(learned) & set(expert))
     ratio = np.array([learned[s] / expert[s] for s in seeds])
     lv, ev = np.array([learned[s] for s in seeds]), np.array([expert[s] for s in seeds])
-    return ["## Flocking: the learned controller against the expert", "",
-            "Velocity variance (m^2/s^2, mean over the trajectory and the test trajectories) of the GNN trained and "
-            "tested on the ideal channel, and of the expert rolled out from the same test states (the expert sees every "
-            f"robot, the GNN its K-hop neighbourhood), over {len(seeds)} seed(s):", "",
-            f"* learned: {lv.mean():.4f} ± {lv.std(ddof=1) if lv.size > 1 else 0.0:.4f}; expert: {ev.mean():.4f} ± "
-            f"{ev.std(ddof=1) if ev.size > 1 else 0.0:.4f}; learned / expert per seed: "
-            + ", ".join(f"{v:.3f}" for v in ratio) + f" (mean {ratio.mean():.3f})", ""]
+    return [
+        "## Flocking: the learned controller against the expert",
+        "",
+        "Velocity variance (m^2/s^2, mean over the trajectory and the test trajectories) of the GNN trained and "
+        "tested on the ideal channel, and of the expert rolled out from the same test states (the expert sees every "
+        f"robot, the GNN its K-hop neighbourhood), over {len(seeds)} seed(s):",
+        "",
+        f"* learned: {lv.mean():.4f} ± {lv.std(ddof=1) if lv.size > 1 else 0.0:.4f}; expert: {ev.mean():.4f} ± "
+        f"{ev.std(ddof=1) if ev.size > 1 else 0.0:.4f}; learned / expert per seed: "
+        + ", ".join(f"{v:.3f}" for v in ratio)
+        + f" (mean {ratio.mean():.3f})",
+        "",
+    ]
 
 
 def _calls_section(out: Path) -> list[str]:
@@ -100,13 +136,21 @@ def _calls_section(out: Path) -> list[str]:
     if not path.is_file():
         return []
     calls = json.loads(path.read_text())
-    lines = ["## Calls", "", "Every `reproduce` call into this directory (a unit computed once is cached for later calls):",
-             "", "| started | command | code revision | units computed | wall | status |", "|---|---|---|---|---|---|"]
+    lines = [
+        "## Calls",
+        "",
+        "Every `reproduce` call into this directory (a unit computed once is cached for later calls):",
+        "",
+        "| started | command | code revision | units computed | wall | status |",
+        "|---|---|---|---|---|---|",
+    ]
     for c in calls:
         wall = c.get("wall_seconds")
-        lines.append(f"| {c.get('started', '?')} | `{_cell(c.get('command', '?'))}` | {c.get('revision', '?')} "
-                     f"| {c.get('units_computed', '-')} | {'-' if wall is None else f'{wall / 60:.1f} min'} "
-                     f"| {c.get('status', '?')} |")
+        lines.append(
+            f"| {c.get('started', '?')} | `{_cell(c.get('command', '?'))}` | {c.get('revision', '?')} "
+            f"| {c.get('units_computed', '-')} | {'-' if wall is None else f'{wall / 60:.1f} min'} "
+            f"| {c.get('status', '?')} |"
+        )
     return lines + [""]
 
 
@@ -135,10 +179,12 @@ def write_report(out: Path) -> Path:
             m = metas[name]
             conv = m.get("trainings_converged")
             conv_s = f"{conv[0]} of {conv[1]}" if conv and conv[1] else "-"
-            lines.append(f"| {name}: {_cell(spec.title)} | {m.get('scale')} | {m.get('n_seeds')} | {m.get('units')} "
-                         f"| {conv_s} | {m.get('compute_seconds', 0):.0f} | `{_cell(str(m.get('command', '-')))}` "
-                         f"| {m.get('revision', '-')} | [{spec.slug}.csv]({spec.slug}.csv) "
-                         f"| [{spec.slug}.png]({spec.slug}.png) |")
+            lines.append(
+                f"| {name}: {_cell(spec.title)} | {m.get('scale')} | {m.get('n_seeds')} | {m.get('units')} "
+                f"| {conv_s} | {m.get('compute_seconds', 0):.0f} | `{_cell(str(m.get('command', '-')))}` "
+                f"| {m.get('revision', '-')} | [{spec.slug}.csv]({spec.slug}.csv) "
+                f"| [{spec.slug}.png]({spec.slug}.png) |"
+            )
         else:
             why = skipped.get(name, "not run")
             lines.append(f"| {name}: {_cell(spec.title)} | - | - | - | - | - | - | - | - | {why} |")
@@ -171,8 +217,12 @@ def write_report(out: Path) -> Path:
     lines += ["", "### Evidence", ""]
     for i, (c, v) in enumerate(verdicts, 1):
         why = "the paper: " if c.source == "paper" else "added: "
-        lines += [f"{i}. **{v.status}** ({c.figure}, {c.source}) {c.text}", f"   - {why}\"{c.quote}\"" if c.source == "paper"
-                  else f"   - {why}{c.quote}", f"   - {v.evidence}", ""]
+        lines += [
+            f"{i}. **{v.status}** ({c.figure}, {c.source}) {c.text}",
+            f'   - {why}"{c.quote}"' if c.source == "paper" else f"   - {why}{c.quote}",
+            f"   - {v.evidence}",
+            "",
+        ]
     if skipped:
         lines += ["## Not run", "", *[f"* {k}: {v}" for k, v in skipped.items()], ""]
     path = out / "REPORT.md"

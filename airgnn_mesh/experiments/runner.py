@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 from .executors import EXECUTORS, error_line, open_pool
 from .units import Unit, is_done, read_result, run_unit
@@ -41,8 +42,15 @@ class Progress:
     class (earlier runs), else counts as the slowest class seen.
     """
 
-    def __init__(self, units: dict[str, Unit], todo: list[str], cached: int, stream: TextIO | None, jobs: int,
-                 prior: dict[str, list[float]] | None = None):
+    def __init__(
+        self,
+        units: dict[str, Unit],
+        todo: list[str],
+        cached: int,
+        stream: TextIO | None,
+        jobs: int,
+        prior: dict[str, list[float]] | None = None,
+    ):
         self.units, self.stream, self.jobs = units, stream, jobs
         self.left = {k: kind_of(units[k]) for k in todo}
         self.total, self.done, self.t0 = len(units), cached, time.perf_counter()
@@ -65,9 +73,11 @@ class Progress:
             return
         eta = self.eta_seconds()
         status = f"FAILED: {error}" if error else f"{seconds:.1f} s"
-        self.stream.write(f"[reproduce] {self.done}/{self.total} units done, {len(self.left)} left, "
-                          f"elapsed {_fmt(time.perf_counter() - self.t0)}, ETA {_fmt(eta) if eta is not None else '?'}"
-                          f" | {self.units[key].label or key} ({status})\n")
+        self.stream.write(
+            f"[reproduce] {self.done}/{self.total} units done, {len(self.left)} left, "
+            f"elapsed {_fmt(time.perf_counter() - self.t0)}, ETA {_fmt(eta) if eta is not None else '?'}"
+            f" | {self.units[key].label or key} ({status})\n"
+        )
         self.stream.flush()
 
 
@@ -97,9 +107,16 @@ def _fmt(seconds: float) -> str:
     return f"{m}m{s:02d}s" if m else f"{s}s"
 
 
-def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO | None = sys.stderr,
-              submit: Callable = run_unit, executor: str = "local", ray_address: str | None = None,
-              device: str = "cpu") -> SweepResult:
+def run_sweep(
+    units: dict[str, Unit],
+    root: Path,
+    jobs: int = 1,
+    stream: TextIO | None = sys.stderr,
+    submit: Callable = run_unit,
+    executor: str = "local",
+    ray_address: str | None = None,
+    device: str = "cpu",
+) -> SweepResult:
     """Compute every unit of ``units`` (key -> Unit) that is not done under ``root``.
 
     ``executor``: ``local`` (inline for ``jobs = 1``, else a pool of ``jobs`` processes) or
@@ -174,6 +191,8 @@ def run_sweep(units: dict[str, Unit], root: Path, jobs: int = 1, stream: TextIO 
                         record(k, None, error_line(exc))
     res.seconds = time.perf_counter() - t0
     if stream is not None:
-        stream.write(f"[reproduce] sweep finished in {_fmt(res.seconds)}: {res.computed} computed, {res.cached} cached, "
-                     f"{len(res.failed)} failed, {len(res.blocked)} blocked\n")
+        stream.write(
+            f"[reproduce] sweep finished in {_fmt(res.seconds)}: {res.computed} computed, {res.cached} cached, "
+            f"{len(res.failed)} failed, {len(res.blocked)} blocked\n"
+        )
     return res

@@ -51,9 +51,17 @@ def summarize(rows: list[dict]) -> list[dict]:
     for panel, x, method in order:
         vals = groups[(panel, x, method)]
         v = np.array([vals[s] for s in sorted(vals)])
-        out.append({"panel": panel, "x": x, "method": method, "n": int(v.size), "mean": float(v.mean()),
-                    "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-                    "values": {int(s): vals[s] for s in sorted(vals)}})
+        out.append(
+            {
+                "panel": panel,
+                "x": x,
+                "method": method,
+                "n": int(v.size),
+                "mean": float(v.mean()),
+                "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+                "values": {int(s): vals[s] for s in sorted(vals)},
+            }
+        )
     out.sort(key=lambda r: (r["panel"], r["method"], r["x"]))
     return out
 
@@ -65,8 +73,18 @@ def write_csv(path: Path, figure: str, summary: list[dict]) -> None:
         w = csv.writer(f)
         w.writerow(["figure", "panel", "x", "method", "n_seeds", "mean", "std", *[f"seed_{s}" for s in seeds]])
         for r in summary:
-            w.writerow([figure, r["panel"], f"{r['x']:g}", r["method"], r["n"], f"{r['mean']:.6g}", f"{r['std']:.6g}",
-                        *[f"{r['values'][s]:.6g}" if s in r["values"] else "" for s in seeds]])
+            w.writerow(
+                [
+                    figure,
+                    r["panel"],
+                    f"{r['x']:g}",
+                    r["method"],
+                    r["n"],
+                    f"{r['mean']:.6g}",
+                    f"{r['std']:.6g}",
+                    *[f"{r['values'][s]:.6g}" if s in r["values"] else "" for s in seeds],
+                ]
+            )
 
 
 def write_summary_json(path: Path, figure: str, summary: list[dict], meta: dict) -> None:
@@ -86,5 +104,8 @@ def series(summary: list[dict], panel: str, method: str) -> tuple[np.ndarray, np
     if not rows:
         return np.zeros(0), np.zeros((0, 0)), []
     seeds = sorted(set.intersection(*(set(r["values"]) for r in rows)))
-    return (np.array([r["x"] for r in rows]), np.array([[r["values"][s] for s in seeds] for r in rows]).reshape(len(rows), len(seeds)),
-            seeds)
+    return (
+        np.array([r["x"] for r in rows]),
+        np.array([[r["values"][s] for s in seeds] for r in rows]).reshape(len(rows), len(seeds)),
+        seeds,
+    )

@@ -70,8 +70,9 @@ def sweep_channel(sweep: str, value: float) -> ch.ChannelConfig:
     raise ValueError(f"theory sweep must be one of {SWEEPS}, got {sweep!r}")
 
 
-def filter_output(x: np.ndarray, graph: Graph, cfg: ch.ChannelConfig, taps: np.ndarray,
-                  rng: np.random.Generator) -> np.ndarray:
+def filter_output(
+    x: np.ndarray, graph: Graph, cfg: ch.ChannelConfig, taps: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """``sum_k alpha_k z^(k)``, ``z^(k) = S_air^(k) z^(k-1) + n^(k)``: x (B, N, 1) -> (B, N, 1)."""
     z = x
     out = taps[0] * z
@@ -82,8 +83,9 @@ def filter_output(x: np.ndarray, graph: Graph, cfg: ch.ChannelConfig, taps: np.n
     return out
 
 
-def deviation_sweep(sweep: str, values: list[float], seed: int, n_nodes: int = 50, n_shifts: int = 5,
-                    n_draws: int = 2000) -> tuple[list[float], list[float]]:
+def deviation_sweep(
+    sweep: str, values: list[float], seed: int, n_nodes: int = 50, n_shifts: int = 5, n_draws: int = 2000
+) -> tuple[list[float], list[float]]:
     """Monte-Carlo ``E||H_air x - H x||^2`` at each value of a sweep (``||x|| = 1``).
 
     The graph (SBM, 5 communities, 0.8 / 0.2), the signal and the draws come from
@@ -97,8 +99,13 @@ def deviation_sweep(sweep: str, values: list[float], seed: int, n_nodes: int = 5
     reference = filter_output(x[:1], graph, ch.IDEAL, taps, rng)  # (1, N, 1), H x
     devs = []
     for i, v in enumerate(values):
-        out = filter_output(x, graph, sweep_channel(sweep, float(v)), taps,
-                            np.random.default_rng([int(seed), 12, SWEEPS.index(sweep), i]))
+        out = filter_output(
+            x,
+            graph,
+            sweep_channel(sweep, float(v)),
+            taps,
+            np.random.default_rng([int(seed), 12, SWEEPS.index(sweep), i]),
+        )
         devs.append(float(np.mean(np.sum((out - reference) ** 2, axis=(1, 2)))))
     return [float(v) for v in values], devs
 
@@ -141,9 +148,16 @@ def bound_sweep(sweep: str, values: list[float], seed: int, n_nodes: int = 50, n
         bound = [consts["C2"] * v**2 * norm2 for v in values]
     else:
         bound = [consts["C3"] * (v * rms_max) ** 2 for v in values]
-    return {"bound": [float(b) for b in bound], "C_L": c_l, **consts, "max_degree": d,
-            "sum_abs_taps": float(np.sum(np.abs(taps))), "n_nodes": n_nodes, "n_shifts": n_shifts,
-            "eps_abs_factor": rms_max}
+    return {
+        "bound": [float(b) for b in bound],
+        "C_L": c_l,
+        **consts,
+        "max_degree": d,
+        "sum_abs_taps": float(np.sum(np.abs(taps))),
+        "n_nodes": n_nodes,
+        "n_shifts": n_shifts,
+        "eps_abs_factor": rms_max,
+    }
 
 
 def fit_loglog_slope(x: list[float] | np.ndarray, y: list[float] | np.ndarray) -> tuple[float, float]:

@@ -124,8 +124,7 @@ def _compute_train(root: Path, d: Path, spec: dict) -> dict:
 
     cfg = RunConfig.from_dict(spec["config"])
     m = train_run(cfg, d / "run", progress=False)
-    out = {"task": spec["task"], "mode": spec["mode"], "seed": spec["seed"],
-           "train_seconds": m.get("train_seconds")}
+    out = {"task": spec["task"], "mode": spec["mode"], "seed": spec["seed"], "train_seconds": m.get("train_seconds")}
     if spec["task"] == "flocking":
         out["value"] = float(m["velocity_variance"])
         out["velocity_variance_expert"] = m.get("velocity_variance_expert")
@@ -147,8 +146,9 @@ def epoch_means(iteration: list, loss: list, n_chunks: int) -> dict:
     """Mean of ``loss`` over ``n_chunks`` equal chunks; x = the last iteration of each chunk."""
     n_chunks = max(1, min(int(n_chunks), len(loss)))
     xs, ys = [], []
-    for part_i, part_l in zip(np.array_split(np.asarray(iteration), n_chunks),
-                              np.array_split(np.asarray(loss, dtype=float), n_chunks)):
+    for part_i, part_l in zip(
+        np.array_split(np.asarray(iteration), n_chunks), np.array_split(np.asarray(loss, dtype=float), n_chunks)
+    ):
         xs.append(int(part_i[-1]))
         ys.append(float(part_l.mean()))
     return {"x": xs, "y": ys}
@@ -165,16 +165,27 @@ def _compute_eval(root: Path, d: Path, spec: dict) -> dict:
     from ..train import evaluate_run
 
     r = evaluate_run(run_dir, overrides, test_channel=spec["test_channel"])
-    return {"value": float(r["test_accuracy"]), "test_channel": r["test_channel"]["label"],
-            "prediction_entropy": float(r["test_prediction_entropy"])}
+    return {
+        "value": float(r["test_accuracy"]),
+        "test_channel": r["test_channel"]["label"],
+        "prediction_entropy": float(r["test_prediction_entropy"]),
+    }
 
 
 def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
     from .theory import bound_sweep, deviation_sweep
 
-    xs, ys = deviation_sweep(spec["sweep"], spec["values"], seed=spec["seed"], n_nodes=spec["n_nodes"],
-                             n_shifts=spec["n_shifts"], n_draws=spec["n_draws"])
-    b = bound_sweep(spec["sweep"], spec["values"], seed=spec["seed"], n_nodes=spec["n_nodes"], n_shifts=spec["n_shifts"])
+    xs, ys = deviation_sweep(
+        spec["sweep"],
+        spec["values"],
+        seed=spec["seed"],
+        n_nodes=spec["n_nodes"],
+        n_shifts=spec["n_shifts"],
+        n_draws=spec["n_draws"],
+    )
+    b = bound_sweep(
+        spec["sweep"], spec["values"], seed=spec["seed"], n_nodes=spec["n_nodes"], n_shifts=spec["n_shifts"]
+    )
     constants = {k: v for k, v in b.items() if k != "bound"}
     return {"series": {"deviation": {"x": xs, "y": ys}, "bound": {"x": xs, "y": b["bound"]}}, "constants": constants}
 
@@ -196,5 +207,4 @@ def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
     return {"value": float(spec["value"])}
 
 
-COMPUTE = {"train": _compute_train, "eval": _compute_eval, "theory": _compute_theory,
-           "synthetic": _compute_synthetic}
+COMPUTE = {"train": _compute_train, "eval": _compute_eval, "theory": _compute_theory, "synthetic": _compute_synthetic}

@@ -61,8 +61,12 @@ def _bench_run_dir(root: Path, n: int) -> Path:
     from ..config import resolve
     from ..filters import AirGNN
 
-    run = resolve("source-localization", "airgnn-nocsi", preset="quick",
-                  overrides={"model": {"dtype": "float64"}, "data": {"n_nodes": n, "n_communities": 10 if n % 10 == 0 else 2}})
+    run = resolve(
+        "source-localization",
+        "airgnn-nocsi",
+        preset="quick",
+        overrides={"model": {"dtype": "float64"}, "data": {"n_nodes": n, "n_communities": 10 if n % 10 == 0 else 2}},
+    )
     torch.manual_seed(0)
     weights = AirGNN(run.model, input_scale=50.0).export_weights()
     d = root / f"n{n}"
@@ -77,13 +81,22 @@ def raw_round_ms(n: int, rounds: int, size: int) -> float:
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round"]
-    relay = subprocess.Popen(mod + ["relay", "--endpoint", ep, "--n", str(n), "--rounds", str(rounds)],
-                             stdout=subprocess.PIPE, text=True, process_group=0)
+    relay = subprocess.Popen(
+        mod + ["relay", "--endpoint", ep, "--n", str(n), "--rounds", str(rounds)],
+        stdout=subprocess.PIPE,
+        text=True,
+        process_group=0,
+    )
     clients = []
     try:
         wait_listening(port, 30, relay)
-        clients = [subprocess.Popen(mod + ["client", "--endpoint", ep, "--id", str(i), "--rounds", str(rounds),
-                                           "--size", str(size)], process_group=relay.pid) for i in range(n)]
+        clients = [
+            subprocess.Popen(
+                mod + ["client", "--endpoint", ep, "--id", str(i), "--rounds", str(rounds), "--size", str(size)],
+                process_group=relay.pid,
+            )
+            for i in range(n)
+        ]
         out, _ = relay.communicate(timeout=300)
         return _median_ms(out)
     finally:
@@ -108,16 +121,37 @@ def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shif
     ``decode``: the nodes also decode each rx and encode the next tx from it (no protocol)."""
     from .procs import MeshProcesses, MeshSpec
 
-    mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round", "node", "--n", str(n), "--rounds", str(rounds),
-           "--mesh", f"floor{n}", "--features", ",".join(map(str, features)), "--shifts", str(shifts)] + \
-        (["--decode"] if decode else [])
-    with tempfile.TemporaryDirectory(prefix="airgnn-floor-") as logs, \
-            MeshProcesses(MeshSpec(run_dir, n, mesh=f"floor{n}", roles=("emulator",), log_dir=Path(logs))) as mp:
+    mod = [
+        sys.executable,
+        "-m",
+        "airgnn_mesh.mesh.raw_round",
+        "node",
+        "--n",
+        str(n),
+        "--rounds",
+        str(rounds),
+        "--mesh",
+        f"floor{n}",
+        "--features",
+        ",".join(map(str, features)),
+        "--shifts",
+        str(shifts),
+    ] + (["--decode"] if decode else [])
+    with (
+        tempfile.TemporaryDirectory(prefix="airgnn-floor-") as logs,
+        MeshProcesses(MeshSpec(run_dir, n, mesh=f"floor{n}", roles=("emulator",), log_dir=Path(logs))) as mp,
+    ):
         mp.start(timeout_s=30)
         ep = mp.spec.endpoint
-        clients = [subprocess.Popen(mod + ["--endpoint", ep, "--id", str(i)] + (["--report"] if i == 0 else []),
-                                    stdout=subprocess.PIPE if i == 0 else subprocess.DEVNULL, text=True,
-                                    process_group=mp.pgid) for i in range(n)]
+        clients = [
+            subprocess.Popen(
+                mod + ["--endpoint", ep, "--id", str(i)] + (["--report"] if i == 0 else []),
+                stdout=subprocess.PIPE if i == 0 else subprocess.DEVNULL,
+                text=True,
+                process_group=mp.pgid,
+            )
+            for i in range(n)
+        ]
         try:
             out, _ = clients[0].communicate(timeout=300)
             if clients[0].returncode != 0:
@@ -154,8 +188,16 @@ def _node_rss_mb(pids) -> float:
     return float(max(rss, default=float("nan")))
 
 
-def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int = 500, emulator_nodes: int = 1000,
-              run_dir: str | None = None, throughput_inferences: int = 4, pairs: int = 3) -> dict:
+def run_bench(
+    nodes=(20, 100),
+    rounds: int = 200,
+    repeats: int = 30,
+    batch: int = 500,
+    emulator_nodes: int = 1000,
+    run_dir: str | None = None,
+    throughput_inferences: int = 4,
+    pairs: int = 3,
+) -> dict:
     from ..checkpoint import load_checkpoint
     from ..cli_mesh import _open_client, start_mesh
     from .driver import ZenohDriver
@@ -163,17 +205,26 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
     from .runinfo import channel_seed, run_test_channel
 
     nodes = sorted(set(int(n) for n in nodes))
-    res: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.system()} {platform.release()}",
-                 "python": platform.python_version(), "raw_round_ms": {}, "latency_ms": {},
-                 "latency_to_raw_ratio": {}, "batch": batch}
+    res: dict = {
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "raw_round_ms": {},
+        "latency_ms": {},
+        "latency_to_raw_ratio": {},
+        "batch": batch,
+    }
     with tempfile.TemporaryDirectory(prefix="airgnn-bench-") as tmp:
         for n in nodes:
-            d = Path(run_dir) if run_dir and load_checkpoint(run_dir).graph.n_nodes == n else _bench_run_dir(Path(tmp), n)
+            d = (
+                Path(run_dir)
+                if run_dir and load_checkpoint(run_dir).graph.n_nodes == n
+                else _bench_run_dir(Path(tmp), n)
+            )
             ckpt = load_checkpoint(d)
             w = ckpt.weights
-            f_max = max(l.in_features for l in w.layers)
+            f_max = max(layer.in_features for layer in w.layers)
             size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
-            lk = sum(l.n_shifts for l in w.layers)
+            lk = sum(layer.n_shifts for layer in w.layers)
             mp, ready = start_mesh(d, None, f"bench{n}", rx_timeout_s=60.0, ready_timeout_s=120)
             with mp, _open_client(mp.spec.endpoint) as session:
                 drv = ZenohDriver(session, f"bench{n}", n, w.n_outputs)
@@ -186,10 +237,10 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
                 # idle mesh (timers only) stays up while the raw round runs
                 raws, lats, ratios, floors, inf = [], [], [], [], 3
                 per_block = max(1, repeats // pairs)
-                air = [l for l in w.layers if l.n_shifts]  # layers that use the air
+                air = [layer for layer in w.layers if layer.n_shifts]  # layers that use the air
                 for _ in range(pairs):
                     raws.append(raw_round_ms(n, rounds, size))
-                    if air and len({l.n_shifts for l in air}) == 1 and "floor_error" not in res:
+                    if air and len({layer.n_shifts for layer in air}) == 1 and "floor_error" not in res:
                         # the emulator with nodes that cost nothing, frames as large as the raw
                         # round's, next to it: what the emulator's work adds to a raw round
                         try:
@@ -216,7 +267,8 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
                 if emu and emu.get("rounds"):  # where a single-sample round's time goes (means)
                     res.setdefault("emulator_live_ms_per_round", {})[n] = {
                         "collect": 1e3 * emu["collect_s"] / max(1, emu["rounds"] - 3),
-                        "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3)}
+                        "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3),
+                    }
                 res.setdefault("rounds_per_inference", lk)
                 res.setdefault("tx_frame_bytes", {})[n] = size
                 if n == nodes[-1]:
@@ -230,7 +282,11 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
                         version = 2
                         for block in ch.FADING_BLOCKS:
                             chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
-                            drv.set_topology(wire.TopologyFrame(version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)))
+                            drv.set_topology(
+                                wire.TopologyFrame(
+                                    version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)
+                                )
+                            )
                             version += 1
                             jobs = [(base + j, xb) for j in range(throughput_inferences)]
                             base += throughput_inferences
@@ -252,8 +308,10 @@ def run_bench(nodes=(20, 100), rounds: int = 200, repeats: int = 30, batch: int 
                     except Exception as exc:  # noqa: BLE001 - report what was measured so far
                         res["throughput_error"] = f"{type(exc).__name__}: {exc}"
     res["emulator_nodes"] = emulator_nodes
-    res["emulator_round_ms"] = {"B=1": emulator_round_ms(emulator_nodes, 32, 1),
-                                "B=100": emulator_round_ms(emulator_nodes, 32, 100, repeats=3)}
+    res["emulator_round_ms"] = {
+        "B=1": emulator_round_ms(emulator_nodes, 32, 1),
+        "B=100": emulator_round_ms(emulator_nodes, 32, 100, repeats=3),
+    }
     return res
 
 
@@ -268,25 +326,40 @@ def format_bench(r: dict) -> str:
     lines = [f"bench mesh on {r['machine']} (python {r['python']}); medians"]
     for n in r["latency_ms"]:
         blocks = r.get("latency_to_raw_ratio_blocks", {}).get(n, [])
-        lines.append(f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
-                     f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f}"
-                     + (f", blocks {' '.join(f'{b:.2f}' for b in blocks)})" if blocks else ")"))
+        lines.append(
+            f"  N={n:>4}: raw round {r['raw_round_ms'][n]:.2f} ms x {r['rounds_per_inference']} rounds; "
+            f"mesh single-sample latency {r['latency_ms'][n]:.1f} ms (ratio {r['latency_to_raw_ratio'][n]:.2f}"
+            + (f", blocks {' '.join(f'{b:.2f}' for b in blocks)})" if blocks else ")")
+        )
         if n in r.get("floor_round_ms", {}):
-            lines.append(f"          floor (the real emulator, nodes that cost nothing): {r['floor_to_raw_ratio'][n]:.2f} x the raw "
-                         f"round (blocks {' '.join(f'{b:.2f}' for b in r['floor_to_raw_ratio_blocks'][n])})")
+            lines.append(
+                "          floor (the real emulator, nodes that cost nothing): "
+                f"{r['floor_to_raw_ratio'][n]:.2f} x the raw "
+                f"round (blocks {' '.join(f'{b:.2f}' for b in r['floor_to_raw_ratio_blocks'][n])})"
+            )
         live = r.get("emulator_live_ms_per_round", {}).get(n)
         if live:
-            lines.append(f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply {live['apply']:.2f} ms")
+            lines.append(
+                f"          emulator per round: first-to-last tx {live['collect']:.2f} ms, draw+apply "
+                f"{live['apply']:.2f} ms"
+            )
     if "samples_per_s" in r:
         for b, v in r["samples_per_s_by_fading_block"].items():
             c = r["centralized_samples_per_s_by_fading_block"][b]
-            lines.append(f"  throughput N={r['nodes_throughput']}, B={r['batch']}, fading_block={b}: mesh {v:.0f} samples/s, "
-                         f"centralized {c:.0f} samples/s (ratio {v / c:.2f})")
+            lines.append(
+                f"  throughput N={r['nodes_throughput']}, B={r['batch']}, fading_block={b}: mesh {v:.0f} samples/s, "
+                f"centralized {c:.0f} samples/s (ratio {v / c:.2f})"
+            )
     if "ready_seconds" in r:
-        lines.append(f"  ready {r['ready_seconds']:.1f} s for N={r['nodes_throughput']}; largest node agent RSS {r['node_rss_mb']:.1f} MB")
+        lines.append(
+            f"  ready {r['ready_seconds']:.1f} s for N={r['nodes_throughput']}; largest node agent RSS "
+            f"{r['node_rss_mb']:.1f} MB"
+        )
     for key in ("floor_error", "throughput_error"):
         if key in r:
             lines.append(f"  {key.replace('_', ' ')}: {r[key]}")
-    lines.append(f"  emulator compute per round at {r['emulator_nodes']} nodes, F=32: "
-                 + ", ".join(f"{k} {v:.1f} ms" for k, v in r["emulator_round_ms"].items()))
+    lines.append(
+        f"  emulator compute per round at {r['emulator_nodes']} nodes, F=32: "
+        + ", ".join(f"{k} {v:.1f} ms" for k, v in r["emulator_round_ms"].items())
+    )
     return "\n".join(lines)

@@ -12,8 +12,9 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -56,17 +57,25 @@ class ZenohDriver:
         self.decode_rejected = 0
         self.duplicates = 0
         prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
-        self._pubs = {i: session.declare_publisher(wire.key(mesh, "in", i), congestion_control=zenoh.CongestionControl.BLOCK,
-                                                   express=True) for i in range(n_nodes)}
-        self._out_sub = session.declare_subscriber(wire.key(mesh, "out", "*"), lambda s: self._q.put(("out", s.payload.to_bytes())))
+        self._pubs = {
+            i: session.declare_publisher(
+                wire.key(mesh, "in", i), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+            for i in range(n_nodes)
+        }
+        self._out_sub = session.declare_subscriber(
+            wire.key(mesh, "out", "*"), lambda s: self._q.put(("out", s.payload.to_bytes()))
+        )
 
         def on_alive(sample: Any) -> None:
-            parts = str(sample.key_expr)[len(prefix) + 1:].split("/")
+            parts = str(sample.key_expr)[len(prefix) + 1 :].split("/")
             if len(parts) != 2 or parts[0] not in self.alive:
                 return
             ident = int(parts[1]) if parts[1].isdigit() else parts[1]
             with self._cv:
-                (self.alive[parts[0]].add if sample.kind == zenoh.SampleKind.PUT else self.alive[parts[0]].discard)(ident)
+                (self.alive[parts[0]].add if sample.kind == zenoh.SampleKind.PUT else self.alive[parts[0]].discard)(
+                    ident
+                )
                 self._cv.notify_all()
             self._q.put(("alive", None))
 
@@ -97,7 +106,8 @@ class ZenohDriver:
                     raise MeshTimeoutError(
                         f"mesh not ready after {timeout_s:g} s: {len(self.alive['node'])}/{n_nodes} nodes, "
                         f"emulator {'up' if self.alive['emulator'] else 'missing'}, "
-                        f"weights service {'up' if self.alive['weights'] else 'missing'}")
+                        f"weights service {'up' if self.alive['weights'] else 'missing'}"
+                    )
                 self._cv.wait(left)
             nodes = sorted(self.alive["node"])
         for i in nodes:
@@ -129,7 +139,9 @@ class ZenohDriver:
             targets = set(self.alive["node"]) & set(self._pubs)
         wv = int(self.weights_version)
         for i in sorted(targets):
-            self._pubs[i].put(wire.encode(wire.InputFrame(inference, i, np.ascontiguousarray(x[:, i, :], dtype=np.float64), wv)))
+            self._pubs[i].put(
+                wire.encode(wire.InputFrame(inference, i, np.ascontiguousarray(x[:, i, :], dtype=np.float64), wv))
+            )
         self._buffer.setdefault(inference, {})
         return targets
 
@@ -142,7 +154,7 @@ class ZenohDriver:
             raise MeshNodeError(f"node {node}, inference {inference}: {err}")
         return res.outputs, res.missing
 
-    def collect_result(self, inference: int, batch: int, targets: set, timeout_s: float) -> "InferenceResult":
+    def collect_result(self, inference: int, batch: int, targets: set, timeout_s: float) -> InferenceResult:
         """Wait for the outputs of ``inference`` from ``targets``.
 
         Not waited for: nodes that died (while the emulator is up), and nodes that another
@@ -163,8 +175,10 @@ class ZenohDriver:
             left = deadline - time.monotonic()
             if left <= 0:
                 why = "the channel emulator is gone" if not emulator_up else "the emulator is alive"
-                raise MeshTimeoutError(f"inference {inference} timed out after {timeout_s:g} s: "
-                                       f"{len(waiting)} of {len(targets)} nodes gave no output ({why})")
+                raise MeshTimeoutError(
+                    f"inference {inference} timed out after {timeout_s:g} s: "
+                    f"{len(waiting)} of {len(targets)} nodes gave no output ({why})"
+                )
             try:
                 kind, payload = self._q.get(timeout=left)
             except queue.Empty:
@@ -198,8 +212,14 @@ class ZenohDriver:
             else:
                 errors[node] = f"output of shape {f.values.shape}, expected {(batch, self.n_outputs)}"
         # a node missing from some round may fail (e.g. its own rx timed out): not an error of the inference
-        return InferenceResult(inference, out, missing, {n: e for n, e in errors.items() if n not in missing},
-                               {n: e for n, e in errors.items() if n in missing}, versions)
+        return InferenceResult(
+            inference,
+            out,
+            missing,
+            {n: e for n, e in errors.items() if n not in missing},
+            {n: e for n, e in errors.items() if n in missing},
+            versions,
+        )
 
     def infer(self, inference: int, x: np.ndarray, timeout_s: float = 10.0) -> tuple[np.ndarray, set]:
         return self.collect(inference, x.shape[0], self.submit(inference, x), timeout_s)

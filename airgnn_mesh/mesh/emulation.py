@@ -51,7 +51,7 @@ class Round:
     deadline: float
     shape: tuple[int, int]
     values: dict = field(default_factory=dict)
-    topology: "Topology" = None
+    topology: Topology = None
     pending: set = field(default_factory=set)  # expected senders (alive, in the topology) not heard yet
     opened: float = 0.0  # ``now`` of its first tx
     weights_versions: set = field(default_factory=set)  # of the frames received
@@ -70,8 +70,9 @@ class Topology:
 class EmulatorCore:
     """Round collection and channel application (pure: time comes in as ``now``)."""
 
-    def __init__(self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None,
-                 report_rounds: bool = False) -> None:
+    def __init__(
+        self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None, report_rounds: bool = False
+    ) -> None:
         self.topology = topology
         self.deadline_s = float(deadline_s)
         self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
@@ -83,8 +84,15 @@ class EmulatorCore:
         # round id -> (topology version, rows (N, B, F), missing, nodes not sent to): see the module doc
         self.unheard: OrderedDict = OrderedDict()
         self._unheard_bytes = 0
-        self.counters = {"rejected": 0, "late": 0, "rounds": 0, "missing": 0, "max_inference": -1,
-                         "collect_s": 0.0, "apply_s": 0.0}
+        self.counters = {
+            "rejected": 0,
+            "late": 0,
+            "rounds": 0,
+            "missing": 0,
+            "max_inference": -1,
+            "collect_s": 0.0,
+            "apply_s": 0.0,
+        }
         self.draws: RoundDraws | None = None  # set: large rounds are drawn ahead, while they collect
 
     def warm_up(self) -> None:
@@ -129,12 +137,22 @@ class EmulatorCore:
                 self.counters["rejected"] += 1
                 return []
             n = self.topology.graph.n_nodes
-            rnd = Round(rid, now + self.deadline_s, tuple(frame.values.shape), topology=self.topology,
-                        pending={i for i in self.alive if i < n} - self.suspect, opened=now)
+            rnd = Round(
+                rid,
+                now + self.deadline_s,
+                tuple(frame.values.shape),
+                topology=self.topology,
+                pending={i for i in self.alive if i < n} - self.suspect,
+                opened=now,
+            )
             self.rounds[rid] = rnd
             if self.draws is not None:
                 self.draws.opened(rnd.topology, rid, rnd.shape)
-        if frame.node >= rnd.topology.graph.n_nodes or frame.node in rnd.values or tuple(frame.values.shape) != rnd.shape:
+        if (
+            frame.node >= rnd.topology.graph.n_nodes
+            or frame.node in rnd.values
+            or tuple(frame.values.shape) != rnd.shape
+        ):
             self.counters["rejected"] += 1
             return []
         rnd.values[frame.node] = frame.values
@@ -185,8 +203,9 @@ class EmulatorCore:
         if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
             self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
         if self.report_rounds:
-            self.reports.append(RoundFrame(inf, layer, shift, rnd.topology.version, missing,
-                                           tuple(sorted(rnd.weights_versions))))
+            self.reports.append(
+                RoundFrame(inf, layer, shift, rnd.topology.version, missing, tuple(sorted(rnd.weights_versions)))
+            )
         if len(receivers) < rnd.topology.graph.n_nodes:
             self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers))
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
@@ -236,8 +255,9 @@ class RoundDraws:
     closed rounds (its inference was abandoned, or the topology changed) is dropped.
     """
 
-    def __init__(self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES,
-                 stale_after: int = 64) -> None:
+    def __init__(
+        self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES, stale_after: int = 64
+    ) -> None:
         self.min_values = int(min_values)
         self.max_bytes = int(max_bytes)
         self.stale_after = int(stale_after)
@@ -296,8 +316,13 @@ class RoundDraws:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-def apply_round(topo: Topology, round_id: tuple[int, int, int], values: dict, shape: tuple[int, int],
-                realization: ch.Realization | None = None) -> tuple[np.ndarray, tuple[int, ...]]:
+def apply_round(
+    topo: Topology,
+    round_id: tuple[int, int, int],
+    values: dict,
+    shape: tuple[int, int],
+    realization: ch.Realization | None = None,
+) -> tuple[np.ndarray, tuple[int, ...]]:
     """y (B, N, F) of one round from the senders' frames ``values`` (node -> (B, F)).
 
     Draws ``round_rng(seed, *round_id)`` per sample (:func:`draw_round`, unless the round's

@@ -32,8 +32,18 @@ def test_set(ckpt: Checkpoint, samples: int | None) -> tuple[np.ndarray, np.ndar
     return data.x_test[:m], data.y_test[:m]
 
 
-def run_test_set(driver: Any, ckpt: Checkpoint, channel: Any, seed: int, x: np.ndarray, y: np.ndarray,
-                 batch: int = 100, window: int = 2, timeout_s: float = 30.0, base: int = 0) -> dict:
+def run_test_set(
+    driver: Any,
+    ckpt: Checkpoint,
+    channel: Any,
+    seed: int,
+    x: np.ndarray,
+    y: np.ndarray,
+    batch: int = 100,
+    window: int = 2,
+    timeout_s: float = 30.0,
+    base: int = 0,
+) -> dict:
     """Run the mesh on (x, y) in batches and compare with the centralized model. Returns the report."""
     from ..tasks.source_localization import per_node_accuracy
     from .reference import CentralizedReference
@@ -46,10 +56,10 @@ def run_test_set(driver: Any, ckpt: Checkpoint, channel: Any, seed: int, x: np.n
     ref = CentralizedReference(weights, ckpt.graph, channel, seed)
     m = x.shape[0]
     starts = list(range(0, m, batch))
-    jobs = [(base + j, x[s:s + batch]) for j, s in enumerate(starts)]
+    jobs = [(base + j, x[s : s + batch]) for j, s in enumerate(starts)]
     mesh_out, cen_out, lat, missing_all, missing_per = [], [], [], set(), []
     t0 = time.perf_counter()
-    for inf, out, missing, latency in driver.run(jobs, window=window, timeout_s=timeout_s):
+    for _inf, out, missing, latency in driver.run(jobs, window=window, timeout_s=timeout_s):
         lat.append(latency)
         mesh_out.append(out)
         missing_per.append(missing | _missing_of(out))
@@ -87,9 +97,12 @@ def _missing_of(out: np.ndarray) -> set:
 
 def format_report(r: dict) -> str:
     lines = [
-        f"mesh: {r['nodes']} nodes, {r['samples']} samples in batches of {r['batch']}, channel {r['channel']} (seed {r['channel_seed']})",
-        f"  accuracy  mesh {r['accuracy_mesh']:.4f}   centralized {r['accuracy_centralized']:.4f}   max |diff| {r['max_abs_diff']:.3g}",
-        f"  latency   p50 {r['latency_ms_p50']:.1f} ms   p99 {r['latency_ms_p99']:.1f} ms per batch;  {r['samples_per_s']:.0f} samples/s",
+        f"mesh: {r['nodes']} nodes, {r['samples']} samples in batches of {r['batch']}, channel {r['channel']} "
+        f"(seed {r['channel_seed']})",
+        f"  accuracy  mesh {r['accuracy_mesh']:.4f}   centralized {r['accuracy_centralized']:.4f}   max |diff| "
+        f"{r['max_abs_diff']:.3g}",
+        f"  latency   p50 {r['latency_ms_p50']:.1f} ms   p99 {r['latency_ms_p99']:.1f} ms per batch;  "
+        f"{r['samples_per_s']:.0f} samples/s",
         f"  missing senders {r['missing_senders'] or 'none'};  frames rejected {r['frames_rejected']}",
     ]
     if "ready_seconds" in r:

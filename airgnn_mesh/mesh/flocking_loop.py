@@ -28,10 +28,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -105,8 +106,15 @@ class MeshRollout:
     missing: set = field(default_factory=set)
 
 
-def mesh_rollout(transport: MeshTransport, cfg: fl.FlockingConfig, state0: fl.FlockState, n_steps: int,
-                 channel: ch.ChannelConfig, seed: int, inference_base: int = 0) -> MeshRollout:
+def mesh_rollout(
+    transport: MeshTransport,
+    cfg: fl.FlockingConfig,
+    state0: fl.FlockState,
+    n_steps: int,
+    channel: ch.ChannelConfig,
+    seed: int,
+    inference_base: int = 0,
+) -> MeshRollout:
     """Run the swarm ``n_steps`` steps with every acceleration computed by the mesh.
 
     Step t is inference ``inference_base + t`` with topology version ``inference_base + t + 2``.
@@ -147,9 +155,15 @@ def mesh_rollout(transport: MeshTransport, cfg: fl.FlockingConfig, state0: fl.Fl
     return MeshRollout(fl.Trajectories(pos, vel, acc), raw, step_s, infer_s, topo_s, missing)
 
 
-def centralized_rollout(weights: ModelWeights, cfg: fl.FlockingConfig, state0: fl.FlockState, n_steps: int,
-                        channel: ch.ChannelConfig, seed: int, inference_base: int = 0
-                        ) -> tuple[fl.Trajectories, np.ndarray]:
+def centralized_rollout(
+    weights: ModelWeights,
+    cfg: fl.FlockingConfig,
+    state0: fl.FlockState,
+    n_steps: int,
+    channel: ch.ChannelConfig,
+    seed: int,
+    inference_base: int = 0,
+) -> tuple[fl.Trajectories, np.ndarray]:
     """The float64 torch model of ``weights`` in closed loop on the mesh's keyed draws.
 
     Returns (trajectories (M = 1), raw model outputs (T, N, 2) m/s^2).
@@ -176,26 +190,28 @@ def expert_rollout(cfg: fl.FlockingConfig, state0: fl.FlockState, n_steps: int) 
 
 def max_abs_diff(a: fl.Trajectories, a_actions: np.ndarray, b: fl.Trajectories, b_actions: np.ndarray) -> float:
     """Largest |difference| over positions, velocities and raw actions of two rollouts."""
-    return float(max(np.max(np.abs(a.pos - b.pos)), np.max(np.abs(a.vel - b.vel)),
-                     np.max(np.abs(a_actions - b_actions))))
+    return float(
+        max(np.max(np.abs(a.pos - b.pos)), np.max(np.abs(a.vel - b.vel)), np.max(np.abs(a_actions - b_actions)))
+    )
 
 
 # ---- the Zenoh processes for N robots ----------------------------------------------------------
 @contextmanager
-def zenoh_flocking_mesh(run_dir: Path, n_robots: int, mesh: str = "flocking", timeout_s: float = 60.0,
-                        rx_timeout_s: float = 5.0) -> Iterator[tuple[ZenohTransport, float, Any]]:
+def zenoh_flocking_mesh(
+    run_dir: Path, n_robots: int, mesh: str = "flocking", timeout_s: float = 60.0, rx_timeout_s: float = 5.0
+) -> Iterator[tuple[ZenohTransport, float, Any]]:
     """Spawn the channel emulator, weights service and ``n_robots`` node agents of ``run_dir``.
 
     Yields (transport, ready seconds, MeshProcesses); everything is stopped on exit, also on
     errors. The checkpoint's graph only seeds the emulator (version 1): each step's topology
     replaces it, so ``n_robots`` need not equal the checkpoint graph's size.
     """
+    import zenoh
+
     from .. import zenoh_config
     from ..checkpoint import load_checkpoint
     from .driver import ZenohDriver
     from .procs import MeshProcesses, MeshSpec
-
-    import zenoh
 
     ckpt = load_checkpoint(run_dir)
     mp = MeshProcesses(MeshSpec(Path(run_dir), int(n_robots), mesh=mesh, rx_timeout_s=rx_timeout_s))
@@ -214,9 +230,15 @@ def zenoh_flocking_mesh(run_dir: Path, n_robots: int, mesh: str = "flocking", ti
 
 
 # ---- the demo ---------------------------------------------------------------------------------
-def run_flocking_demo(run_dir: Path, n_robots: int | None = None, n_steps: int | None = None,
-                      mesh: str = "flocking", timeout_s: float = 60.0, figures: bool = True,
-                      log: Any = None) -> dict:
+def run_flocking_demo(
+    run_dir: Path,
+    n_robots: int | None = None,
+    n_steps: int | None = None,
+    mesh: str = "flocking",
+    timeout_s: float = 60.0,
+    figures: bool = True,
+    log: Any = None,
+) -> dict:
     """Mesh rollout vs centralized rollout (same keyed draws) vs expert, from one test state.
 
     The world is the run's data config with ``n_robots`` robots; the initial state is the
@@ -252,13 +274,21 @@ def run_flocking_demo(run_dir: Path, n_robots: int | None = None, n_steps: int |
     say("mesh shut down")
     c_traj, c_actions = centralized_rollout(ckpt.weights, cfg, state0, steps, channel, seed)
     e_traj = expert_rollout(cfg, state0, steps)
-    curves = {"expert": e_traj.velocity_variance_curve()[0], "centralized": c_traj.velocity_variance_curve()[0],
-              "mesh": m.traj.velocity_variance_curve()[0]}
+    curves = {
+        "expert": e_traj.velocity_variance_curve()[0],
+        "centralized": c_traj.velocity_variance_curve()[0],
+        "mesh": m.traj.velocity_variance_curve()[0],
+    }
     ms = np.asarray(m.step_s) * 1e3
     mi = np.asarray(m.infer_s) * 1e3
     report = {
-        "robots": cfg.n_robots, "steps": steps, "channel": channel.describe(), "channel_seed": seed,
-        "mode": rcfg.mode, "run": str(run_dir), "ready_seconds": ready,
+        "robots": cfg.n_robots,
+        "steps": steps,
+        "channel": channel.describe(),
+        "channel_seed": seed,
+        "mode": rcfg.mode,
+        "run": str(run_dir),
+        "ready_seconds": ready,
         "velocity_variance_mesh": float(curves["mesh"].mean()),
         "velocity_variance_centralized": float(curves["centralized"].mean()),
         "velocity_variance_expert": float(curves["expert"].mean()),
@@ -281,10 +311,20 @@ def run_flocking_demo(run_dir: Path, n_robots: int | None = None, n_steps: int |
     if figures:
         from ..tasks.flocking_plots import animate_swarm, plot_variance_curves
 
-        png = plot_variance_curves(curves, cfg.sampling_time_s, run_dir / "flocking_mesh_variance.png",
-                                   f"Flocking over the mesh, {cfg.n_robots} robots, {channel.describe()}")
-        gif = animate_swarm(m.traj.pos[0], m.traj.vel[0], cfg.comm_radius_m, cfg.sampling_time_s,
-                            run_dir / "flocking_mesh_swarm.gif", title="mesh")
+        png = plot_variance_curves(
+            curves,
+            cfg.sampling_time_s,
+            run_dir / "flocking_mesh_variance.png",
+            f"Flocking over the mesh, {cfg.n_robots} robots, {channel.describe()}",
+        )
+        gif = animate_swarm(
+            m.traj.pos[0],
+            m.traj.vel[0],
+            cfg.comm_radius_m,
+            cfg.sampling_time_s,
+            run_dir / "flocking_mesh_swarm.gif",
+            title="mesh",
+        )
         report["png"], report["gif"] = str(png), str(gif)
     import json
 
@@ -293,14 +333,20 @@ def run_flocking_demo(run_dir: Path, n_robots: int | None = None, n_steps: int |
 
 
 def format_flocking_report(r: dict) -> str:
-    return "\n".join([
-        f"flocking over the mesh: {r['robots']} robots, {r['steps']} steps, channel {r['channel']} (seed {r['channel_seed']})",
-        f"  velocity variance  mesh {r['velocity_variance_mesh']:.4f}   centralized {r['velocity_variance_centralized']:.4f}"
-        f"   expert {r['velocity_variance_expert']:.4f}   (initial {r['velocity_variance_initial']:.4f} m^2/s^2)",
-        f"  min distance       mesh {r['min_distance_mesh']:.3f} m   centralized {r['min_distance_centralized']:.3f} m"
-        f"   expert {r['min_distance_expert']:.3f} m",
-        f"  max |mesh - centralized| (positions, velocities, actions) {r['max_abs_diff']:.2e}",
-        f"  latency per step p50 {r['latency_ms_per_step_p50']:.1f} ms   p99 {r['latency_ms_per_step_p99']:.1f} ms"
-        f"   (inference p50 {r['inference_ms_p50']:.1f} ms, topology p50 {r['topology_ms_p50']:.1f} ms)",
-        f"  missing senders {r['missing_senders'] or 'none'}",
-    ] + ([f"  figures {r['png']}, {r['gif']}"] if "png" in r else []))
+    return "\n".join(
+        [
+            f"flocking over the mesh: {r['robots']} robots, {r['steps']} steps, channel {r['channel']} (seed "
+            f"{r['channel_seed']})",
+            f"  velocity variance  mesh {r['velocity_variance_mesh']:.4f}   centralized "
+            f"{r['velocity_variance_centralized']:.4f}"
+            f"   expert {r['velocity_variance_expert']:.4f}   (initial {r['velocity_variance_initial']:.4f} m^2/s^2)",
+            f"  min distance       mesh {r['min_distance_mesh']:.3f} m   centralized "
+            f"{r['min_distance_centralized']:.3f} m"
+            f"   expert {r['min_distance_expert']:.3f} m",
+            f"  max |mesh - centralized| (positions, velocities, actions) {r['max_abs_diff']:.2e}",
+            f"  latency per step p50 {r['latency_ms_per_step_p50']:.1f} ms   p99 {r['latency_ms_per_step_p99']:.1f} ms"
+            f"   (inference p50 {r['inference_ms_p50']:.1f} ms, topology p50 {r['topology_ms_p50']:.1f} ms)",
+            f"  missing senders {r['missing_senders'] or 'none'}",
+        ]
+        + ([f"  figures {r['png']}, {r['gif']}"] if "png" in r else [])
+    )

@@ -27,15 +27,21 @@ class InProcessMesh:
     dead nodes) and the set of missing senders reported by the nodes.
     """
 
-    def __init__(self, graph: Graph, weights: ModelWeights, channel: ch.ChannelConfig, seed: int,
-                 dead: set | None = None, deadline_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        graph: Graph,
+        weights: ModelWeights,
+        channel: ch.ChannelConfig,
+        seed: int,
+        dead: set | None = None,
+        deadline_s: float = 1.0,
+    ) -> None:
         self.graph = graph
         self.dead = set(dead or ())
         self.nodes = {i: proto.NodeState(i) for i in range(graph.n_nodes) if i not in self.dead}
         for st in self.nodes.values():
             proto.step(st, proto.NewWeights(weights), 0.0)
-        self.emulator = EmulatorCore(Topology(1, graph, channel, seed), deadline_s,
-                                     alive=set(self.nodes))
+        self.emulator = EmulatorCore(Topology(1, graph, channel, seed), deadline_s, alive=set(self.nodes))
         self.n_outputs = weights.n_outputs
         self.now = 0.0
 

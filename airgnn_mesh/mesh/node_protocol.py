@@ -106,10 +106,18 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
         run = state.running
         if run is not None and now > run.deadline:
             state.counters["timeouts"] += 1
-            out.append(OutFrame(run.inference, state.node, run.weights.version, None, tuple(sorted(run.missing)),
-                                f"timeout: node {state.node} got no rx for round (inference {run.inference}, "
-                                f"layer {run.layer}, shift {run.shift}) within {state.rx_timeout_s:g} s; "
-                                f"is the channel emulator alive?"))
+            out.append(
+                OutFrame(
+                    run.inference,
+                    state.node,
+                    run.weights.version,
+                    None,
+                    tuple(sorted(run.missing)),
+                    f"timeout: node {state.node} got no rx for round (inference {run.inference}, "
+                    f"layer {run.layer}, shift {run.shift}) within {state.rx_timeout_s:g} s; "
+                    f"is the channel emulator alive?",
+                )
+            )
             _finish(state, run)
     _maybe_start(state, now, out)
     return state, out
@@ -211,7 +219,9 @@ def _maybe_start(state: NodeState, now: float, out: list) -> None:
             error = f"input has {frame.values.shape[1]} features, the model takes {w.n_inputs}"
         if error is not None:
             state.counters["rejected"] += 1
-            out.append(OutFrame(frame.inference, state.node, frame.weights_version or state.weights_version, None, (), error))
+            out.append(
+                OutFrame(frame.inference, state.node, frame.weights_version or state.weights_version, None, (), error)
+            )
             state.last_done = max(state.last_done, frame.inference)
             continue
         h = np.asarray(frame.values, dtype=np.float64) * w.input_scale  # (B, F0)
@@ -236,5 +246,7 @@ def _weights_for(state: NodeState, frame: InputFrame, now: float) -> tuple[Model
         state.hold_deadline = now + state.rx_timeout_s
     if now <= state.hold_deadline:
         return None, None
-    return None, (f"weights version {want} did not reach node {state.node} within {state.rx_timeout_s:g} s "
-                  f"(it runs {state.weights_version})")
+    return None, (
+        f"weights version {want} did not reach node {state.node} within {state.rx_timeout_s:g} s "
+        f"(it runs {state.weights_version})"
+    )

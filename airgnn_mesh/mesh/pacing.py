@@ -26,7 +26,9 @@ class StartPacer:
     spawned at once, so a failing start fails in the readiness wait, not 100 stalls later.
     ``limit`` <= 0: no pacing."""
 
-    def __init__(self, open_driver: Callable[[], Any], limit: int = START_CONCURRENCY, stall_s: float = STALL_S) -> None:
+    def __init__(
+        self, open_driver: Callable[[], Any], limit: int = START_CONCURRENCY, stall_s: float = STALL_S
+    ) -> None:
         self.open_driver = open_driver
         self.limit = int(limit)
         self.stall_s = float(stall_s)

@@ -71,7 +71,9 @@ class MeshSpec:
     port: int = 0  # 0: pick a free port
     seed: int | None = None  # channel seed (None: the run's seed)
     deadline_ms: float = 1000.0  # emulator round deadline
-    draw_ahead_min: int | None = None  # emulator: rounds of at least this many values are drawn ahead (None: its default)
+    draw_ahead_min: int | None = (
+        None  # emulator: rounds of at least this many values are drawn ahead (None: its default)
+    )
     rx_timeout_s: float = 5.0  # node: wait for one round's rx
     log_dir: Path | None = None
     shared_memory: bool = False  # Zenoh shared memory: off (measured faster here, 16 MiB less RSS per process)
@@ -131,8 +133,15 @@ class MeshProcesses:
         kw = {"process_group": 0 if self.pgid is None else self.pgid}
         env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
         args = [*args, "--parent-pid", str(os.getpid())]  # children exit if the supervisor dies
-        p = subprocess.Popen([sys.executable, "-m", *args], stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                             env=env, close_fds=True, **kw)
+        p = subprocess.Popen(
+            [sys.executable, "-m", *args],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=log,
+            env=env,
+            close_fds=True,
+            **kw,
+        )
         log.close()
         if self.pgid is None:
             self.pgid = os.getpgid(p.pid)
@@ -142,19 +151,43 @@ class MeshProcesses:
     def _common_args(self, identity: str | None = None) -> list[str]:
         s = self.spec
         conf = s.zenoh_config(identity) if identity else None
-        return (([] if s.shared_memory else ["--no-shm"]) + ([] if s.lease_ms is None else ["--lease-ms", str(int(s.lease_ms))])
-                + ([] if conf is None else ["--zenoh-config", str(conf)]))
+        return (
+            ([] if s.shared_memory else ["--no-shm"])
+            + ([] if s.lease_ms is None else ["--lease-ms", str(int(s.lease_ms))])
+            + ([] if conf is None else ["--zenoh-config", str(conf)])
+        )
 
     def node_args(self, i: int) -> list[str]:
         s = self.spec
-        return ["node_agent", "--mesh", s.mesh, "--node", str(i), "--connect", s.endpoint,
-                "--rx-timeout", str(s.rx_timeout_s)] + self._common_args(f"node-{i}") + \
-            (["--inject", s.inject[i]] if i in s.inject else [])
+        return (
+            [
+                "node_agent",
+                "--mesh",
+                s.mesh,
+                "--node",
+                str(i),
+                "--connect",
+                s.endpoint,
+                "--rx-timeout",
+                str(s.rx_timeout_s),
+            ]
+            + self._common_args(f"node-{i}")
+            + (["--inject", s.inject[i]] if i in s.inject else [])
+        )
 
     def emulator_args(self) -> list[str]:
         s = self.spec
-        emu = ["channel_emulator", "--mesh", s.mesh, "--run", str(s.run_dir), "--listen", s.listen_endpoint,
-               "--deadline-ms", str(s.deadline_ms)]
+        emu = [
+            "channel_emulator",
+            "--mesh",
+            s.mesh,
+            "--run",
+            str(s.run_dir),
+            "--listen",
+            s.listen_endpoint,
+            "--deadline-ms",
+            str(s.deadline_ms),
+        ]
         if s.seed is not None:
             emu += ["--seed", str(s.seed)]
         if s.draw_ahead_min is not None:
@@ -164,8 +197,17 @@ class MeshProcesses:
     def weights_args(self) -> list[str]:
         s = self.spec
         state = s.weights_state_dir or (Path(s.run_dir) / "mesh" / "weights")
-        return ["airgnn_mesh.mesh.serve_weights", "--mesh", s.mesh, "--run", str(s.run_dir), "--connect", s.endpoint,
-                "--state-dir", str(state)] + self._common_args("weights")
+        return [
+            "airgnn_mesh.mesh.serve_weights",
+            "--mesh",
+            s.mesh,
+            "--run",
+            str(s.run_dir),
+            "--connect",
+            s.endpoint,
+            "--state-dir",
+            str(state),
+        ] + self._common_args("weights")
 
     def args_of(self, name: str) -> list[str]:
         """The command line (after ``python -m``) of process ``name``: emulator, weights, node-<i>."""
@@ -177,7 +219,7 @@ class MeshProcesses:
             return self.node_args(int(name[5:]))
         raise ValueError(f"no mesh process is called {name!r}")
 
-    def start(self, timeout_s: float = 30.0, node_gate: Callable[[int], None] | None = None) -> "MeshProcesses":
+    def start(self, timeout_s: float = 30.0, node_gate: Callable[[int], None] | None = None) -> MeshProcesses:
         """Spawn everything; on any failure stop what was already spawned, then re-raise.
 
         ``node_gate(k)``, if given, is called before the k-th node agent (0-based) is spawned,
@@ -188,7 +230,7 @@ class MeshProcesses:
             self.stop()
             raise
 
-    def _start(self, timeout_s: float, node_gate: Callable[[int], None] | None = None) -> "MeshProcesses":
+    def _start(self, timeout_s: float, node_gate: Callable[[int], None] | None = None) -> MeshProcesses:
         s = self.spec
         unknown = set(s.roles) - set(ROLES)
         if unknown:
@@ -199,8 +241,11 @@ class MeshProcesses:
             s.port = free_port()
         if "emulator" not in s.roles and not (s.connect or s.listen or s.port):
             raise ValueError("a host without the emulator needs the router's endpoint (--connect)")
-        names = (["emulator"] if "emulator" in s.roles else []) + (["weights"] if "weights" in s.roles else []) + \
-            [f"node-{i}" for i in s.nodes()]
+        names = (
+            (["emulator"] if "emulator" in s.roles else [])
+            + (["weights"] if "weights" in s.roles else [])
+            + [f"node-{i}" for i in s.nodes()]
+        )
         ensure_bytecode()
         for name in names:
             conf = s.zenoh_config(name)
@@ -270,7 +315,7 @@ class MeshProcesses:
             except subprocess.TimeoutExpired:
                 pass
 
-    def __enter__(self) -> "MeshProcesses":
+    def __enter__(self) -> MeshProcesses:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -282,7 +327,10 @@ def wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = 
     deadline = time.monotonic() + timeout_s
     while True:
         if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"process {proc.args[2] if len(proc.args) > 2 else proc.args} exited with {proc.returncode} before listening")
+            raise RuntimeError(
+                f"process {proc.args[2] if len(proc.args) > 2 else proc.args} exited with {proc.returncode} "
+                "before listening"
+            )
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                 return

@@ -35,8 +35,10 @@ def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(build_config("router", listen=[endpoint], tx_queue_data=ROUTER_TX_QUEUE_DATA)) as s:
         sub = s.declare_subscriber("rawbench/tx/*", lambda smp: q.put(smp.payload.to_bytes()))
-        pubs = [s.declare_publisher(f"rawbench/rx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-                for i in range(n)]
+        pubs = [
+            s.declare_publisher(f"rawbench/rx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            for i in range(n)
+        ]
         token = s.liveliness().declare_token("rawbench/alive/relay")
         times = []
         t_prev = None
@@ -79,8 +81,17 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
     return 0
 
 
-def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list[int], shifts: int,
-         report: bool, decode: bool = False) -> int:
+def node(
+    endpoint: str,
+    mesh: str,
+    i: int,
+    n: int,
+    n_rounds: int,
+    features: list[int],
+    shifts: int,
+    report: bool,
+    decode: bool = False,
+) -> int:
     """One floor node (module doc). ``decode``: also decode every rx (``wire.decode``, all its
     checks) and encode the next tx from its values, the least a real node does per round."""
     import threading
@@ -94,8 +105,10 @@ def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list
 
     lk = len(features) * shifts
     round_ids = [(r // lk, (r % lk) // shifts, r % shifts) for r in range(n_rounds)]
-    frames = [wire.encode(wire.TxFrame(*rid, i, 1, np.full((1, features[rid[1]]), 0.01)))  # (1, F_in of the layer)
-              for rid in round_ids]
+    frames = [
+        wire.encode(wire.TxFrame(*rid, i, 1, np.full((1, features[rid[1]]), 0.01)))  # (1, F_in of the layer)
+        for rid in round_ids
+    ]
     q: queue.SimpleQueue = queue.SimpleQueue()
     alive: set = set()
     all_alive = threading.Event()
@@ -108,7 +121,9 @@ def node(endpoint: str, mesh: str, i: int, n: int, n_rounds: int, features: list
 
     with zenoh.open(build_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(wire.key(mesh, "rx", i), lambda smp: q.put(smp.payload.to_bytes()))
-        pub = s.declare_publisher(wire.key(mesh, "tx", i), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        pub = s.declare_publisher(
+            wire.key(mesh, "tx", i), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
         token = s.liveliness().declare_token(wire.alive_key(mesh, "node", i))
         watch = s.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), on_alive, history=True)
         if not all_alive.wait(60.0) or not wait_matching(pub, 60.0):
@@ -150,8 +165,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--decode", action="store_true", help="node: decode each rx, encode the next tx from it")
     a = p.parse_args(argv)
     if a.role == "node":
-        return node(a.endpoint, a.mesh, a.id, a.n, a.rounds + WARM_ROUNDS + 1, [int(f) for f in a.features.split(",")], a.shifts,
-                    a.report, a.decode)
+        return node(
+            a.endpoint,
+            a.mesh,
+            a.id,
+            a.n,
+            a.rounds + WARM_ROUNDS + 1,
+            [int(f) for f in a.features.split(",")],
+            a.shifts,
+            a.report,
+            a.decode,
+        )
     if a.role == "relay":
         return relay(a.endpoint, a.n, a.rounds, a.warmup)
     return client(a.endpoint, a.id, a.rounds + a.warmup, a.size)

@@ -7,7 +7,7 @@ and runs the AirGNN (eq. 7) with the mesh's missing senders silenced (``tx_mask`
 
 from __future__ import annotations
 
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -24,10 +24,15 @@ def model_config_of(weights: ModelWeights, dtype: str = "float64"):
     nl = {layer.nonlinearity for layer in weights.layers}
     if len(ks) != 1 or len(nl) != 1:
         raise ValueError("the centralized reference needs one K and one nonlinearity for all layers")
-    return ModelConfig(in_features=weights.n_inputs, hidden=tuple(l.out_features for l in weights.layers),
-                       n_shifts=ks.pop(), nonlinearity=nl.pop(),
-                       readout=None if weights.readout_weight is None else int(weights.readout_weight.shape[1]),
-                       output_nonlinearity=weights.output_nonlinearity, dtype=dtype)
+    return ModelConfig(
+        in_features=weights.n_inputs,
+        hidden=tuple(layer.out_features for layer in weights.layers),
+        n_shifts=ks.pop(),
+        nonlinearity=nl.pop(),
+        readout=None if weights.readout_weight is None else int(weights.readout_weight.shape[1]),
+        output_nonlinearity=weights.output_nonlinearity,
+        dtype=dtype,
+    )
 
 
 class CentralizedReference:
@@ -43,7 +48,7 @@ class CentralizedReference:
         self.graph, self.channel, self.seed = graph, channel, int(seed)
         self._torch = torch
 
-    def with_channel(self, channel: ch.ChannelConfig, seed: int | None = None) -> "CentralizedReference":
+    def with_channel(self, channel: ch.ChannelConfig, seed: int | None = None) -> CentralizedReference:
         out = object.__new__(CentralizedReference)
         out.__dict__.update(self.__dict__)
         out.channel = channel
@@ -69,11 +74,15 @@ class CentralizedReference:
             return m
 
         if isinstance(silenced, Mapping):
-            mask = [[mask_of(silenced.get((layer, shift), ())) for shift in range(self.cfg.n_shifts)]
-                    for layer in range(len(self.cfg.feature_sizes()))]
+            mask = [
+                [mask_of(silenced.get((layer, shift), ())) for shift in range(self.cfg.n_shifts)]
+                for layer in range(len(self.cfg.feature_sizes()))
+            ]
         else:
             mask = mask_of(silenced)
         reals = keyed_realizations(self.cfg, self.graph, self.channel, self.seed, inference, x.shape[0])
         with torch.no_grad():
-            y = self.model(torch.as_tensor(np.asarray(x, dtype=np.float64)), self.graph, realizations=reals, tx_mask=mask)
+            y = self.model(
+                torch.as_tensor(np.asarray(x, dtype=np.float64)), self.graph, realizations=reals, tx_mask=mask
+            )
         return y.numpy()

@@ -35,15 +35,24 @@ import datetime
 import ipaddress
 import json
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 CA_NAME = "airgnn-mesh CA"
 ROLES = ("emulator", "weights", "driver")
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")  # subject alternative names of every certificate
 CONNECT_TIMEOUT_MS = 10000  # a client gives up (error, no hang) when the router is not reachable
-ALL_MESSAGES = ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",
-                "liveliness_query", "declare_liveliness_subscriber"]
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "reply",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
 
 
 def identities(n_nodes: int) -> list[str]:
@@ -62,8 +71,13 @@ def _write_private(path: Path, data: bytes) -> None:
         os.close(fd)
 
 
-def make_pki(certs_dir: str | os.PathLike, names: Iterable[str], ca_name: str = CA_NAME,
-             hosts: Sequence[str] = DEFAULT_HOSTS, days: int = 365) -> dict[str, tuple[str, str]]:
+def make_pki(
+    certs_dir: str | os.PathLike,
+    names: Iterable[str],
+    ca_name: str = CA_NAME,
+    hosts: Sequence[str] = DEFAULT_HOSTS,
+    days: int = 365,
+) -> dict[str, tuple[str, str]]:
     """A new CA and one (certificate, key) PEM pair per CN in ``names``, signed by it.
 
     Returns ``{"ca": (ca.pem, ca-key.pem), name: (name.pem, name-key.pem), ...}``. Keys are EC
@@ -91,33 +105,60 @@ def make_pki(certs_dir: str | os.PathLike, names: Iterable[str], ca_name: str = 
             san.append(x509.DNSName(h))
 
     def write_key(key, path: Path) -> str:
-        _write_private(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                               serialization.NoEncryption()))
+        _write_private(
+            path,
+            key.private_bytes(
+                serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+            ),
+        )
         return str(path)
 
     def builder(subject, issuer, public_key):
-        return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer).public_key(public_key)
-                .serial_number(x509.random_serial_number()).not_valid_before(valid["not_before"])
-                .not_valid_after(valid["not_after"]))
+        return (
+            x509.CertificateBuilder()
+            .subject_name(subject)
+            .issuer_name(issuer)
+            .public_key(public_key)
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(valid["not_before"])
+            .not_valid_after(valid["not_after"])
+        )
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ca_name)])
-    ca = (builder(ca_subject, ca_subject, ca_key.public_key())
-          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
-                                       key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                       encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
+    ca = (
+        builder(ca_subject, ca_subject, ca_key.public_key())
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     (root / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     out = {"ca": (str(root / "ca.pem"), write_key(ca_key, root / "ca-key.pem"))}
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = (builder(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]), ca_subject, key.public_key())
-                .add_extension(x509.SubjectAlternativeName(san), critical=False)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                               critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .sign(ca_key, hashes.SHA256()))
+        cert = (
+            builder(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]), ca_subject, key.public_key())
+            .add_extension(x509.SubjectAlternativeName(san), critical=False)
+            .add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                critical=False,
+            )
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .sign(ca_key, hashes.SHA256())
+        )
         (root / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         out[name] = (str(root / f"{name}.pem"), write_key(key, root / f"{name}-key.pem"))
     return out
@@ -129,8 +170,13 @@ def acl(mesh: str, n_nodes: int) -> dict:
     k = f"airgnn/{mesh}"
 
     def rule(ident, messages, keys, flows=("ingress",)):
-        return {"id": ident, "permission": "allow", "flows": list(flows), "messages": list(messages),
-                "key_exprs": [f"{k}/{x}" for x in keys]}
+        return {
+            "id": ident,
+            "permission": "allow",
+            "flows": list(flows),
+            "messages": list(messages),
+            "key_exprs": [f"{k}/{x}" for x in keys],
+        }
 
     serve = ["declare_queryable", "reply"]
     rules = [
@@ -155,8 +201,10 @@ def acl(mesh: str, n_nodes: int) -> dict:
     ]
     for i in range(n_nodes):
         name = f"node-{i}"
-        rules += [rule(name, ["put"], [f"tx/{i}", f"out/{i}"]),
-                  rule(f"{name}-serve", [*serve, "liveliness_token"], [f"stats/node/{i}", f"alive/node/{i}"])]
+        rules += [
+            rule(name, ["put"], [f"tx/{i}", f"out/{i}"]),
+            rule(f"{name}-serve", [*serve, "liveliness_token"], [f"stats/node/{i}", f"alive/node/{i}"]),
+        ]
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"rules": [name, f"{name}-serve", "node-ask"], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
@@ -170,27 +218,54 @@ def _transport(tls: dict, lease_ms: int | None) -> dict:
     return {"shared_memory": {"enabled": False}, "link": link}
 
 
-def router_config(certs_dir: str | os.PathLike, mesh: str, n_nodes: int, listen: str,
-                  lease_ms: int | None = None) -> dict:
+def router_config(
+    certs_dir: str | os.PathLike, mesh: str, n_nodes: int, listen: str, lease_ms: int | None = None
+) -> dict:
     """The emulator's config: router, listens on ``listen`` (tls/HOST:PORT), mTLS, ACL."""
     c = Path(certs_dir).resolve()
-    tls = {"root_ca_certificate": str(c / "ca.pem"), "listen_certificate": str(c / "emulator.pem"),
-           "listen_private_key": str(c / "emulator-key.pem"), "enable_mtls": True}
-    return {"mode": "router", "listen": {"endpoints": [listen]}, "scouting": {"multicast": {"enabled": False}},
-            "transport": _transport(tls, lease_ms), "access_control": acl(mesh, n_nodes)}
+    tls = {
+        "root_ca_certificate": str(c / "ca.pem"),
+        "listen_certificate": str(c / "emulator.pem"),
+        "listen_private_key": str(c / "emulator-key.pem"),
+        "enable_mtls": True,
+    }
+    return {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": _transport(tls, lease_ms),
+        "access_control": acl(mesh, n_nodes),
+    }
 
 
 def client_config(certs_dir: str | os.PathLike, name: str, connect: str, lease_ms: int | None = None) -> dict:
     """A client's config: connects to ``connect`` with certificate ``name``; verifies the router's name."""
     c = Path(certs_dir).resolve()
-    tls = {"root_ca_certificate": str(c / "ca.pem"), "connect_certificate": str(c / f"{name}.pem"),
-           "connect_private_key": str(c / f"{name}-key.pem"), "enable_mtls": True, "verify_name_on_connect": True}
-    return {"mode": "client", "connect": {"endpoints": [connect], "timeout_ms": CONNECT_TIMEOUT_MS},
-            "scouting": {"multicast": {"enabled": False}}, "transport": _transport(tls, lease_ms)}
+    tls = {
+        "root_ca_certificate": str(c / "ca.pem"),
+        "connect_certificate": str(c / f"{name}.pem"),
+        "connect_private_key": str(c / f"{name}-key.pem"),
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
+    return {
+        "mode": "client",
+        "connect": {"endpoints": [connect], "timeout_ms": CONNECT_TIMEOUT_MS},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": _transport(tls, lease_ms),
+    }
 
 
-def write_configs(certs_dir: str | os.PathLike, out_dir: str | os.PathLike, names: Iterable[str], mesh: str,
-                  n_nodes: int, listen: str, connect: str, lease_ms: int | None = None) -> dict[str, Path]:
+def write_configs(
+    certs_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    names: Iterable[str],
+    mesh: str,
+    n_nodes: int,
+    listen: str,
+    connect: str,
+    lease_ms: int | None = None,
+) -> dict[str, Path]:
     """``out_dir/<name>.json5`` for each identity in ``names`` whose certificate is in
     ``certs_dir`` (ValueError naming the missing file otherwise). ``n_nodes``: the ACL's node
     rules (``node-0`` .. ``node-<n-1>``)."""
@@ -201,16 +276,28 @@ def write_configs(certs_dir: str | os.PathLike, out_dir: str | os.PathLike, name
         for f in ("ca.pem", f"{name}.pem", f"{name}-key.pem"):
             if not (certs / f).is_file():
                 raise ValueError(f"no {f} in {certs} (make them with 'airgnn-mesh mesh certs')")
-        conf = (router_config(certs, mesh, n_nodes, listen, lease_ms) if name == "emulator"
-                else client_config(certs, name, connect, lease_ms))
+        conf = (
+            router_config(certs, mesh, n_nodes, listen, lease_ms)
+            if name == "emulator"
+            else client_config(certs, name, connect, lease_ms)
+        )
         p = out / f"{name}.json5"
-        p.write_text(f"// {name} of mesh '{mesh}' (written by airgnn_mesh.mesh.secure)\n" + json.dumps(conf, indent=1) + "\n")
+        p.write_text(
+            f"// {name} of mesh '{mesh}' (written by airgnn_mesh.mesh.secure)\n" + json.dumps(conf, indent=1) + "\n"
+        )
         written[name] = p
     return written
 
 
-def make_secure_dir(out_dir: str | os.PathLike, n_nodes: int, mesh: str, listen: str, connect: str,
-                    hosts: Sequence[str] = DEFAULT_HOSTS, lease_ms: int | None = None) -> dict[str, Path]:
+def make_secure_dir(
+    out_dir: str | os.PathLike,
+    n_nodes: int,
+    mesh: str,
+    listen: str,
+    connect: str,
+    hosts: Sequence[str] = DEFAULT_HOSTS,
+    lease_ms: int | None = None,
+) -> dict[str, Path]:
     """A fresh CA, every identity's certificate in ``out_dir/certs`` and every config in ``out_dir``."""
     if n_nodes < 1:
         raise ValueError(f"--nodes must be >= 1, got {n_nodes}")

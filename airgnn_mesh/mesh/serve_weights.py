@@ -8,13 +8,21 @@ import sys
 import threading
 
 
-def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: int | None = None,
-          ident: str = "0", state_dir: str | None = None) -> int:
+def serve(
+    session,
+    mesh: str,
+    run_dir: str,
+    stop: threading.Event,
+    parent_pid: int | None = None,
+    ident: str = "0",
+    state_dir: str | None = None,
+) -> int:
     from ..checkpoint import load_checkpoint
     from ..weights import WeightsService, weights_frame
 
-    service = WeightsService(session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident,
-                             state_dir=state_dir)
+    service = WeightsService(
+        session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident, state_dir=state_dir
+    )
     while not stop.wait(0.2):
         if parent_pid is not None and os.getppid() != parent_pid:
             break
@@ -24,13 +32,13 @@ def serve(session, mesh: str, run_dir: str, stop: threading.Event, parent_pid: i
 
 def main(argv: list[str] | None = None) -> int:
     from .. import zenoh_config
-
     from .entry import process_parser, stop_on_signals
 
     p = process_parser("serve_weights", "the weights service of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory whose checkpoint's weights are served")
-    p.add_argument("--state-dir", default=None,
-                   help="keep published versions here; a restarted service resumes from the newest")
+    p.add_argument(
+        "--state-dir", default=None, help="keep published versions here; a restarted service resumes from the newest"
+    )
     args = p.parse_args(argv)
     stop = stop_on_signals()
     import zenoh

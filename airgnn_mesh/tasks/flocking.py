@@ -45,8 +45,9 @@ The world API the mesh's world simulator needs is :class:`World`: ``features(sta
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,9 @@ class FlockingConfig:
     repel_radius_m: float = 1.0  # R_rep of the potential (Tolstaya et al. / alegnn: 1 m); <= comm radius
     sampling_time_s: float = 0.01  # Ts (paper silent; Tolstaya/alegnn use 0.01 s): 100 steps = 1 s
     n_steps: int = 100  # T: steps per trajectory (paper: 100)
-    accel_max: float = 30.0  # |u| clip per component, m/s^2 (paper silent; alegnn's 10 cannot avoid near-collisions: docs/flocking.md)
+    accel_max: float = (
+        30.0  # |u| clip per component, m/s^2 (paper silent; alegnn's 10 cannot avoid near-collisions: docs/flocking.md)
+    )
     init_vel_max: float = 3.0  # initial velocities uniform in [-3, 3]^2 m/s (paper)
     init_vel_bias_max: float = 3.0  # plus a common bias uniform in [-b, b]^2 (paper silent)
     init_min_dist_m: float = 0.5  # minimum initial inter-robot distance (paper silent; alegnn 0.1; docs/flocking.md)
@@ -74,7 +77,9 @@ class FlockingConfig:
     n_val: int = 25
     n_test: int = 25
     normalize_features: bool = True  # per-feature-pair scale 1/rms(train), folded into layer-0 taps
-    dagger_rounds: int = 0  # DAgger rounds after the initial epochs (0 = behaviour cloning, as the paper; 2 helps: docs)
+    dagger_rounds: int = (
+        0  # DAgger rounds after the initial epochs (0 = behaviour cloning, as the paper; 2 helps: docs)
+    )
     dagger_trajectories: int = 50  # learner rollouts added per DAgger round
     dagger_epochs: int = 1  # epochs over the aggregated data after each DAgger round
     eval_trajectories: int = 25  # test trajectories rolled out for the metrics (<= n_test)
@@ -82,14 +87,22 @@ class FlockingConfig:
     def __post_init__(self) -> None:
         if self.n_robots < 2:
             raise ValueError(f"data.n_robots must be >= 2, got {self.n_robots}")
-        for name in ("comm_radius_m", "repel_radius_m", "sampling_time_s", "accel_max", "init_vel_max",
-                     "init_spacing_m"):
+        for name in (
+            "comm_radius_m",
+            "repel_radius_m",
+            "sampling_time_s",
+            "accel_max",
+            "init_vel_max",
+            "init_spacing_m",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)!r}")
         if not self.init_vel_bias_max >= 0 or not self.init_min_dist_m >= 0:
             raise ValueError("data.init_vel_bias_max and data.init_min_dist_m must be >= 0")
         if self.init_min_dist_m >= self.comm_radius_m:
-            raise ValueError(f"data.init_min_dist_m={self.init_min_dist_m} must be < comm_radius_m={self.comm_radius_m}")
+            raise ValueError(
+                f"data.init_min_dist_m={self.init_min_dist_m} must be < comm_radius_m={self.comm_radius_m}"
+            )
         if self.n_steps < 1 or min(self.n_train, self.n_val, self.n_test) < 1:
             raise ValueError("data.n_steps, n_train, n_val and n_test must be >= 1")
         if self.graph_norm not in GRAPH_NORMS:
@@ -108,8 +121,9 @@ def clip_accel(accel: np.ndarray, accel_max: float) -> np.ndarray:
     return np.clip(accel, -accel_max, accel_max)
 
 
-def integrate(pos: np.ndarray, vel: np.ndarray, accel: np.ndarray, dt: float,
-              accel_max: float) -> tuple[np.ndarray, np.ndarray]:
+def integrate(
+    pos: np.ndarray, vel: np.ndarray, accel: np.ndarray, dt: float, accel_max: float
+) -> tuple[np.ndarray, np.ndarray]:
     """One double-integrator step with clipped acceleration (module docstring).
 
     Shapes: pos, vel, accel (..., N, 2) in m, m/s, m/s^2 -> (pos', vel').
@@ -139,7 +153,7 @@ def expert_accel(pos: np.ndarray, vel: np.ndarray, cfg: FlockingConfig) -> np.nd
     Shapes: pos, vel (..., N, 2) -> (..., N, 2) m/s^2.
     """
     r, v, d2 = pairwise(pos, vel)
-    inv = _inverse(d2, d2 < cfg.repel_radius_m ** 2)  # (..., N, N), 0 on the diagonal
+    inv = _inverse(d2, d2 < cfg.repel_radius_m**2)  # (..., N, N), 0 on the diagonal
     u = -v.sum(-2) + 2.0 * (r * (inv * inv + inv)[..., None]).sum(-2)  # (..., N, 2)
     return clip_accel(u, cfg.accel_max)
 
@@ -150,7 +164,7 @@ def local_features(pos: np.ndarray, vel: np.ndarray, comm_radius_m: float) -> np
     Shapes: pos, vel (..., N, 2) -> (..., N, 6) ``[sum v_ij, sum r_ij/|r_ij|^4, sum r_ij/|r_ij|^2]``.
     """
     r, v, d2 = pairwise(pos, vel)
-    near = d2 < comm_radius_m ** 2
+    near = d2 < comm_radius_m**2
     inv = _inverse(d2, near)  # (..., N, N)
     nb = (near & (d2 > 0))[..., None]
     f_v = (v * nb).sum(-2)
@@ -196,8 +210,9 @@ def min_distance(pos: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Initial states and the world API
 # --------------------------------------------------------------------------------------------
-def initial_states(rng: np.random.Generator, cfg: FlockingConfig, count: int,
-                   max_tries: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+def initial_states(
+    rng: np.random.Generator, cfg: FlockingConfig, count: int, max_tries: int = 1000
+) -> tuple[np.ndarray, np.ndarray]:
     """``count`` initial states: positions (count, N, 2) m and velocities (count, N, 2) m/s.
 
     Positions: uniform in a square of side ``init_spacing_m * sqrt(N)``, drawn robot by robot
@@ -216,7 +231,7 @@ def initial_states(rng: np.random.Generator, cfg: FlockingConfig, count: int,
             while k < n and tries < 100 * n:
                 cand = rng.uniform(-side / 2, side / 2, size=2)
                 tries += 1
-                if k == 0 or np.min(((p[:k] - cand) ** 2).sum(-1)) >= cfg.init_min_dist_m ** 2:
+                if k == 0 or np.min(((p[:k] - cand) ** 2).sum(-1)) >= cfg.init_min_dist_m**2:
                     p[k] = cand
                     k += 1
             if k < n:
@@ -268,8 +283,9 @@ class World:
 
     def step(self, state: FlockState, accel: np.ndarray) -> FlockState:
         """Integrate one step with the clipped acceleration (N, 2)."""
-        pos, vel = integrate(state.pos, state.vel, np.asarray(accel, dtype=np.float64), self.cfg.sampling_time_s,
-                             self.cfg.accel_max)
+        pos, vel = integrate(
+            state.pos, state.vel, np.asarray(accel, dtype=np.float64), self.cfg.sampling_time_s, self.cfg.accel_max
+        )
         return FlockState(pos, vel, state.t + 1)
 
     def initial_state(self, rng: np.random.Generator) -> FlockState:
@@ -313,8 +329,9 @@ Controller = Callable[[np.ndarray, np.ndarray, int], np.ndarray]
 """``controller(pos (M, N, 2), vel (M, N, 2), t) -> accel (M, N, 2)`` (clipped by the world)."""
 
 
-def rollout(controller: Controller, pos0: np.ndarray, vel0: np.ndarray, cfg: FlockingConfig,
-            n_steps: int | None = None) -> Trajectories:
+def rollout(
+    controller: Controller, pos0: np.ndarray, vel0: np.ndarray, cfg: FlockingConfig, n_steps: int | None = None
+) -> Trajectories:
     """Run M swarms from (pos0, vel0) (M, N, 2) for ``n_steps`` (default ``cfg.n_steps``)."""
     t_max = cfg.n_steps if n_steps is None else int(n_steps)
     m, n, _ = pos0.shape
@@ -338,8 +355,9 @@ def batch_graph(pos: np.ndarray, cfg: FlockingConfig) -> Graph:
     return Graph.disjoint_union([comm_graph(p, cfg) for p in pos])
 
 
-def model_controller(model: Any, cfg: FlockingConfig, channel: Any = None, generator: Any = None,
-                     keyed_seed: int | None = None) -> Controller:
+def model_controller(
+    model: Any, cfg: FlockingConfig, channel: Any = None, generator: Any = None, keyed_seed: int | None = None
+) -> Controller:
     """A controller running an AirGNN on the local features over ``channel``, drawn per step.
 
     Every step the M swarms' graphs are joined (:func:`batch_graph`) and the model runs once on

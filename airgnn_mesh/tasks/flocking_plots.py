@@ -46,8 +46,9 @@ def plot_variance_curves(curves: dict[str, np.ndarray], dt_s: float, path: Path,
     return path
 
 
-def animate_swarm(pos: np.ndarray, vel: np.ndarray, comm_radius_m: float, dt_s: float, path: Path,
-                  every: int = 2, title: str = "") -> Path:
+def animate_swarm(
+    pos: np.ndarray, vel: np.ndarray, comm_radius_m: float, dt_s: float, path: Path, every: int = 2, title: str = ""
+) -> Path:
     """GIF of one trajectory: ``pos``, ``vel`` (T+1, N, 2); a frame every ``every`` steps."""
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
@@ -62,14 +63,24 @@ def animate_swarm(pos: np.ndarray, vel: np.ndarray, comm_radius_m: float, dt_s: 
     links = LineCollection([], colors="0.8", linewidths=0.5)
     ax.add_collection(links)
     dots = ax.scatter(pos[0, :, 0], pos[0, :, 1], s=12, c="tab:blue", zorder=3)
-    arrows = ax.quiver(pos[0, :, 0], pos[0, :, 1], vel[0, :, 0], vel[0, :, 1], angles="xy", scale_units="xy",
-                       scale=4.0, width=0.004, color="tab:red", zorder=4)
+    arrows = ax.quiver(
+        pos[0, :, 0],
+        pos[0, :, 1],
+        vel[0, :, 0],
+        vel[0, :, 1],
+        angles="xy",
+        scale_units="xy",
+        scale=4.0,
+        width=0.004,
+        color="tab:red",
+        zorder=4,
+    )
     label = ax.set_title("", fontsize=8)
 
     def update(k: int):
         p, v = pos[k], vel[k]
         d = p[:, None, :] - p[None, :, :]
-        i, j = np.nonzero(np.triu((d * d).sum(-1) < comm_radius_m ** 2, 1))
+        i, j = np.nonzero(np.triu((d * d).sum(-1) < comm_radius_m**2, 1))
         links.set_segments(np.stack([p[i], p[j]], 1))
         dots.set_offsets(p)
         arrows.set_offsets(p)
@@ -85,8 +96,13 @@ def animate_swarm(pos: np.ndarray, vel: np.ndarray, comm_radius_m: float, dt_s: 
     return path
 
 
-def write_flocking_figures(out_dir: Path, runs: dict[str, tuple[Path, dict]], n_traj: int = 5,
-                           gif_label: str | None = None, draw_seed: int = 12345) -> dict[str, Any]:
+def write_flocking_figures(
+    out_dir: Path,
+    runs: dict[str, tuple[Path, dict]],
+    n_traj: int = 5,
+    gif_label: str | None = None,
+    draw_seed: int = 12345,
+) -> dict[str, Any]:
     """Roll out each ``runs[label] = (run_dir, overrides)`` and the expert; write PNG and GIF.
 
     ``overrides`` as for :func:`airgnn_mesh.tasks.flocking_train.evaluate_flocking` (e.g.
@@ -120,11 +136,15 @@ def write_flocking_figures(out_dir: Path, runs: dict[str, tuple[Path, dict]], n_
     expert = fl.rollout(fl.expert_controller(dcfg), pos0[:n_traj], vel0[:n_traj], dcfg)
     trajs = {"expert": expert, **trajs}
     curves = {"expert": expert.velocity_variance_curve().mean(0), **curves}
-    png = plot_variance_curves(curves, dcfg.sampling_time_s, out_dir / "flocking_variance.png",
-                               f"Flocking, {dcfg.n_robots} robots, mean of {n_traj} test trajectories")
+    png = plot_variance_curves(
+        curves,
+        dcfg.sampling_time_s,
+        out_dir / "flocking_variance.png",
+        f"Flocking, {dcfg.n_robots} robots, mean of {n_traj} test trajectories",
+    )
     gif_label = gif_label or list(runs)[-1]
     g = trajs[gif_label]
-    gif = animate_swarm(g.pos[0], g.vel[0], dcfg.comm_radius_m, dcfg.sampling_time_s, out_dir / "flocking_swarm.gif",
-                        title=gif_label)
-    return {"png": str(png), "gif": str(gif),
-            "velocity_variance": {k: float(np.mean(c)) for k, c in curves.items()}}
+    gif = animate_swarm(
+        g.pos[0], g.vel[0], dcfg.comm_radius_m, dcfg.sampling_time_s, out_dir / "flocking_swarm.gif", title=gif_label
+    )
+    return {"png": str(png), "gif": str(gif), "velocity_variance": {k: float(np.mean(c)) for k, c in curves.items()}}

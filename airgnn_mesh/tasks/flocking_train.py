@@ -81,14 +81,19 @@ class StateSet:
         s = np.concatenate([self.senders[q] + b * n for b, q in enumerate(sl)])
         r = np.concatenate([self.receivers[q] + b * n for b, q in enumerate(sl)])
         w = np.concatenate([self.weights[q] for q in sl])
-        return Graph.from_edges(len(idx) * n, s, r, w, self.pos[idx].reshape(-1, 2),
-                                np.repeat(np.arange(len(idx)), n))
+        return Graph.from_edges(len(idx) * n, s, r, w, self.pos[idx].reshape(-1, 2), np.repeat(np.arange(len(idx)), n))
 
     @staticmethod
-    def concat(a: "StateSet", b: "StateSet") -> "StateSet":
-        return StateSet(np.concatenate([a.x, b.x]), np.concatenate([a.y, b.y]), np.concatenate([a.pos, b.pos]),
-                        np.concatenate([a.senders, b.senders]), np.concatenate([a.receivers, b.receivers]),
-                        np.concatenate([a.weights, b.weights]), np.concatenate([a.ptr[:-1], b.ptr + a.ptr[-1]]))
+    def concat(a: StateSet, b: StateSet) -> StateSet:
+        return StateSet(
+            np.concatenate([a.x, b.x]),
+            np.concatenate([a.y, b.y]),
+            np.concatenate([a.pos, b.pos]),
+            np.concatenate([a.senders, b.senders]),
+            np.concatenate([a.receivers, b.receivers]),
+            np.concatenate([a.weights, b.weights]),
+            np.concatenate([a.ptr[:-1], b.ptr + a.ptr[-1]]),
+        )
 
 
 def states_from(pos: np.ndarray, vel: np.ndarray, cfg: fl.FlockingConfig, chunk: int = 1000) -> StateSet:
@@ -98,9 +103,9 @@ def states_from(pos: np.ndarray, vel: np.ndarray, cfg: fl.FlockingConfig, chunk:
     y = fl.expert_accel(pos, vel, cfg).astype(np.float32)
     ss, rr, ww, counts = [], [], [], []
     for c0 in range(0, pos.shape[0], chunk):
-        p = pos[c0:c0 + chunk]
+        p = pos[c0 : c0 + chunk]
         d = p[:, :, None, :] - p[:, None, :, :]
-        adj = ((d * d).sum(-1) < cfg.comm_radius_m ** 2) & ~np.eye(n, dtype=bool)  # (C, N, N) [receiver, sender]
+        adj = ((d * d).sum(-1) < cfg.comm_radius_m**2) & ~np.eye(n, dtype=bool)  # (C, N, N) [receiver, sender]
         scale = fl.edge_weights(adj.astype(np.float64), cfg.graph_norm)  # (C,)
         st, r, s = np.nonzero(adj)  # sorted by (state, receiver, sender): canonical per state
         ss.append(s), rr.append(r), ww.append(scale[st])
@@ -109,8 +114,9 @@ def states_from(pos: np.ndarray, vel: np.ndarray, cfg: fl.FlockingConfig, chunk:
     return StateSet(x, y, pos.astype(np.float64), np.concatenate(ss), np.concatenate(rr), np.concatenate(ww), ptr)
 
 
-def split_initial_states(cfg: fl.FlockingConfig, seed: int, split: str, count: int | None = None
-                         ) -> tuple[np.ndarray, np.ndarray]:
+def split_initial_states(
+    cfg: fl.FlockingConfig, seed: int, split: str, count: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Initial states of a split, from ``default_rng([seed, 1, split_id])`` (deterministic)."""
     sizes = {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test}
     count = sizes[split] if count is None else count
@@ -157,20 +163,24 @@ def export_controller(model: AirGNN, scale: np.ndarray, accel_max: float, meta: 
     return weights
 
 
-def batch_loss(model: AirGNN, data: StateSet, idx: np.ndarray, scale_t: torch.Tensor, accel_max: float,
-               draw: ChannelDraw | None) -> torch.Tensor:
+def batch_loss(
+    model: AirGNN, data: StateSet, idx: np.ndarray, scale_t: torch.Tensor, accel_max: float, draw: ChannelDraw | None
+) -> torch.Tensor:
     """MSE of one minibatch of states ``idx`` over the union of their graphs."""
     graph = data.union_graph(idx)
     n = data.x.shape[1]
     dev = scale_t.device  # the model's device
     x = torch.as_tensor(data.x[idx].reshape(1, len(idx) * n, 6), dtype=model.dtype, device=dev) * scale_t  # (1, B*N, 6)
-    y = torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype, device=dev) / accel_max  # (1, B*N, 2)
+    y = (
+        torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype, device=dev) / accel_max
+    )  # (1, B*N, 2)
     out = model(x, graph, draw=draw)  # (1, B*N, 2)
     return ((out - y) ** 2).mean()
 
 
-def mean_loss(model: AirGNN, data: StateSet, scale_t: torch.Tensor, accel_max: float, draw: ChannelDraw | None,
-              batch: int) -> float:
+def mean_loss(
+    model: AirGNN, data: StateSet, scale_t: torch.Tensor, accel_max: float, draw: ChannelDraw | None, batch: int
+) -> float:
     total, count = 0.0, 0
     with torch.no_grad():
         for b0 in range(0, len(data), batch):
@@ -180,8 +190,9 @@ def mean_loss(model: AirGNN, data: StateSet, scale_t: torch.Tensor, accel_max: f
     return total / count
 
 
-def rollout_metrics(weights: Any, run_cfg: RunConfig, channel: Any, n_traj: int, draw_seed: int,
-                    model_cfg: Any = None) -> tuple[dict, dict]:
+def rollout_metrics(
+    weights: Any, run_cfg: RunConfig, channel: Any, n_traj: int, draw_seed: int, model_cfg: Any = None
+) -> tuple[dict, dict]:
     """Roll the exported model and the expert out from the first ``n_traj`` test states.
 
     Returns (model metrics, expert metrics), each with the mean ``velocity_variance_curve`` (T+1,).
@@ -225,7 +236,9 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
     t_start = time.perf_counter()
     dcfg, tcfg, mcfg = cfg.data, cfg.train, cfg.model
     if mcfg.in_features != 6 or mcfg.readout != 2:
-        raise ValueError(f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}")
+        raise ValueError(
+            f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}"
+        )
     train_ch, test_ch = channels_for_mode(cfg)
     seed = int(cfg.seed)
     device = resolve_device(tcfg.device)  # before any work: a missing GPU is said at once
@@ -252,8 +265,11 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
     train_draw = None if train_ch.is_ideal else ChannelDraw(train_ch, gen_train, per_sample)
 
     def val_draw() -> ChannelDraw | None:  # the same draws at every validation
-        return None if train_ch.is_ideal else ChannelDraw(
-            train_ch, torch.Generator(device=device).manual_seed(seed + 7919), True)
+        return (
+            None
+            if train_ch.is_ideal
+            else ChannelDraw(train_ch, torch.Generator(device=device).manual_seed(seed + 7919), True)
+        )
 
     history: list[dict] = []
     best = {"val_loss": math.inf, "state": None, "epoch": 0}
@@ -270,7 +286,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
             losses = []
             model.train()
             for b0 in range(0, len(data), tcfg.batch_size):
-                loss = batch_loss(model, data, order[b0:b0 + tcfg.batch_size], scale_t, amax, train_draw)
+                loss = batch_loss(model, data, order[b0 : b0 + tcfg.batch_size], scale_t, amax, train_draw)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -283,10 +299,15 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
             row = {"epoch": epoch, "train_loss": float(np.mean(losses)), "n_samples": len(data)}
             if epoch % tcfg.val_every == 0 and best.get("select", True):
                 model.eval()
-                row["val_loss"] = mean_loss(model, val, scale_t, amax, val_draw(), tcfg.eval_batch_size // dcfg.n_robots + 1)
+                row["val_loss"] = mean_loss(
+                    model, val, scale_t, amax, val_draw(), tcfg.eval_batch_size // dcfg.n_robots + 1
+                )
                 if row["val_loss"] < best["val_loss"]:
-                    best.update(val_loss=row["val_loss"], epoch=epoch,
-                                state={k: v.detach().clone() for k, v in model.state_dict().items()})
+                    best.update(
+                        val_loss=row["val_loss"],
+                        epoch=epoch,
+                        state={k: v.detach().clone() for k, v in model.state_dict().items()},
+                    )
             history.append(row)
 
     run_epochs(tcfg.epochs, train)
@@ -299,12 +320,14 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
         meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
         w = export_controller(model, scale, amax, meta)
         learner = model_from_weights(mcfg, w)
-        p0, v0 = fl.initial_states(np.random.default_rng([seed, 1, SPLIT_IDS["dagger"], rnd]), dcfg,
-                                   dcfg.dagger_trajectories)
+        p0, v0 = fl.initial_states(
+            np.random.default_rng([seed, 1, SPLIT_IDS["dagger"], rnd]), dcfg, dcfg.dagger_trajectories
+        )
         traj = fl.rollout(fl.model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
         n = dcfg.n_robots
-        train = StateSet.concat(train, states_from(traj.pos[:, :-1].reshape(-1, n, 2),
-                                                   traj.vel[:, :-1].reshape(-1, n, 2), dcfg))
+        train = StateSet.concat(
+            train, states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), dcfg)
+        )
         best["select"] = False
         run_epochs(dcfg.dagger_epochs, train)
         best["epoch"] = epoch
@@ -321,34 +344,47 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
     extra = {
         "task": "flocking",
         "graph": "communication graph of test trajectory 0 at t = 0 (S = A / lambda_max); the flocking graph is "
-                 "time-varying: rebuild it every step with airgnn_mesh.tasks.flocking.comm_graph(pos, cfg.data)",
-        "inputs": list(FEATURE_NAMES), "outputs": ["accel_x_mps2", "accel_y_mps2"],
-        "feature_scale": [float(s) for s in scale], "feature_scale_folded_into_layer0": True,
+        "time-varying: rebuild it every step with airgnn_mesh.tasks.flocking.comm_graph(pos, cfg.data)",
+        "inputs": list(FEATURE_NAMES),
+        "outputs": ["accel_x_mps2", "accel_y_mps2"],
+        "feature_scale": [float(s) for s in scale],
+        "feature_scale_folded_into_layer0": True,
     }
     save_checkpoint(out_dir / "model.npz", cfg.to_dict(), graph0, weights, extra)
     metrics = {
-        "task": "flocking", "mode": cfg.mode, "seed": seed, "config": cfg.to_dict(),
-        "train_channel": train_ch.describe(), "test_channel": test_ch.describe(),
-        "train_seconds": train_seconds, "epochs": epoch, "best_epoch": best["epoch"],
-        "n_train_samples": len(train), "best_val_loss": best["val_loss"], "history": history,
+        "task": "flocking",
+        "mode": cfg.mode,
+        "seed": seed,
+        "config": cfg.to_dict(),
+        "train_channel": train_ch.describe(),
+        "test_channel": test_ch.describe(),
+        "train_seconds": train_seconds,
+        "epochs": epoch,
+        "best_epoch": best["epoch"],
+        "n_train_samples": len(train),
+        "best_val_loss": best["val_loss"],
+        "history": history,
         "velocity_variance": learned["velocity_variance"],
         "velocity_variance_std": learned["velocity_variance_std"],
         "velocity_variance_final": learned["velocity_variance_final"],
-        "min_distance": learned["min_distance"], "min_distance_mean": learned["min_distance_mean"],
+        "min_distance": learned["min_distance"],
+        "min_distance_mean": learned["min_distance_mean"],
         "velocity_variance_expert": expert["velocity_variance"],
         "velocity_variance_final_expert": expert["velocity_variance_final"],
         "min_distance_expert": expert["min_distance"],
         "velocity_variance_curve": learned["velocity_variance_curve"],
         "velocity_variance_curve_expert": expert["velocity_variance_curve"],
         "eval_trajectories": dcfg.eval_trajectories,
-        "metric": "velocity variance = mean over t = 0..T and test trajectories of (1/N) sum_i |v_i - vbar|^2 (m^2/s^2)",
+        "metric": "velocity variance = mean over t = 0..T and test trajectories of (1/N) sum_i |v_i - vbar|^2 "
+        "(m^2/s^2)",
     }
     (out_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2))
     return metrics
 
 
-def evaluate_flocking(run_dir: Path, overrides: dict | None = None, test_channel: str = "mode",
-                      seed: int | None = None) -> dict:
+def evaluate_flocking(
+    run_dir: Path, overrides: dict | None = None, test_channel: str = "mode", seed: int | None = None
+) -> dict:
     """Re-test a trained flocking run under another config, e.g. ``{"channel": {"beta": 1.5}}``
     or ``{"mode": "gnn-air"}`` (an ideal-trained model over the channel).
 
@@ -374,8 +410,15 @@ def evaluate_flocking(run_dir: Path, overrides: dict | None = None, test_channel
         raise ValueError(f"test_channel must be 'mode', 'ideal', 'nocsi' or 'csi', got {test_channel!r}")
     draw_seed = (cfg.seed if seed is None else int(seed)) * 1000 + 3
     learned, expert = rollout_metrics(ck.weights, cfg, test_ch, cfg.data.eval_trajectories, draw_seed)
-    out = {"task": "flocking", "mode": cfg.mode, "seed": cfg.seed, "run_dir": str(run_dir),
-           "overrides": overrides or {}, "test_channel": test_ch.describe(), "config": cfg.to_dict()}
+    out = {
+        "task": "flocking",
+        "mode": cfg.mode,
+        "seed": cfg.seed,
+        "run_dir": str(run_dir),
+        "overrides": overrides or {},
+        "test_channel": test_ch.describe(),
+        "config": cfg.to_dict(),
+    }
     out.update(learned)
     out.update({f"{k}_expert" if not k.endswith("_curve") else k + "_expert": v for k, v in expert.items()})
     return _json_safe(out)
@@ -424,19 +467,44 @@ def compare_flocking(out_root: Path, seeds: list[int], preset: str = "quick", pr
 
     for seed in seeds:
         ideal_dir, ideal = trained("ideal", seed, None)
-        rows.append({"seed": seed, "condition": "ideal channel", "method": "ideal", "run": str(ideal_dir),
-                     "velocity_variance": ideal["velocity_variance"], "min_distance": ideal["min_distance"],
-                     "velocity_variance_expert": ideal["velocity_variance_expert"],
-                     "min_distance_expert": ideal["min_distance_expert"], "train_seconds": ideal["train_seconds"]})
+        rows.append(
+            {
+                "seed": seed,
+                "condition": "ideal channel",
+                "method": "ideal",
+                "run": str(ideal_dir),
+                "velocity_variance": ideal["velocity_variance"],
+                "min_distance": ideal["min_distance"],
+                "velocity_variance_expert": ideal["velocity_variance_expert"],
+                "min_distance_expert": ideal["min_distance_expert"],
+                "train_seconds": ideal["train_seconds"],
+            }
+        )
         for cond, ov in CONDITIONS.items():
             ev = evaluate_flocking(ideal_dir, {"mode": "gnn-air", **ov})
-            rows.append({"seed": seed, "condition": cond, "method": "gnn-air", "run": str(ideal_dir),
-                         "velocity_variance": ev["velocity_variance"], "min_distance": ev["min_distance"]})
+            rows.append(
+                {
+                    "seed": seed,
+                    "condition": cond,
+                    "method": "gnn-air",
+                    "run": str(ideal_dir),
+                    "velocity_variance": ev["velocity_variance"],
+                    "min_distance": ev["min_distance"],
+                }
+            )
             for mode in ("airgnn-nocsi", "airgnn-csi"):
                 run, m = trained(mode, seed, cond)
-                rows.append({"seed": seed, "condition": cond, "method": mode, "run": str(run),
-                             "velocity_variance": m["velocity_variance"], "min_distance": m["min_distance"],
-                             "train_seconds": m["train_seconds"]})
+                rows.append(
+                    {
+                        "seed": seed,
+                        "condition": cond,
+                        "method": mode,
+                        "run": str(run),
+                        "velocity_variance": m["velocity_variance"],
+                        "min_distance": m["min_distance"],
+                        "train_seconds": m["train_seconds"],
+                    }
+                )
     (out_root / "results.json").write_text(json.dumps(rows, indent=2))
     return rows
 
@@ -446,18 +514,24 @@ def summarize(rows: list[dict]) -> str:
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         groups.setdefault((r["condition"], r["method"]), []).append(r)
-    lines = ["| test channel | method | velocity variance (m^2/s^2) | min distance (m) | seeds |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = [
+        "| test channel | method | velocity variance (m^2/s^2) | min distance (m) | seeds |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     exp = [r["velocity_variance_expert"] for r in rows if "velocity_variance_expert" in r]
     dexp = [r["min_distance_expert"] for r in rows if "min_distance_expert" in r]
     if exp:
-        lines.append(f"| (none) | expert | {np.mean(exp):.4f} ± {np.std(exp):.4f} | "
-                     f"{np.mean(dexp):.3f} ± {np.std(dexp):.3f} | {len(exp)} |")
+        lines.append(
+            f"| (none) | expert | {np.mean(exp):.4f} ± {np.std(exp):.4f} | "
+            f"{np.mean(dexp):.3f} ± {np.std(dexp):.3f} | {len(exp)} |"
+        )
     for (cond, method), rs in groups.items():
         v = [r["velocity_variance"] for r in rs]
         d = [r["min_distance"] for r in rs]
-        lines.append(f"| {cond} | {method} | {np.mean(v):.4f} ± {np.std(v):.4f} | {np.mean(d):.3f} ± {np.std(d):.3f} "
-                     f"| {len(rs)} |")
+        lines.append(
+            f"| {cond} | {method} | {np.mean(v):.4f} ± {np.std(v):.4f} | {np.mean(d):.3f} ± {np.std(d):.3f} "
+            f"| {len(rs)} |"
+        )
     return "\n".join(lines)
 
 
@@ -481,12 +555,16 @@ def main(argv: list[str] | None = None) -> None:
         cond = "beta=1.5, 40 dB"
         ov = CONDITIONS[cond]
         root = args.out / f"seed{s}"
-        figs = write_flocking_figures(args.out, {
-            "ideal (ideal channel)": (root / "ideal", {}),
-            f"gnn-air ({cond})": (root / "ideal", {"mode": "gnn-air", **ov}),
-            f"airgnn-nocsi ({cond})": (root / f"airgnn-nocsi_{_slug(cond)}", {}),
-            f"airgnn-csi ({cond})": (root / f"airgnn-csi_{_slug(cond)}", {}),
-        }, gif_label=f"airgnn-nocsi ({cond})")
+        figs = write_flocking_figures(
+            args.out,
+            {
+                "ideal (ideal channel)": (root / "ideal", {}),
+                f"gnn-air ({cond})": (root / "ideal", {"mode": "gnn-air", **ov}),
+                f"airgnn-nocsi ({cond})": (root / f"airgnn-nocsi_{_slug(cond)}", {}),
+                f"airgnn-csi ({cond})": (root / f"airgnn-csi_{_slug(cond)}", {}),
+            },
+            gif_label=f"airgnn-nocsi ({cond})",
+        )
         print(json.dumps(figs, indent=2))
 
 

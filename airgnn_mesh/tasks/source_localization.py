@@ -46,13 +46,19 @@ class SourceLocalizationConfig:
 
     def __post_init__(self) -> None:
         if self.n_nodes < 2 or self.n_communities < 2:
-            raise ValueError(f"data.n_nodes and data.n_communities must be >= 2, got {self.n_nodes}, {self.n_communities}")
+            raise ValueError(
+                f"data.n_nodes and data.n_communities must be >= 2, got {self.n_nodes}, {self.n_communities}"
+            )
         if self.n_nodes % self.n_communities:
-            raise ValueError(f"data.n_nodes={self.n_nodes} must be a multiple of data.n_communities={self.n_communities}")
+            raise ValueError(
+                f"data.n_nodes={self.n_nodes} must be a multiple of data.n_communities={self.n_communities}"
+            )
         if min(self.n_train, self.n_val, self.n_test) < 1:
             raise ValueError("data.n_train, n_val and n_test must be >= 1")
         if not 1 <= self.tau_min <= self.tau_max:
-            raise ValueError(f"data.tau_min/tau_max must satisfy 1 <= tau_min <= tau_max, got {self.tau_min}, {self.tau_max}")
+            raise ValueError(
+                f"data.tau_min/tau_max must satisfy 1 <= tau_min <= tau_max, got {self.tau_min}, {self.tau_max}"
+            )
         if not self.noise_std >= 0:
             raise ValueError(f"data.noise_std must be >= 0, got {self.noise_std!r}")
         if not self.area_km > 0:
@@ -149,12 +155,12 @@ def bayes_optimal_accuracy(data: SourceLocalizationData, noise_std: float, tau_m
 
     if not noise_std > 0:
         raise ValueError(f"noise_std must be > 0 for a likelihood, got {noise_std!r}")
-    table = diffusion_table(data.graph, data.sources, tau_max)[:, tau_min - 1:]  # (C, T, N)
+    table = diffusion_table(data.graph, data.sources, tau_max)[:, tau_min - 1 :]  # (C, T, N)
     x = data.x_test[:, :, 0]  # (M, N)
     correct = 0
     for start in range(0, x.shape[0], 250):
-        xb = x[start:start + 250]
+        xb = x[start : start + 250]
         sq = ((xb[:, None, None, :] - table[None]) ** 2).sum(-1)  # (M, C, T)
         log_lik = logsumexp(-sq / (2 * noise_std**2), axis=2)  # (M, C)
-        correct += int(np.sum(np.argmax(log_lik, axis=1) == data.y_test[start:start + 250]))
+        correct += int(np.sum(np.argmax(log_lik, axis=1) == data.y_test[start : start + 250]))
     return correct / x.shape[0]
