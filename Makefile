@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.airgnn-installed
 
-.PHONY: demo test test-all bench clean-venv
+.PHONY: demo test test-all lint bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -19,6 +19,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q
+
+# formatter, linter and the layering contracts of pyproject.toml ([tool.importlinter])
+lint: $(STAMP)
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
 
 test-all: $(STAMP)
 	$(VENV)/bin/pytest -q -m ''

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -367,15 +368,15 @@ def draw_realization_torch(
     if cfg.fading == "ideal":
         h = torch.ones(shape, device=device, dtype=dtype)
     elif cfg.fading == "rayleigh":
-        scale = graph.torch_cache("link_scale", lambda: link_scale(graph, cfg), device, dtype, key=cfg)
+        scale = _torch_cached(graph, "link_scale", lambda: link_scale(graph, cfg), device, dtype, key=cfg)
         u = torch.rand(shape, **kw)
         h = torch.sqrt(-2.0 * torch.log1p(-u)) * scale[None, :, None]  # inverse CDF, u in [0, 1)
     else:
         h = cfg.mu + cfg.delta * torch.randn(shape, **kw)
     if cfg.reciprocal:
-        h = h[:, graph.torch_cache("reciprocal", graph.reciprocal_index, device, None), :]
+        h = h[:, _torch_cached(graph, "reciprocal", graph.reciprocal_index, device, None), :]
     gain = (h * h >= cfg.gamma).to(dtype) if cfg.csi else h
-    scale_n = graph.torch_cache("noise_scale", lambda: noise_scale(graph, cfg), device, dtype, key=cfg)
+    scale_n = _torch_cached(graph, "noise_scale", lambda: noise_scale(graph, cfg), device, dtype, key=cfg)
     noise = None
     if np.any(noise_scale(graph, cfg) > 0):  # numpy (cached): no device sync
         noise = torch.randn((batch, graph.n_nodes, n_features), **kw)
@@ -385,6 +386,18 @@ def draw_realization_torch(
 # --------------------------------------------------------------------------------------------
 # Apply: the AirGSO of eq. 5 as a deterministic function of (signal, realization)
 # --------------------------------------------------------------------------------------------
+def _torch_cached(graph: Any, name: str, make: Callable[[], Any], device: Any, dtype: Any, key: Any = None) -> Any:
+    """A torch copy (on ``device``, of ``dtype``; None: int64) of the per-graph numpy array ``make()``,
+    made once per (name, device, dtype, key) and kept with the graph."""
+    import torch
+
+    def to_tensor() -> Any:
+        arr = np.array(make())  # a writable copy: torch warns on read-only arrays
+        return torch.as_tensor(arr, device=device, dtype=dtype if dtype is not None else torch.long)
+
+    return graph.derived(("torch", name, str(device), dtype, key), to_tensor)
+
+
 def _is_torch(x: Any) -> bool:
     return type(x).__module__.startswith("torch")
 
@@ -403,10 +416,10 @@ def signal_rms(signal: Any, graph: Any, tx_mask: Any = None) -> Any:
     if _is_torch(x2):
         import torch
 
-        group = graph.torch_cache("node_group", lambda: graph.node_group, x2.device, None)
+        group = _torch_cached(graph, "node_group", lambda: graph.node_group, x2.device, None)
         sums = torch.zeros((x2.shape[0], graph.n_groups, x2.shape[2]), dtype=x2.dtype, device=x2.device)
         sums.index_add_(1, group, x2)
-        counts = graph.torch_cache("group_size", graph.group_sizes, x2.device, x2.dtype)
+        counts = _torch_cached(graph, "group_size", graph.group_sizes, x2.device, x2.dtype)
         return (sums / counts[None, :, None]) ** 0.5
     sums = np.zeros((x2.shape[0], graph.n_groups, x2.shape[2]), dtype=x2.dtype)
     np.add.at(sums, (slice(None), graph.node_group), x2)
@@ -429,10 +442,10 @@ def _shift_operator(graph: Any, edge_gain: Any, like: Any) -> Any:
     if _is_torch(like):
         import torch
 
-        weights = graph.torch_cache("weights", lambda: graph.weights, like.device, like.dtype)
+        weights = _torch_cached(graph, "weights", lambda: graph.weights, like.device, like.dtype)
         values = (_permute(edge_gain, (0, 2, 1)) * weights).reshape(-1)  # (G*E,) block-major
-        crow = graph.torch_cache("csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
-        cols = graph.torch_cache("csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
+        crow = _torch_cached(graph, "csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
+        cols = _torch_cached(graph, "csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
         return torch.sparse_csr_tensor(
             crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n), check_invariants=False
         )
@@ -500,7 +513,7 @@ def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mod
         rms = signal_rms(x.detach() if torch_mode else x, graph)  # (B, G, F), constant for gradients
         if graph.n_groups > 1:
             group = (
-                graph.torch_cache("node_group", lambda: graph.node_group, x.device, None)
+                _torch_cached(graph, "node_group", lambda: graph.node_group, x.device, None)
                 if torch_mode
                 else graph.node_group
             )

@@ -8,15 +8,25 @@ that times out prints ``airgnn-mesh: error: ...`` and returns 1.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import signal
 import sys
-import threading
-import time
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from .checkpoint import CHECKPOINT_NAME, load_checkpoint
+from .config import resolve
+from .mesh import secure
+from .mesh.bench import format_bench, run_bench
+from .mesh.driver import MeshNodeError, MeshTimeoutError, ZenohDriver
+from .mesh.evaluate import format_report, run_test_set, test_set
+from .mesh.flocking_loop import format_flocking_report, run_flocking_demo
+from .mesh.launch import launch, open_client, stop_on_signals
+from .mesh.procs import ROLES, MeshSpec, endpoint_port
+from .mesh.runinfo import channel_seed, free_port, read_state, run_test_channel, state_path, write_state
+from .mesh.serve_weights import serve
+from .weights import publish_weights
 
 PROG = "airgnn-mesh"
 
@@ -30,27 +40,11 @@ def _single_thread() -> None:
     torch.set_num_threads(1)
 
 
-@contextmanager
-def _stop_on_signals():
-    """An Event set by SIGINT/SIGTERM (restores the old handlers afterwards)."""
-    stop = threading.Event()
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in old:
-        signal.signal(s, lambda *_: stop.set())
-    try:
-        yield stop
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def _print_json(obj: dict) -> None:
     print(json.dumps(obj, indent=1, sort_keys=True, default=float))
 
 
 def _mesh_errors():
-    from .mesh.driver import MeshNodeError, MeshTimeoutError
-
     return (MeshTimeoutError, MeshNodeError, TimeoutError)
 
 
@@ -59,32 +53,8 @@ def _fail(msg: str) -> int:
     return 1
 
 
-def _open_client(endpoint: str, args: Any = None, config_file: str | os.PathLike | None = None):
-    import zenoh
-
-    from .zenoh_config import build_config
-
-    cfg_file = config_file or (getattr(args, "zenoh_config", None) if args is not None else None)
-    cfg_file = None if cfg_file is None else str(cfg_file)
-    try:
-        conf = build_config("client", connect=[endpoint], config_file=cfg_file)
-    except zenoh.ZError as exc:  # missing or unparsable json5: one line, not a traceback
-        raise ValueError(f"cannot read Zenoh config {cfg_file}: {_zerror_text(exc)}") from None
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError as exc:  # nothing listens at the endpoint, bad TLS files, ...
-        raise ValueError(f"cannot open a Zenoh session to {endpoint}: {_zerror_text(exc)}") from None
-
-
-def _zerror_text(exc: BaseException) -> str:
-    """A ZError's message without its Rust source location, on one line."""
-    text = " ".join(str(exc).split())
-    return text.split(" at /", 1)[0].strip() or type(exc).__name__
-
-
 def _endpoint_of(args: Any) -> tuple[str, str, dict]:
     """(endpoint, mesh name, state) from --connect/--mesh or the run's mesh/state.json."""
-    from .mesh.runinfo import read_state
 
     state = read_state(args.run) or {}
     endpoint = args.connect or state.get("endpoint")
@@ -101,76 +71,7 @@ def _check_positive(name: str, value: Any) -> None:
 
 
 # ---- mesh up --------------------------------------------------------------------------------
-def start_mesh(
-    run_dir: Path,
-    n_nodes: int | None,
-    mesh: str,
-    port: int = 0,
-    seed: int | None = None,
-    deadline_ms: float = 1000.0,
-    rx_timeout_s: float = 5.0,
-    ready_timeout_s: float = 60.0,
-    start_concurrency: int | None = None,
-    **spec_kw,
-):
-    """Spawn and wait for a mesh. Returns (MeshProcesses, ready_seconds); stops it on failure.
-
-    ``spec_kw``: more MeshSpec fields (secure_dir, roles, node_ids, listen, connect). Only a
-    host that runs every role waits for readiness (a driver session: the driver's config when
-    secure), and it paces the node agents' start (``start_concurrency`` at once, default
-    ``pacing.START_CONCURRENCY``; 0: all at once); a part of a multi-host mesh is ready once
-    spawned (and its router listens)."""
-    import contextlib
-
-    from .checkpoint import load_checkpoint
-    from .mesh.driver import ZenohDriver
-    from .mesh.pacing import START_CONCURRENCY, StartPacer
-    from .mesh.procs import ROLES, MeshProcesses, MeshSpec
-
-    ckpt = load_checkpoint(run_dir)
-    n_graph = ckpt.graph.n_nodes
-    n = n_graph if n_nodes is None else int(n_nodes)
-    if not 1 <= n <= n_graph:
-        raise ValueError(f"--nodes must be in 1..{n_graph} (the checkpoint's graph), got {n}")
-    mp = MeshProcesses(
-        MeshSpec(
-            Path(run_dir),
-            n,
-            mesh=mesh,
-            port=port,
-            seed=seed,
-            deadline_ms=deadline_ms,
-            rx_timeout_s=rx_timeout_s,
-            **spec_kw,
-        )
-    )
-    t0 = time.monotonic()
-    try:
-        if not set(ROLES) <= set(mp.spec.roles):
-            mp.start(timeout_s=ready_timeout_s)
-            return mp, time.monotonic() - t0
-        with contextlib.ExitStack() as stack:
-            drivers: list = []
-
-            def driver() -> ZenohDriver:
-                if not drivers:
-                    session = stack.enter_context(
-                        _open_client(mp.spec.endpoint, config_file=mp.spec.zenoh_config("driver"))
-                    )
-                    drivers.append(ZenohDriver(session, mesh, n_graph, ckpt.weights.n_outputs))
-                return drivers[0]
-
-            limit = START_CONCURRENCY if start_concurrency is None else start_concurrency
-            mp.start(timeout_s=ready_timeout_s, node_gate=StartPacer(driver, limit))
-            driver().wait_ready(len(mp.spec.nodes()), ready_timeout_s)
-    except BaseException:
-        mp.stop()
-        raise
-    return mp, time.monotonic() - t0
-
-
 def _parse_roles(text: str) -> tuple:
-    from .mesh.procs import ROLES
 
     roles = tuple(r.strip() for r in text.split(",") if r.strip())
     bad = [r for r in roles if r not in ROLES]
@@ -201,8 +102,6 @@ def _secure_spec(
     DIR``: the certificates of ``mesh certs``) and return their folder (None: plain TCP)."""
     import shutil
 
-    from .mesh import secure
-
     if not (args.secure or args.certs):
         return None
     if args.secure and args.certs:
@@ -217,8 +116,6 @@ def _secure_spec(
     listen_ep = listen or f"tls/127.0.0.1:{port}"
     connect_ep = connect or listen_ep.replace("/0.0.0.0:", "/127.0.0.1:")
     if args.secure:
-        from .mesh.procs import ROLES
-
         if set(roles) != set(ROLES):
             raise ValueError(
                 "--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
@@ -238,9 +135,6 @@ def _secure_spec(
 
 
 def cmd_mesh_up(args: Any) -> int:
-    from .checkpoint import load_checkpoint
-    from .mesh.procs import ROLES, endpoint_port
-    from .mesh.runinfo import channel_seed, free_port, state_path, write_state
 
     _check_positive("--nodes", args.nodes)
     ckpt = load_checkpoint(args.run)
@@ -272,22 +166,23 @@ def cmd_mesh_up(args: Any) -> int:
         secure_dir=secure_dir, roles=roles, node_ids=tuple(node_ids), listen=args.listen, connect=args.connect
     )
     full = set(ROLES) <= set(roles)
-    with _stop_on_signals() as stop:
-        try:
-            mp, ready = start_mesh(
-                Path(args.run),
-                n_mesh,
-                args.mesh,
-                port,
-                args.seed,
-                args.deadline_ms,
-                args.rx_timeout,
-                args.ready_timeout,
-                **spec_kw,
-            )
-        except _mesh_errors() as exc:
-            return _fail(str(exc))
-        with mp:
+    with stop_on_signals() as stop:
+        spec = MeshSpec(
+            Path(args.run),
+            n_mesh,
+            mesh=args.mesh,
+            port=port,
+            seed=args.seed,
+            deadline_ms=args.deadline_ms,
+            rx_timeout_s=args.rx_timeout,
+            **spec_kw,
+        )
+        with contextlib.ExitStack() as running:
+            try:
+                lm = running.enter_context(launch(spec, ready_timeout_s=args.ready_timeout, keep_driver=False))
+            except _mesh_errors() as exc:
+                return _fail(str(exc))
+            mp, ready = lm.procs, lm.ready_s
             seed = channel_seed(ckpt) if args.seed is None else args.seed
             driver_conf = mp.spec.zenoh_config("driver")
             weights_conf = mp.spec.zenoh_config("weights")
@@ -358,8 +253,6 @@ def _format_ids(ids: list) -> str:
 # ---- mesh certs -----------------------------------------------------------------------------
 def cmd_mesh_certs(args: Any) -> int:
     """A CA, one certificate per identity and one Zenoh config per process, for a multi-host mesh."""
-    from .mesh import secure
-    from .mesh.procs import endpoint_port
 
     _check_positive("--nodes", args.nodes)
     for flag, ep in (("--listen", args.listen), ("--connect", args.connect)):
@@ -390,10 +283,6 @@ def cmd_mesh_certs(args: Any) -> int:
 
 # ---- mesh infer -----------------------------------------------------------------------------
 def cmd_mesh_infer(args: Any) -> int:
-    from .checkpoint import load_checkpoint
-    from .mesh.driver import ZenohDriver
-    from .mesh.evaluate import format_report, run_test_set, test_set
-    from .mesh.runinfo import channel_seed, run_test_channel
 
     _check_positive("--samples", args.samples)
     _check_positive("--batch", args.batch)
@@ -404,7 +293,7 @@ def cmd_mesh_infer(args: Any) -> int:
     x, y = test_set(ckpt, args.samples)
     seed = state.get("seed", channel_seed(ckpt)) if args.seed is None else args.seed
     try:
-        with _open_client(endpoint, args) as session:
+        with open_client(endpoint, args.zenoh_config) as session:
             drv = ZenohDriver(session, mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
             drv.wait_ready(int(state.get("nodes", ckpt.graph.n_nodes)), args.timeout)
             report = run_test_set(
@@ -427,19 +316,15 @@ def cmd_mesh_infer(args: Any) -> int:
 
 # ---- weights --------------------------------------------------------------------------------
 def cmd_weights_serve(args: Any) -> int:
-    from .checkpoint import load_checkpoint
-    from .mesh.serve_weights import serve
 
     endpoint, mesh, _ = _endpoint_of(args)
     load_checkpoint(args.run)  # a missing or corrupt checkpoint is reported before any network wait
-    with _stop_on_signals() as stop, _open_client(endpoint, args) as session:
+    with stop_on_signals() as stop, open_client(endpoint, args.zenoh_config) as session:
         print(f"serving the weights of {args.run} on airgnn/{mesh}/weights via {endpoint}", flush=True)
         return serve(session, mesh, args.run, stop, ident=f"cli-{os.getpid()}")
 
 
 def cmd_weights_publish(args: Any) -> int:
-    from .checkpoint import load_checkpoint
-    from .weights import publish_weights
 
     _check_positive("--version", args.version)
     endpoint, mesh, state = _endpoint_of(args)
@@ -451,7 +336,7 @@ def cmd_weights_publish(args: Any) -> int:
         args.zenoh_config = state["weights_zenoh_config"]  # a secure mesh: the weights service's certificate
     weights = load_checkpoint(args.run).weights
     try:
-        with _open_client(endpoint, args) as session:
+        with open_client(endpoint, args.zenoh_config) as session:
             version = publish_weights(session, mesh, weights, args.version, args.timeout)
     except _mesh_errors() as exc:
         return _fail(str(exc))
@@ -470,10 +355,26 @@ def cmd_demo(args: Any) -> int:
     return _cmd_demo_source_localization(args)
 
 
+def _ensure_demo_model(run_dir: Path, task: str, args: Any, log: Any) -> None:
+    """Train the quick ``task`` model of ``args.mode`` into ``run_dir`` unless it holds one."""
+
+    if (run_dir / CHECKPOINT_NAME).exists():
+        print(f"reusing the model in {run_dir}", file=log, flush=True)
+        return
+    from .train import train_run
+
+    what = "flocking " if task == "flocking" else ""
+    print(
+        f"no model in {run_dir}: training the quick {what}{args.mode} model (once; reused afterwards)",
+        file=log,
+        flush=True,
+    )
+    _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
+    train_run(resolve(task, args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet)
+
+
 def cmd_demo_flocking(args: Any) -> int:
     """Train (or reuse) the quick flocking model, run it in closed loop over the mesh, compare."""
-    from .checkpoint import CHECKPOINT_NAME
-    from .mesh.flocking_loop import format_flocking_report, run_flocking_demo
 
     if args.robots is not None and args.robots < 2:
         raise ValueError(f"--robots must be >= 2, got {args.robots}")
@@ -482,21 +383,9 @@ def cmd_demo_flocking(args: Any) -> int:
         raise ValueError("'demo flocking' takes --robots, not --nodes")
     run_dir = Path(args.run or Path("runs") / "demo-flocking")
     log = sys.stderr if args.json else sys.stdout
-    if not (run_dir / CHECKPOINT_NAME).exists():
-        from .config import resolve
-        from .train import train_run
-
-        print(
-            f"no model in {run_dir}: training the quick flocking {args.mode} model (once; reused afterwards)",
-            file=log,
-            flush=True,
-        )
-        _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
-        train_run(resolve("flocking", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet)
-    else:
-        print(f"reusing the model in {run_dir}", file=log, flush=True)
+    _ensure_demo_model(run_dir, "flocking", args, log)
     mesh = "flocking" if args.mesh == "demo" else args.mesh
-    with _stop_on_signals():
+    with stop_on_signals():
         try:
             report = run_flocking_demo(run_dir, args.robots, args.steps, mesh, args.timeout, log=log)
         except _mesh_errors() as exc:
@@ -506,49 +395,35 @@ def cmd_demo_flocking(args: Any) -> int:
 
 
 def _cmd_demo_source_localization(args: Any) -> int:
-    from .checkpoint import CHECKPOINT_NAME, load_checkpoint
-    from .mesh.driver import ZenohDriver
-    from .mesh.evaluate import format_report, run_test_set, test_set
-    from .mesh.runinfo import channel_seed, run_test_channel
 
     _check_positive("--samples", args.samples)
     _check_positive("--batch", args.batch)
     run_dir = Path(args.run)
     log = sys.stderr if args.json else sys.stdout  # --json: stdout holds only the report
-    if not (run_dir / CHECKPOINT_NAME).exists():
-        from .config import resolve
-        from .train import train_run
-
-        print(
-            f"no model in {run_dir}: training the quick {args.mode} model (once; reused afterwards)",
-            file=log,
-            flush=True,
-        )
-        _single_thread()  # reproducible: the same checkpoint as `train --threads 1`
-        train_run(
-            resolve("source-localization", args.mode, preset="quick", seed=args.seed), run_dir, progress=not args.quiet
-        )
-    else:
-        print(f"reusing the model in {run_dir}", file=log, flush=True)
+    _ensure_demo_model(run_dir, "source-localization", args, log)
     ckpt = load_checkpoint(run_dir)
     x, y = test_set(ckpt, args.samples)
-    with _stop_on_signals():
+    spec = MeshSpec(run_dir, ckpt.graph.n_nodes if args.nodes is None else args.nodes, mesh=args.mesh)
+    with stop_on_signals():
         try:
-            mp, ready = start_mesh(run_dir, args.nodes, args.mesh, ready_timeout_s=args.timeout)
-        except _mesh_errors() as exc:
-            return _fail(str(exc))
-        print(
-            f"mesh up: {mp.spec.n_nodes} node agents + channel emulator + weights service in {ready:.1f} s "
-            f"({mp.spec.endpoint})",
-            file=log,
-            flush=True,
-        )
-        try:
-            with mp, _open_client(mp.spec.endpoint) as session:
-                drv = ZenohDriver(session, args.mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
-                drv.wait_ready(mp.spec.n_nodes, args.timeout)
+            with launch(spec, ready_timeout_s=args.timeout) as lm:
+                ready = lm.ready_s
+                print(
+                    f"mesh up: {spec.n_nodes} node agents + channel emulator + weights service in {ready:.1f} s "
+                    f"({spec.endpoint})",
+                    file=log,
+                    flush=True,
+                )
                 report = run_test_set(
-                    drv, ckpt, run_test_channel(ckpt), channel_seed(ckpt), x, y, args.batch, args.window, args.timeout
+                    lm.driver,
+                    ckpt,
+                    run_test_channel(ckpt),
+                    channel_seed(ckpt),
+                    x,
+                    y,
+                    args.batch,
+                    args.window,
+                    args.timeout,
                 )
         except _mesh_errors() as exc:
             return _fail(str(exc))
@@ -560,7 +435,6 @@ def _cmd_demo_source_localization(args: Any) -> int:
 
 # ---- bench ----------------------------------------------------------------------------------
 def cmd_bench_mesh(args: Any) -> int:
-    from .mesh.bench import format_bench, run_bench
 
     for n in args.nodes:
         _check_positive("--nodes", n)

@@ -215,17 +215,13 @@ class Graph:
             self._cache[key] = got
         return got
 
-    def torch_cache(self, name: str, make: Callable[[], Any], device: Any, dtype: Any, key: Any = None) -> Any:
-        """A torch copy of a per-graph numpy array, made once per (name, device, dtype, key)."""
-        import torch
-
-        k = (name, str(device), dtype, key)
-        t = self._cache.get(k)
-        if t is None:
-            arr = np.array(make())  # a writable copy: torch warns on read-only arrays
-            t = torch.as_tensor(arr, device=device, dtype=dtype if dtype is not None else torch.long)
-            self._cache[k] = t
-        return t
+    def derived(self, key: Any, make: Callable[[], Any]) -> Any:
+        """Any value derived from this (immutable) graph (a torch copy of one of its arrays, say),
+        computed once per ``key``; this module itself stays numpy-only."""
+        got = self._cache.get(key)
+        if got is None:
+            got = self._cache[key] = make()
+        return got
 
     # ---- normalization -------------------------------------------------------------------
     def lambda_max(self) -> float:

@@ -45,10 +45,8 @@ def activate(u: Any, nonlinearity: str) -> Any:
     """Pointwise nonlinearity sigma (ReLU or tanh satisfy Assumption 1: sigma(0) = 0, Lipschitz)."""
     if nonlinearity == "identity":
         return u
-    if _is_torch(u):
-        import torch
-
-        return torch.relu(u) if nonlinearity == "relu" else torch.tanh(u)
+    if _is_torch(u):  # the tensor's own methods: this module never imports torch
+        return u.relu() if nonlinearity == "relu" else u.tanh()
     if nonlinearity == "relu":
         return np.maximum(u, 0.0)
     if nonlinearity == "tanh":

@@ -29,6 +29,7 @@ from . import checkpoint as ckpt
 from .channel import ChannelConfig
 from .config import ConfigError, RunConfig, channels_for_mode
 from .convergence import convergence
+from .device import resolve_device
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
 from .graph import Graph
 from .tasks import source_localization as sl
@@ -39,12 +40,6 @@ METRICS_NAME = "metrics.json"
 # --------------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------------
-def resolve_device(name: str) -> torch.device:
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"train.device={name!r} but no CUDA device is available")
-    return torch.device(name)
-
-
 def make_generator(device: torch.device, *key: int) -> torch.Generator:
     """A torch.Generator seeded from ``key`` (mixed through numpy's SeedSequence)."""
     seed = int(np.random.SeedSequence([int(k) for k in key]).generate_state(1, dtype=np.uint64)[0] >> 1)
@@ -318,7 +313,7 @@ def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True) -> dic
     """Train the run ``cfg`` into ``out_dir`` (model.npz + metrics.json); return the metrics."""
     out_dir = Path(out_dir)
     if cfg.task == "flocking":
-        from .tasks.flocking_train import train_flocking
+        from .flocking_train import train_flocking
 
         return train_flocking(cfg, out_dir, progress)
     return train_source_localization(cfg, out_dir, progress)
@@ -357,7 +352,7 @@ def evaluate_run(
     """
     run_cfg, c, model = load_run(run_dir)
     if run_cfg.task == "flocking":
-        from .tasks.flocking_train import evaluate_flocking
+        from .flocking_train import evaluate_flocking
 
         return evaluate_flocking(Path(run_dir), overrides or {}, test_channel, seed)
     bad = set(overrides or {}) - {"channel", "train"}

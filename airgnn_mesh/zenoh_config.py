@@ -91,7 +91,7 @@ def from_args(args, default_mode: str):
 
     A router gets a transmit queue of ``ROUTER_TX_QUEUE_DATA`` batches per link: the channel
     emulator sends every node its rx frame at once, and with Zenoh's default its puts of
-    B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/mesh.md, Run G)."""
+    B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/mesh.md)."""
     mode = args.mode or default_mode
     queue = ROUTER_TX_QUEUE_DATA if mode == "router" else None
     return build_config(

@@ -13,6 +13,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
@@ -33,12 +34,12 @@ def run_node(
     rx_timeout_s: float = 5.0,
     weights_timeout_s: float = 30.0,
     parent_pid: int | None = None,
-    inject: Any = None,
+    wrap_tx: Callable[[Any], Any] | None = None,
 ) -> int:
     """Serve as node ``node`` until ``stop`` is set (or, with ``parent_pid``, until that
     parent is gone: a supervisor killed with -9 leaves no orphan). Returns an exit code.
-    ``inject``: a :class:`airgnn_mesh.chaos.inject.FaultSpec` applied to the node's own tx
-    publications (fault scenarios only)."""
+    ``wrap_tx``: wraps the node's own tx publisher (the fault scenarios pass a fault-injecting
+    one from their entry point, ``python -m airgnn_mesh.chaos.faulty_node``); None in production."""
     state = proto.NodeState(node, rx_timeout_s=rx_timeout_s)
     counters = {"decode_rejected": 0, "weights_rejected": 0}
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -56,10 +57,8 @@ def run_node(
         for kind in ("tx", "out")
     }
     zenoh_pubs = dict(pubs)  # keep the declared publishers referenced
-    if inject is not None:
-        from airgnn_mesh.chaos.inject import FaultyPublisher
-
-        pubs["tx"] = FaultyPublisher(pubs["tx"], inject)
+    if wrap_tx is not None:
+        pubs["tx"] = wrap_tx(pubs["tx"])
 
     def on_stats(query: Any) -> None:
         c = dict(state.counters)

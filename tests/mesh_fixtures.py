@@ -5,6 +5,7 @@ Imported by tests/test_mesh_*.py (a plain module beside the tests, not a conftes
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from pathlib import Path
@@ -98,33 +99,18 @@ class ZenohMesh:
     """A running local mesh (processes + a driver session) for tests; always stopped."""
 
     def __init__(self, run_dir: Path, n_nodes: int, mesh: str, **spec_kw) -> None:
-        import zenoh
+        from airgnn_mesh.mesh.launch import launch
+        from airgnn_mesh.mesh.procs import MeshSpec
 
-        from airgnn_mesh import zenoh_config
-        from airgnn_mesh.checkpoint import load_checkpoint
-        from airgnn_mesh.mesh.driver import ZenohDriver
-        from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec
-
-        self.ckpt = load_checkpoint(run_dir)
-        self.procs = MeshProcesses(
-            MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw)
-        )
-        self.session = None
-        try:
-            self.procs.start()
-            self.session = zenoh.open(zenoh_config.build_config("client", connect=[self.procs.spec.endpoint]))
-            self.driver = ZenohDriver(self.session, mesh, self.ckpt.graph.n_nodes, self.ckpt.weights.n_outputs)
-            self.driver.wait_ready(n_nodes, timeout_s=60)
-        except BaseException:
-            self.close()
-            raise
+        spec = MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw)
+        self._running = contextlib.ExitStack()
+        lm = self._running.enter_context(launch(spec, ready_timeout_s=60))
+        self.ckpt, self.procs, self.session, self.driver = lm.ckpt, lm.procs, lm.session, lm.driver
 
     def close(self) -> list[int]:
         pids = list(self.procs.pids().values())
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-        self.procs.stop()
+        self._running.close()
+        self.session = None
         return pids
 
 

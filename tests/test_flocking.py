@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from airgnn_mesh import flocking_train as ft
 from airgnn_mesh.channel import ChannelConfig
 from airgnn_mesh.config import ConfigError, resolve
 from airgnn_mesh.filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights
 from airgnn_mesh.tasks import flocking as fl
-from airgnn_mesh.tasks import flocking_train as ft
 
 SMALL = fl.FlockingConfig(
     n_robots=10, n_steps=20, n_train=6, n_val=2, n_test=3, eval_trajectories=2, init_spacing_m=0.7
@@ -140,11 +140,11 @@ def test_dataset_shapes_and_splits():
     assert np.all(np.abs(train.y) <= SMALL.accel_max)
     val = ft.expert_states(SMALL, 0, "val")
     assert len(val) == SMALL.n_val * t
-    p_tr, _ = ft.split_initial_states(SMALL, 0, "train")
-    p_te, _ = ft.split_initial_states(SMALL, 0, "test")
+    p_tr, _ = fl.split_initial_states(SMALL, 0, "train")
+    p_te, _ = fl.split_initial_states(SMALL, 0, "test")
     assert p_tr.shape[0] == SMALL.n_train and p_te.shape[0] == SMALL.n_test
     assert not np.allclose(p_tr[0], p_te[0])  # splits come from different keyed generators
-    np.testing.assert_array_equal(ft.split_initial_states(SMALL, 0, "test")[0], p_te)  # deterministic
+    np.testing.assert_array_equal(fl.split_initial_states(SMALL, 0, "test")[0], p_te)  # deterministic
     # the flat edge list of a state is its radius graph
     g = fl.comm_graph(train.pos[7], SMALL)
     sl = slice(train.ptr[7], train.ptr[8])
@@ -259,7 +259,7 @@ def test_quick_preset_ideal_close_to_expert(tmp_path):
 
 def test_plots_write_png_and_gif(tmp_path):
     pytest.importorskip("matplotlib")
-    from airgnn_mesh.tasks import flocking_plots as fp
+    from airgnn_mesh import flocking_plots as fp
 
     pos0, vel0 = fl.initial_states(np.random.default_rng(2), SMALL, 1)
     traj = fl.rollout(fl.expert_controller(SMALL), pos0, vel0, SMALL, n_steps=4)

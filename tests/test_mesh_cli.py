@@ -162,8 +162,8 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
 def test_node_agent_and_emulator_never_import_torch():
     code = (
         "import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
-        "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy')]; "
-        "assert not bad, bad"
+        "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy') "
+        "or m.startswith('airgnn_mesh.chaos')]; assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 

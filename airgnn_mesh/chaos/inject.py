@@ -1,9 +1,10 @@
 """A fault-injecting wrapper around a publisher: drop, duplicate, delay, reorder, truncate.
 
-Used by a node agent started with ``--inject SPEC`` (``python -m node_agent ... --inject
-"drop=0.05,dup=0.05,seed=3"``) to misbehave on its own ``tx`` key, so the scenarios of
-``airgnn-mesh chaos`` exercise the emulator's and the other nodes' handling of a faulty
-sender over real Zenoh links. numpy-free (a node agent stays light).
+Used by a node agent started with ``--inject SPEC`` (``python -m airgnn_mesh.chaos.faulty_node
+... --inject "drop=0.05,dup=0.05,seed=3"``, spawned for the nodes of ``MeshSpec.inject``) to
+misbehave on its own ``tx`` key, so the scenarios of ``airgnn-mesh chaos`` exercise the
+emulator's and the other nodes' handling of a faulty sender over real Zenoh links.
+numpy-free (a node agent stays light).
 
 SPEC is ``name=value`` pairs, comma-separated; probabilities are per put:
 

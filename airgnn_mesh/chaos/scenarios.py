@@ -17,9 +17,11 @@ reports (a restarted process starts from zero, so it is a lower bound there).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import random
+import shutil
 import signal
 import threading
 import time
@@ -31,7 +33,15 @@ from typing import Any
 import numpy as np
 
 from .. import wire
+from ..checkpoint import digest, load_checkpoint
+from ..mesh.driver import MeshNodeError, MeshTimeoutError
+from ..mesh.launch import launch
+from ..mesh.procs import MeshSpec
+from ..mesh.reference import CentralizedReference
+from ..mesh.runinfo import channel_seed, run_test_channel
+from ..weights import current_version, publish_weights, weights_frame
 from .check import RoundLog, Verdict, judge
+from .hostile import HostileActor
 
 HANG_MARGIN_S = 10.0
 NODE_FAULTS = "drop=0.08,dup=0.08,delay=0.05,delay_s=0.7,reorder=0.08,truncate=0.08,seed={seed}"  # delay > deadline
@@ -75,10 +85,6 @@ class ChaosMesh:
         log_dir: Path | None = None,
         work_dir: Path | None = None,
     ) -> None:
-        from ..checkpoint import load_checkpoint
-        from ..mesh.procs import MeshSpec
-        from ..mesh.reference import CentralizedReference
-        from ..mesh.runinfo import channel_seed, run_test_channel
 
         self.ckpt = load_checkpoint(run_dir)
         if n_nodes != self.ckpt.graph.n_nodes:
@@ -104,27 +110,16 @@ class ChaosMesh:
         self.next_inference = 0
         self.procs = None
         self.session = None
+        self._running: contextlib.ExitStack | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------
     def __enter__(self) -> ChaosMesh:
-        import shutil
-
-        import zenoh
-
-        from .. import zenoh_config
-        from ..mesh.driver import ZenohDriver
-        from ..mesh.procs import MeshProcesses
-
         shutil.rmtree(self.spec.weights_state_dir, ignore_errors=True)  # versions of an earlier run
-        self.procs = MeshProcesses(self.spec)
+        self._running = contextlib.ExitStack()
         try:
-            self.procs.start()
-            self.session = zenoh.open(
-                zenoh_config.build_config("client", connect=[self.spec.endpoint], lease_ms=self.spec.lease_ms)
-            )
-            self.driver = ZenohDriver(self.session, self.mesh, self.n, self.ckpt.weights.n_outputs)
+            lm = self._running.enter_context(launch(self.spec, ready_timeout_s=120))
+            self.procs, self.session, self.driver, self.ready_s = lm.procs, lm.session, lm.driver, lm.ready_s
             self.rounds = RoundLog(self.session, self.mesh)
-            self.ready_s = self.driver.wait_ready(self.n, timeout_s=120)
             self.driver.pin_weights()
         except BaseException:
             self.__exit__()
@@ -132,18 +127,16 @@ class ChaosMesh:
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-        if self.procs is not None:
-            self.procs.stop()
+        running, self._running = self._running, None
+        if running is not None:
+            running.close()  # the driver session, then every process
+        self.session = None
 
     def pids(self) -> list[int]:
         return list(self.procs.pids().values()) if self.procs else []
 
     # ---- one checked inference ---------------------------------------------------------------
     def infer(self, tally: Tally, timeout_s: float | None = None) -> Verdict:
-        from ..mesh.driver import MeshNodeError, MeshTimeoutError
 
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         inf = self.next_inference
@@ -281,7 +274,6 @@ def hostile_frames(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     """A hostile session duplicates, replays late, reorders, truncates and bit-flips copies of
     the frames on in/tx/rx/out and puts garbage on every key; one node agent is restarted with
     a faulty tx (drop, duplicate, delay past the deadline, reorder, truncate)."""
-    from .hostile import HostileActor
 
     faulty = cm.rng.randrange(cm.n)
     cm.spec.inject[faulty] = NODE_FAULTS.format(seed=cm.rng.randrange(1 << 16))
@@ -311,10 +303,6 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     versions); then a blob with a bad checksum and one with wrong shapes, both rejected while
     the nodes keep serving. ``switch_s``: publish -> every node reports the new version."""
     import zenoh
-
-    from ..checkpoint import digest
-    from ..mesh.reference import CentralizedReference
-    from ..weights import current_version, publish_weights, weights_frame
 
     current = cm.driver.weights_version or cm.ckpt.weights.version
     base = cm.references[current]
@@ -372,7 +360,6 @@ def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
 def weights_service_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     """kill -9 of the weights service, a node restarted while it is down, the service restarted:
     it serves the newest published version again and the late node joins with it."""
-    from ..weights import current_version
 
     before = current_version(cm.session, cm.mesh)
     cm.kill("weights")
@@ -406,7 +393,6 @@ def emulator_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.signal("emulator", signal.SIGSTOP)  # frozen first, so the inference is surely in flight when it dies
     targets = cm.driver.submit(inf, x)
     cm.kill("emulator")
-    from ..mesh.driver import MeshTimeoutError
 
     t0 = time.monotonic()
     try:  # the driver times out ("the emulator is gone"), or nodes report their own rx timeouts first

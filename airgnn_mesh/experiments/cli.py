@@ -151,7 +151,7 @@ def handler(args: Any) -> int:
         for fig in FLOCKING_FIGURES:
             if fig in figures:
                 figures.remove(fig)
-                skipped[fig] = "skipped: airgnn_mesh.tasks.flocking_train is not installed"
+                skipped[fig] = "skipped: airgnn_mesh.flocking_train is not installed"
                 print(f"reproduce: {fig} skipped (flocking module missing)", file=sys.stderr)
     for fig in figures:
         skipped.pop(fig, None)

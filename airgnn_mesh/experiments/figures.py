@@ -324,7 +324,7 @@ def entropy_panel(panel: str) -> str:
 def flocking_available() -> bool:
     """True when the flocking training module (Figs. 7-9) is installed."""
     try:
-        return importlib.util.find_spec("airgnn_mesh.tasks.flocking_train") is not None
+        return importlib.util.find_spec("airgnn_mesh.flocking_train") is not None
     except ModuleNotFoundError:
         return False
 

@@ -38,10 +38,17 @@ import numpy as np
 
 from .. import channel as ch
 from .. import wire
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..config import resolve
+from ..graph import Graph, sbm_adjacency
+from .emulation import Topology, apply_round
+from .launch import launch
+from .procs import MeshProcesses, MeshSpec, wait_listening
+from .reference import CentralizedReference
+from .runinfo import channel_seed, free_port, run_test_channel
 
 
 def _sbm_graph(n: int, seed: int = 0, mean_degree: float | None = None):
-    from ..graph import Graph, sbm_adjacency
 
     communities = 10 if n % 10 == 0 and n >= 20 else 2
     p_in, p_out = 0.8, 0.2
@@ -57,8 +64,6 @@ def _bench_run_dir(root: Path, n: int) -> Path:
     """A checkpoint with the quick preset's architecture (untrained) on an n-node SBM graph."""
     import torch
 
-    from ..checkpoint import save_checkpoint
-    from ..config import resolve
     from ..filters import AirGNN
 
     run = resolve(
@@ -75,8 +80,6 @@ def _bench_run_dir(root: Path, n: int) -> Path:
 
 
 def raw_round_ms(n: int, rounds: int, size: int) -> float:
-    from .procs import wait_listening
-    from .runinfo import free_port
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -119,7 +122,6 @@ def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shif
     """The round period of the real ``channel_emulator`` with N nodes that cost nothing
     (:func:`airgnn_mesh.mesh.raw_round.node`): what the emulator alone adds to a raw round.
     ``decode``: the nodes also decode each rx and encode the next tx from it (no protocol)."""
-    from .procs import MeshProcesses, MeshSpec
 
     mod = [
         sys.executable,
@@ -162,7 +164,6 @@ def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shif
 
 
 def emulator_round_ms(n: int, f: int = 32, batch: int = 1, repeats: int = 5) -> float:
-    from .emulation import Topology, apply_round
 
     g = _sbm_graph(n, mean_degree=20)
     topo = Topology(1, g, ch.ChannelConfig(snr_db=20.0), 0)
@@ -198,11 +199,6 @@ def run_bench(
     throughput_inferences: int = 4,
     pairs: int = 3,
 ) -> dict:
-    from ..checkpoint import load_checkpoint
-    from ..cli_mesh import _open_client, start_mesh
-    from .driver import ZenohDriver
-    from .reference import CentralizedReference
-    from .runinfo import channel_seed, run_test_channel
 
     nodes = sorted(set(int(n) for n in nodes))
     res: dict = {
@@ -225,10 +221,8 @@ def run_bench(
             f_max = max(layer.in_features for layer in w.layers)
             size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
             lk = sum(layer.n_shifts for layer in w.layers)
-            mp, ready = start_mesh(d, None, f"bench{n}", rx_timeout_s=60.0, ready_timeout_s=120)
-            with mp, _open_client(mp.spec.endpoint) as session:
-                drv = ZenohDriver(session, f"bench{n}", n, w.n_outputs)
-                drv.wait_ready(n, 60)
+            with launch(MeshSpec(d, n, mesh=f"bench{n}", rx_timeout_s=60.0), ready_timeout_s=120) as lm:
+                drv, mp, ready = lm.driver, lm.procs, lm.ready_s
                 x1 = np.random.default_rng(0).normal(size=(1, n, 1)) * 0.02
                 for r in range(3):  # warm-up
                     drv.infer(r, x1, timeout_s=60)

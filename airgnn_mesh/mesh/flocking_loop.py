@@ -38,9 +38,15 @@ import numpy as np
 
 from .. import channel as ch
 from .. import wire
+from ..checkpoint import load_checkpoint
+from ..config import RunConfig
 from ..graph import Graph
 from ..local import ModelWeights
 from ..tasks import flocking as fl
+from .launch import launch
+from .procs import MeshSpec
+from .reference import model_config_of
+from .runinfo import channel_seed, run_test_channel
 
 TOPOLOGY_VERSION_OFFSET = 2  # step with inference id i sends topology version i + 2 (the checkpoint's is 1)
 
@@ -169,7 +175,6 @@ def centralized_rollout(
     Returns (trajectories (M = 1), raw model outputs (T, N, 2) m/s^2).
     """
     from ..filters import model_from_weights
-    from .reference import model_config_of
 
     model = model_from_weights(model_config_of(weights, "float64"), weights)
     inner = fl.model_controller(model, cfg, None if channel.is_ideal else channel, keyed_seed=int(seed))
@@ -206,27 +211,9 @@ def zenoh_flocking_mesh(
     errors. The checkpoint's graph only seeds the emulator (version 1): each step's topology
     replaces it, so ``n_robots`` need not equal the checkpoint graph's size.
     """
-    import zenoh
-
-    from .. import zenoh_config
-    from ..checkpoint import load_checkpoint
-    from .driver import ZenohDriver
-    from .procs import MeshProcesses, MeshSpec
-
-    ckpt = load_checkpoint(run_dir)
-    mp = MeshProcesses(MeshSpec(Path(run_dir), int(n_robots), mesh=mesh, rx_timeout_s=rx_timeout_s))
-    t0 = time.monotonic()
-    session = None
-    try:
-        mp.start(timeout_s=timeout_s)
-        session = zenoh.open(zenoh_config.build_config("client", connect=[mp.spec.endpoint]))
-        driver = ZenohDriver(session, mesh, int(n_robots), ckpt.weights.n_outputs)
-        driver.wait_ready(int(n_robots), timeout_s)
-        yield ZenohTransport(driver, timeout_s), time.monotonic() - t0, mp
-    finally:
-        if session is not None:
-            session.close()
-        mp.stop()
+    spec = MeshSpec(Path(run_dir), int(n_robots), mesh=mesh, rx_timeout_s=rx_timeout_s)
+    with launch(spec, ready_timeout_s=timeout_s, driver_nodes=int(n_robots)) as lm:
+        yield ZenohTransport(lm.driver, timeout_s), lm.ready_s, lm.procs
 
 
 # ---- the demo ---------------------------------------------------------------------------------
@@ -242,14 +229,10 @@ def run_flocking_demo(
     """Mesh rollout vs centralized rollout (same keyed draws) vs expert, from one test state.
 
     The world is the run's data config with ``n_robots`` robots; the initial state is the
-    first of the run's test split (:func:`flocking_train.split_initial_states`); the channel is
+    first of the run's test split (:func:`airgnn_mesh.tasks.flocking.split_initial_states`); the channel is
     the run's test channel, the channel seed the run's seed. Writes ``flocking_mesh.json``,
     ``flocking_mesh_variance.png`` and ``flocking_mesh_swarm.gif`` into ``run_dir``.
     """
-    from ..checkpoint import load_checkpoint
-    from ..config import RunConfig
-    from ..tasks.flocking_train import split_initial_states
-    from .runinfo import channel_seed, run_test_channel
 
     run_dir = Path(run_dir)
     ckpt = load_checkpoint(run_dir)
@@ -261,7 +244,7 @@ def run_flocking_demo(
     steps = int(n_steps or dcfg.n_steps)
     channel = run_test_channel(ckpt)
     seed = channel_seed(ckpt)
-    pos0, vel0 = split_initial_states(cfg, rcfg.seed, "test", 1)
+    pos0, vel0 = fl.split_initial_states(cfg, rcfg.seed, "test", 1)
     state0 = fl.FlockState(pos0[0], vel0[0], 0)
 
     def say(msg: str) -> None:
@@ -309,7 +292,7 @@ def run_flocking_demo(
         "missing_senders": sorted(m.missing),
     }
     if figures:
-        from ..tasks.flocking_plots import animate_swarm, plot_variance_curves
+        from ..flocking_plots import animate_swarm, plot_variance_curves
 
         png = plot_variance_curves(
             curves,

@@ -2,10 +2,11 @@
 
 Started all at once, 100 node agents on 2 cores spent ~12% more CPU in total to start (each
 one's imports run with caches thrashed by the others) and the mesh was ready ~8% later than
-with 2-4 starting at a time (docs/mesh.md, Run G). :class:`StartPacer` is the ``node_gate``
-of :meth:`airgnn_mesh.mesh.procs.MeshProcesses.start`: before spawning the k-th node agent it
-waits, through a driver's liveliness view, until at most ``limit`` spawned nodes are not yet
-alive with their weights.
+with 2-4 starting at a time (docs/mesh.md, start pacing). :class:`StartPacer` is the
+``node_gate`` of :meth:`airgnn_mesh.mesh.procs.MeshProcesses.start`, set by
+:func:`airgnn_mesh.mesh.launch.launch`: before spawning the k-th node agent it waits, through a
+driver's liveliness view, until at most ``limit`` spawned nodes are not yet alive with their
+weights.
 """
 
 from __future__ import annotations

@@ -161,7 +161,7 @@ class MeshProcesses:
         s = self.spec
         return (
             [
-                "node_agent",
+                "airgnn_mesh.chaos.faulty_node" if i in s.inject else "node_agent",
                 "--mesh",
                 s.mesh,
                 "--node",

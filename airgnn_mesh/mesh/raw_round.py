@@ -58,7 +58,7 @@ def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
 
 def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
     """Receives like a node agent: the callback queues the payload's bytes, the main thread
-    takes them (a ``threading.Event`` client, the baseline until Run G, was 7-17% slower)."""
+    takes them (measured 7-17% faster than a client that waits on a ``threading.Event``)."""
     import zenoh
 
     from ..zenoh_config import build_config

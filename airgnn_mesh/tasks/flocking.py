@@ -390,3 +390,15 @@ def model_controller(
         return out.reshape(m, n, -1).double().numpy()
 
     return control
+
+
+SPLIT_IDS = {"train": 0, "val": 1, "test": 2, "dagger": 3}  # the data splits' keys in the seed
+
+
+def split_initial_states(
+    cfg: FlockingConfig, seed: int, split: str, count: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Initial states of a split, from ``default_rng([seed, 1, split_id])`` (deterministic)."""
+    sizes = {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test}
+    count = sizes[split] if count is None else count
+    return initial_states(np.random.default_rng([int(seed), 1, SPLIT_IDS[split]]), cfg, count)

@@ -40,15 +40,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoint import load_checkpoint, save_checkpoint
-from ..config import RunConfig, channels_for_mode
-from ..filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
-from ..graph import Graph
-from ..train import resolve_device
-from . import flocking as fl
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import RunConfig, channels_for_mode
+from .device import resolve_device
+from .filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
+from .graph import Graph
+from .tasks import flocking as fl
 
 FEATURE_NAMES = ("sum_vx", "sum_vy", "sum_r4x", "sum_r4y", "sum_r2x", "sum_r2y")
-SPLIT_IDS = {"train": 0, "val": 1, "test": 2, "dagger": 3}
 
 
 # --------------------------------------------------------------------------------------------
@@ -114,18 +113,9 @@ def states_from(pos: np.ndarray, vel: np.ndarray, cfg: fl.FlockingConfig, chunk:
     return StateSet(x, y, pos.astype(np.float64), np.concatenate(ss), np.concatenate(rr), np.concatenate(ww), ptr)
 
 
-def split_initial_states(
-    cfg: fl.FlockingConfig, seed: int, split: str, count: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Initial states of a split, from ``default_rng([seed, 1, split_id])`` (deterministic)."""
-    sizes = {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test}
-    count = sizes[split] if count is None else count
-    return fl.initial_states(np.random.default_rng([int(seed), 1, SPLIT_IDS[split]]), cfg, count)
-
-
 def expert_states(cfg: fl.FlockingConfig, seed: int, split: str) -> StateSet:
     """The states t = 0..T-1 of the expert trajectories of a split: S = M * T samples."""
-    pos0, vel0 = split_initial_states(cfg, seed, split)
+    pos0, vel0 = fl.split_initial_states(cfg, seed, split)
     traj = fl.rollout(fl.expert_controller(cfg), pos0, vel0, cfg)
     n = cfg.n_robots
     return states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), cfg)
@@ -199,7 +189,7 @@ def rollout_metrics(
     """
     dcfg = run_cfg.data
     model = model_from_weights(model_cfg or run_cfg.model, weights)
-    pos0, vel0 = split_initial_states(dcfg, run_cfg.seed, "test")
+    pos0, vel0 = fl.split_initial_states(dcfg, run_cfg.seed, "test")
     pos0, vel0 = pos0[:n_traj], vel0[:n_traj]
     gen = torch.Generator().manual_seed(int(draw_seed))
     traj = fl.rollout(fl.model_controller(model, dcfg, channel, gen), pos0, vel0, dcfg)
@@ -321,7 +311,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
         w = export_controller(model, scale, amax, meta)
         learner = model_from_weights(mcfg, w)
         p0, v0 = fl.initial_states(
-            np.random.default_rng([seed, 1, SPLIT_IDS["dagger"], rnd]), dcfg, dcfg.dagger_trajectories
+            np.random.default_rng([seed, 1, fl.SPLIT_IDS["dagger"], rnd]), dcfg, dcfg.dagger_trajectories
         )
         traj = fl.rollout(fl.model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
         n = dcfg.n_robots
@@ -339,7 +329,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
     meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
     weights = export_controller(model, scale, amax, meta)
     learned, expert = rollout_metrics(weights, cfg, test_ch, dcfg.eval_trajectories, seed * 1000 + 3)
-    pos0, _ = split_initial_states(dcfg, seed, "test", 1)
+    pos0, _ = fl.split_initial_states(dcfg, seed, "test", 1)
     graph0 = fl.comm_graph(pos0[0], dcfg)
     extra = {
         "task": "flocking",
@@ -396,7 +386,7 @@ def evaluate_flocking(
     The test states are the run's. Returns the metrics (velocity variance, min distance,
     curves) and the channel used.
     """
-    from ..channel import IDEAL
+    from .channel import IDEAL
 
     ck = load_checkpoint(run_dir)
     cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})
@@ -435,7 +425,7 @@ def _json_safe(v: Any) -> Any:
 
 
 # --------------------------------------------------------------------------------------------
-# The paper's comparison (Fig. 7 at two points): python -m airgnn_mesh.tasks.flocking_train
+# The paper's comparison (Fig. 7 at two points): python -m airgnn_mesh.flocking_train
 # --------------------------------------------------------------------------------------------
 CONDITIONS = {
     "beta=1.5, 40 dB": {"channel": {"beta": 1.5, "snr_db": 40.0}},
@@ -453,7 +443,7 @@ def compare_flocking(out_root: Path, seeds: list[int], preset: str = "quick", pr
     ``airgnn-csi``; test the ideal model over each condition as ``gnn-air`` (trained ideal, tested
     over the channel). Runs with a metrics.json are reused. Writes ``out_root/results.json``.
     """
-    from ..config import resolve
+    from .config import resolve
 
     out_root = Path(out_root)
     rows: list[dict] = []

@@ -105,17 +105,16 @@ def write_flocking_figures(
 ) -> dict[str, Any]:
     """Roll out each ``runs[label] = (run_dir, overrides)`` and the expert; write PNG and GIF.
 
-    ``overrides`` as for :func:`airgnn_mesh.tasks.flocking_train.evaluate_flocking` (e.g.
+    ``overrides`` as for :func:`airgnn_mesh.flocking_train.evaluate_flocking` (e.g.
     ``{"mode": "gnn-air", "channel": {"beta": 1.5}}``). All runs must share the data config
     and seed (same test states). Returns the paths and each label's mean velocity variance.
     """
     import torch
 
-    from ..checkpoint import load_checkpoint
-    from ..config import RunConfig, channels_for_mode
-    from ..filters import model_from_weights
-    from . import flocking as fl
-    from .flocking_train import split_initial_states
+    from .checkpoint import load_checkpoint
+    from .config import RunConfig, channels_for_mode
+    from .filters import model_from_weights
+    from .tasks import flocking as fl
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -127,7 +126,7 @@ def write_flocking_figures(
         cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})
         dcfg = cfg.data
         _, test_ch = channels_for_mode(cfg)
-        pos0, vel0 = split_initial_states(dcfg, cfg.seed, "test")
+        pos0, vel0 = fl.split_initial_states(dcfg, cfg.seed, "test")
         model = model_from_weights(cfg.model, ck.weights)
         gen = torch.Generator().manual_seed(draw_seed)
         t = fl.rollout(fl.model_controller(model, dcfg, test_ch, gen), pos0[:n_traj], vel0[:n_traj], dcfg)

@@ -1,0 +1,143 @@
+"""Start a local mesh and hold it: its processes, a driver session, readiness, clean stop.
+
+Every caller that runs a mesh on this host goes through :func:`launch` (``mesh up``, the
+demos, ``bench mesh``, the fault scenarios, the flocking loop and the tests), so the spawn ->
+driver session -> paced start -> readiness -> stop sequence exists once:
+
+    with launch(MeshSpec(run_dir, 12, mesh="demo")) as lm:
+        lm.driver.run(jobs)  # a ready mesh: every node holds weights and matches its input
+
+A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes) is
+ready once spawned (and its router listens): the readiness of the whole mesh is the driver's
+business on the host that runs it. Zenoh sessions are opened only here and at the processes'
+entry points (ZENOH-NOTES.md: never fork after opening a session; the children are spawned
+before the driver session exists).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from os import PathLike
+from typing import Any
+
+from ..checkpoint import Checkpoint, load_checkpoint
+from ..zenoh_config import build_config
+from .driver import ZenohDriver
+from .pacing import START_CONCURRENCY, StartPacer
+from .procs import ROLES, MeshProcesses, MeshSpec
+
+
+def zerror_text(exc: BaseException) -> str:
+    """A ZError's message without its Rust source location, on one line."""
+    text = " ".join(str(exc).split())
+    return text.split(" at /", 1)[0].strip() or type(exc).__name__
+
+
+def open_client(endpoint: str, config_file: str | PathLike | None = None, lease_ms: int | None = None) -> Any:
+    """A Zenoh client session to ``endpoint`` (use it as ``with open_client(...) as session``).
+
+    ``config_file``: a json5 Zenoh config (a secure mesh's driver identity); ``lease_ms``: the
+    link lease (None: Zenoh's default). Raises ValueError with one readable line when the file
+    cannot be read or nothing answers at the endpoint."""
+    import zenoh
+
+    cfg_file = None if config_file is None else str(config_file)
+    try:
+        conf = build_config("client", connect=[endpoint], config_file=cfg_file, lease_ms=lease_ms)
+    except zenoh.ZError as exc:  # missing or unparsable json5: one line, not a traceback
+        raise ValueError(f"cannot read Zenoh config {cfg_file}: {zerror_text(exc)}") from None
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:  # nothing listens at the endpoint, bad TLS files, ...
+        raise ValueError(f"cannot open a Zenoh session to {endpoint}: {zerror_text(exc)}") from None
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An Event set by SIGINT/SIGTERM while the block runs (the old handlers are restored)."""
+    stop = threading.Event()
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in old:
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@dataclass
+class LaunchedMesh:
+    """A mesh started by :func:`launch`: the processes, and on a full host a driver.
+
+    ``driver`` / ``session``: None on a part of a multi-host mesh and when the caller asked
+    for no driver (``keep_driver=False``: the readiness session is closed once ready).
+    ``ready_s``: seconds from the first spawn to ready."""
+
+    procs: MeshProcesses
+    ckpt: Checkpoint
+    ready_s: float
+    session: Any = None
+    driver: ZenohDriver | None = None
+
+    @property
+    def spec(self) -> MeshSpec:
+        return self.procs.spec
+
+
+@contextlib.contextmanager
+def launch(
+    spec: MeshSpec,
+    *,
+    ready_timeout_s: float = 60.0,
+    start_concurrency: int | None = None,
+    keep_driver: bool = True,
+    driver_nodes: int | None = None,
+) -> Iterator[LaunchedMesh]:
+    """Spawn ``spec``'s processes, wait until the mesh is ready, yield a :class:`LaunchedMesh`;
+    on exit (or any failure on the way) close the driver session and stop every process.
+
+    On a host that runs every role, the driver session (the driver's identity on a secure mesh,
+    the spec's lease) paces the node agents' start (``start_concurrency`` at once, default
+    ``pacing.START_CONCURRENCY``; 0: all at once) and waits for every node to hold weights.
+    ``driver_nodes``: the driver's node count (default the checkpoint graph's size; the flocking
+    loop's robots replace the graph every step). Raises ValueError when the spec asks for more
+    nodes than the checkpoint's graph has."""
+    ckpt = load_checkpoint(spec.run_dir)
+    n_driver = ckpt.graph.n_nodes if driver_nodes is None else int(driver_nodes)
+    if not 1 <= spec.n_nodes <= n_driver:
+        raise ValueError(f"--nodes must be in 1..{n_driver} (the checkpoint's graph), got {spec.n_nodes}")
+    procs = MeshProcesses(spec)
+    t0 = time.monotonic()
+    with contextlib.ExitStack() as stack:
+        stack.callback(procs.stop)
+        launched = LaunchedMesh(procs, ckpt, 0.0)
+        if not set(ROLES) <= set(spec.roles):
+            procs.start(timeout_s=ready_timeout_s)
+        else:
+            drivers: list = []
+            session_stack = contextlib.ExitStack()
+            stack.enter_context(session_stack)
+
+            def driver() -> ZenohDriver:  # opened at the first paced node: the router listens by then
+                if not drivers:
+                    session = session_stack.enter_context(
+                        open_client(spec.endpoint, config_file=spec.zenoh_config("driver"), lease_ms=spec.lease_ms)
+                    )
+                    drivers.append((session, ZenohDriver(session, spec.mesh, n_driver, ckpt.weights.n_outputs)))
+                return drivers[0][1]
+
+            limit = START_CONCURRENCY if start_concurrency is None else start_concurrency
+            procs.start(timeout_s=ready_timeout_s, node_gate=StartPacer(driver, limit))
+            driver().wait_ready(len(spec.nodes()), ready_timeout_s)
+            if keep_driver:
+                launched.session, launched.driver = drivers[0]
+            else:
+                session_stack.close()
+        launched.ready_s = time.monotonic() - t0
+        yield launched
