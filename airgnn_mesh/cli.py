@@ -71,7 +71,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = config.resolve(args.task, args.mode, args.preset, args.seed, config.parse_set(args.overrides))
     _set_threads(args.threads)
     out = Path(args.out)
-    metrics = train_run(cfg, out, progress=not args.quiet)
+    if args.publish_to is None:
+        metrics = train_run(cfg, out, progress=not args.quiet)
+    else:
+        metrics = _train_publishing(cfg, out, args)
     summary = {k: metrics[k] for k in metrics if k not in ("history", "config")}
     if args.json:
         _print_json(summary)
@@ -80,6 +83,30 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         print(format_run(metrics, out))
     return 0
+
+
+def _train_publishing(cfg, out: Path, args: argparse.Namespace) -> dict:
+    """Train, publishing each new best model to the running mesh of ``--publish-to``."""
+    from .mesh.publish_to import MeshPublisher
+    from .train import train_run
+
+    if cfg.task != "source-localization":
+        raise UsageError(f"--publish-to supports the source-localization task only, got --task {cfg.task}")
+    log = sys.stderr if args.json else sys.stdout
+    with MeshPublisher(args.publish_to, timeout_s=args.publish_timeout) as pub:
+
+        def on_best(weights, graph, info) -> None:
+            version = pub.publish(weights, graph)
+            print(
+                f"published weights version {version} to mesh '{pub.mesh}' (epoch {info['epoch']}, "
+                f"validation accuracy {info['val_accuracy']:.4f})",
+                file=log,
+                flush=True,
+            )
+
+        metrics = train_run(cfg, out, progress=not args.quiet, on_best=on_best)
+    metrics["published_versions"] = pub.published
+    return metrics
 
 
 # ---- evaluate ---------------------------------------------------------------------------------
@@ -148,6 +175,16 @@ def build_parser() -> Parser:
     p.add_argument("--out", required=True, help="run directory (model.npz, metrics.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument(
+        "--publish-to",
+        default=None,
+        metavar="RUN",
+        help="publish each new best model to the running mesh of RUN (a 'mesh up --run RUN' directory) "
+        "as its next weights version; a model of another graph or shape is refused",
+    )
+    p.add_argument(
+        "--publish-timeout", type=float, default=10.0, help="seconds any one wait of --publish-to may take (default 10)"
+    )
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="re-evaluate a trained run, e.g. under another channel")

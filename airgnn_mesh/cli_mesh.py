@@ -15,6 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.live import Live
+
 from .checkpoint import CHECKPOINT_NAME, load_checkpoint
 from .config import resolve
 from .mesh import secure
@@ -26,6 +29,7 @@ from .mesh.launch import launch, open_client, stop_on_signals
 from .mesh.procs import ROLES, MeshSpec, endpoint_port
 from .mesh.runinfo import channel_seed, free_port, read_state, run_test_channel, state_path, write_state
 from .mesh.serve_weights import serve
+from .mesh.status import MeshObserver, status_table
 from .weights import publish_weights
 
 PROG = "airgnn-mesh"
@@ -311,6 +315,43 @@ def cmd_mesh_infer(args: Any) -> int:
     except _mesh_errors() as exc:
         return _fail(str(exc))
     _print_json(report) if args.json else print(format_report(report))
+    return _verdict_code(report)
+
+
+def _verdict_code(report: dict) -> int:
+    """1 (with one line on stderr) when an inference was wrong or none was correct, else 0."""
+    c = report["verdicts"]
+    if c["wrong"] or not c["correct"]:
+        return _fail(f"{c['wrong']} wrong and {c['correct']} correct of {sum(c.values())} inferences")
+    return 0
+
+
+def cmd_mesh_status(args: Any) -> int:
+    """One view of a running mesh (or, with --watch, a view refreshed in place until Ctrl-C)."""
+    for flag, value in (("--interval", args.interval), ("--sample", args.sample), ("--timeout", args.timeout)):
+        if not value > 0:
+            raise ValueError(f"{flag} must be > 0, got {value}")
+    endpoint, mesh, state = _endpoint_of(args)
+    if args.zenoh_config is None and state.get("zenoh_config") and (args.connect is None or args.connect == endpoint):
+        args.zenoh_config = state["zenoh_config"]  # a secure mesh: the driver's certificate
+    expected = int(state.get("nodes") or load_checkpoint(args.run).graph.n_nodes)
+    with stop_on_signals() as stop, open_client(endpoint, args.zenoh_config) as session:
+        observer = MeshObserver(session, mesh, expected)
+        stop.wait(args.sample)
+        if not args.watch:
+            snap = observer.snapshot(args.timeout)
+            _print_json(snap) if args.json else Console().print(status_table(snap))
+            return (
+                0 if snap["emulator_alive"] else _fail(f"no channel emulator answers for mesh '{mesh}' at {endpoint}")
+            )
+        if args.json:
+            while not stop.is_set():
+                print(json.dumps(observer.snapshot(args.timeout), sort_keys=True, default=float), flush=True)
+                stop.wait(args.interval)
+            return 0
+        with Live(status_table(observer.snapshot(args.timeout)), auto_refresh=False) as live:
+            while not stop.wait(args.interval):
+                live.update(status_table(observer.snapshot(args.timeout)), refresh=True)
     return 0
 
 
@@ -430,7 +471,7 @@ def _cmd_demo_source_localization(args: Any) -> int:
     report["ready_seconds"] = ready
     _print_json(report) if args.json else print(format_report(report))
     print("mesh shut down", file=log)
-    return 0
+    return _verdict_code(report)
 
 
 # ---- bench ----------------------------------------------------------------------------------
@@ -533,7 +574,16 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the mesh's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_mesh_infer)
-    mesh.set_defaults(func=lambda a: _usage("mesh needs an action: up | infer | certs"))
+    p = msub.add_parser("status", help="nodes alive, weights versions, round rate, missing senders, rejected frames")
+    _add_mesh_flags(p)
+    p.add_argument("--watch", action="store_true", help="refresh in place until Ctrl-C")
+    p.add_argument("--interval", type=float, default=1.0, help="seconds between refreshes with --watch (default 1)")
+    p.add_argument(
+        "--sample", type=float, default=2.0, help="seconds to observe rounds before the first view (default 2)"
+    )
+    p.add_argument("--json", action="store_true", help="JSON (one object; with --watch one line per refresh)")
+    p.set_defaults(func=cmd_mesh_status)
+    mesh.set_defaults(func=lambda a: _usage("mesh needs an action: up | infer | status | certs"))
 
     w = subparsers.add_parser("weights", help="the weights service (serve / publish a checkpoint's weights)")
     wsub = w.add_subparsers(dest="weights_command", metavar="ACTION", parser_class=type(w))

@@ -18,6 +18,7 @@ import json
 import math
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,10 @@ from .convergence import convergence
 from .device import resolve_device
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
 from .graph import Graph
+from .local import ModelWeights
 from .tasks import source_localization as sl
+
+OnBest = Callable[[ModelWeights, Graph, dict], None]  # weights, graph, {epoch, step, val_accuracy}
 
 METRICS_NAME = "metrics.json"
 
@@ -156,8 +160,14 @@ def source_localization_config(cfg: RunConfig) -> RunConfig:
     return cfg if model == cfg.model else dataclasses.replace(cfg, model=model)
 
 
-def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict:
-    """Train one (mode, seed) of Sec. VII-A and write the run directory. Returns metrics."""
+def train_source_localization(
+    cfg: RunConfig, out_dir: Path, progress: bool = True, on_best: OnBest | None = None
+) -> dict:
+    """Train one (mode, seed) of Sec. VII-A and write the run directory. Returns metrics.
+
+    ``on_best(weights, graph, info)``: called with the exported weights each time the validation
+    accuracy reaches a new best (``info``: epoch, step, val_accuracy); the training's numbers do
+    not depend on it (exporting draws nothing)."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
@@ -239,6 +249,10 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
                     "epoch": epoch,
                     "state": {k: v.detach().clone() for k, v in model.state_dict().items()},
                 }
+                if on_best is not None:
+                    meta = {"task": cfg.task, "mode": cfg.mode, "seed": cfg.seed}
+                    info = {"epoch": epoch, "step": step, "val_accuracy": val["accuracy"]}
+                    on_best(model.export_weights(version=1, meta=meta), data.graph, info)
     bar.close()
     loop_seconds = time.perf_counter() - t_loop
     model.load_state_dict(best["state"])
@@ -309,14 +323,17 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
 # --------------------------------------------------------------------------------------------
 # runs: train, load, re-evaluate
 # --------------------------------------------------------------------------------------------
-def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True) -> dict:
-    """Train the run ``cfg`` into ``out_dir`` (model.npz + metrics.json); return the metrics."""
+def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True, on_best: OnBest | None = None) -> dict:
+    """Train the run ``cfg`` into ``out_dir`` (model.npz + metrics.json); return the metrics.
+    ``on_best``: see :func:`train_source_localization` (source localization only)."""
     out_dir = Path(out_dir)
     if cfg.task == "flocking":
+        if on_best is not None:
+            raise ConfigError("publishing each best model (--publish-to) supports the source-localization task only")
         from .flocking_train import train_flocking
 
         return train_flocking(cfg, out_dir, progress)
-    return train_source_localization(cfg, out_dir, progress)
+    return train_source_localization(cfg, out_dir, progress, on_best)
 
 
 def load_run(run_dir: Path | str, dtype: str | None = None) -> tuple[RunConfig, ckpt.Checkpoint, AirGNN]:

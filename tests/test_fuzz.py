@@ -16,8 +16,8 @@ tests/test_wire.py already throws random bytes (300 cases) and random small maps
 
 Only the documented error types may come out (``FrameError``, ``ConfigError``,
 ``CheckpointError``, all ``ValueError``); anything else is a crash. ``N_CASES`` records the
-generated cases per test (about 12,000 in total); ``deadline=None`` because the machine is
-shared, and each test carries pytest-timeout's limit against hangs.
+generated cases per test (docs/mesh.md gives the total the suite runs); ``deadline=None`` because
+timings vary from machine to machine, and each test carries pytest-timeout's limit against hangs.
 """
 
 from __future__ import annotations

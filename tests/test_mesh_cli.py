@@ -143,6 +143,12 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
             assert k in report
         assert report["nodes"] == 12 and report["samples"] == 8 and report["max_abs_diff"] < 1e-9
         assert report["accuracy_mesh"] == report["accuracy_centralized"] and report["missing_senders"] == []
+        assert report["verdicts"] == {"correct": 2, "failed_clean": 0, "wrong": 0}
+        assert main(["mesh", "status", "--run", str(run), "--json", "--sample", "0.1"]) == 0
+        status = json.loads(capsys.readouterr().out)
+        assert status["alive_nodes"] == 12 and status["weights_versions"] == {"1": 12}
+        assert main(["mesh", "status", "--run", str(run), "--sample", "0.1"]) == 0
+        assert "12 / 12 alive" in capsys.readouterr().out
         assert main(["weights", "publish", "--run", str(run)]) == 0
         assert "published weights version 2" in capsys.readouterr().out
         os.kill(state["pids"]["node-5"], signal.SIGKILL)

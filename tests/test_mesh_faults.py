@@ -14,6 +14,8 @@ from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_di
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.driver import MeshTimeoutError
+from airgnn_mesh.mesh.evaluate import run_test_set
+from airgnn_mesh.mesh.evaluate import test_set as load_test_set
 from airgnn_mesh.mesh.reference import CentralizedReference
 from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
 
@@ -79,12 +81,55 @@ def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, 
     assert (emu["drawn_ahead"] > 0) == (draw_ahead_min is not None)
 
 
+def test_test_set_run_judges_every_inference_per_round_while_nodes_die(tmp_path):
+    """``mesh infer``'s evaluation under kill -9 of 2 of 12 node agents mid-run: every inference
+    is judged per round (the emulator's reports of who was missing in which round), none is
+    wrong, max |diff| over the correct ones is float rounding, the failed ones are listed."""
+    dead = (3, 7)
+    zm = ZenohMesh(make_run_dir(tmp_path / "inferkill", "nocsi", n_test=40), 12, mesh="inferkill", deadline_ms=500.0)
+    try:
+        x, y = load_test_set(zm.ckpt, None)
+        killed = []
+
+        def kill_after(k: int) -> None:  # inference k judged; k + 1 is in flight (window 2)
+            if k == 4:
+                for i in dead:
+                    os.kill(zm.procs.procs[f"node-{i}"].pid, signal.SIGKILL)
+                killed.append(k)
+
+        r = run_test_set(
+            zm.driver,
+            zm.ckpt,
+            run_test_channel(zm.ckpt),
+            channel_seed(zm.ckpt),
+            x,
+            y,
+            batch=2,
+            window=2,
+            timeout_s=20.0,
+            on_inference=kill_after,
+        )
+    finally:
+        assert_no_process_left(zm.close())
+    assert killed == [4]
+    c = r["verdicts"]
+    assert sum(c.values()) == 20 and c["wrong"] == 0, r["wrong"]
+    assert c["correct"] >= 15, r["failed_clean"]  # the survivors go on answering
+    assert len(r["failed_clean"]) == c["failed_clean"]
+    assert all(v["detail"] for v in r["failed_clean"])
+    assert r["max_abs_diff"] < 1e-9
+    assert set(dead) <= set(r["missing_senders"])
+    assert r["nodes"] == 10  # the nodes that answered every correct inference: the survivors
+    assert r["accuracy_mesh"] == r["accuracy_centralized"]
+
+
 def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
     zm = zmesh_factory("emukill")
     zm.driver.infer(0, inputs(1), timeout_s=20)
     emulator = zm.procs.procs["emulator"].pid
     os.kill(emulator, signal.SIGSTOP)  # no round can complete now: the inference below stays in flight
     targets = zm.driver.submit(1, inputs(64))
+    assert targets == set(range(12))
     os.kill(emulator, signal.SIGKILL)
     t0 = time.monotonic()
     with pytest.raises(MeshTimeoutError, match="emulator is gone"):

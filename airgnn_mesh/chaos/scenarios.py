@@ -2,7 +2,7 @@
 
 :class:`ChaosMesh` spawns a mesh (:class:`airgnn_mesh.mesh.procs.MeshProcesses`), opens a
 driver session, follows the emulator's round reports and runs inferences one at a time,
-each in a worker thread watched by a hard bound, classified by :func:`check.judge`:
+each in a worker thread watched by a hard bound, classified by :func:`airgnn_mesh.mesh.judge.judge`:
 
 * ``correct``: every answering node equals the centralized model with the reported missing
   senders silenced per round, on the pinned weights version;
@@ -35,12 +35,12 @@ import numpy as np
 from .. import wire
 from ..checkpoint import digest, load_checkpoint
 from ..mesh.driver import MeshNodeError, MeshTimeoutError
+from ..mesh.judge import RoundLog, Verdict, judge
 from ..mesh.launch import launch
 from ..mesh.procs import MeshSpec
 from ..mesh.reference import CentralizedReference
 from ..mesh.runinfo import channel_seed, run_test_channel
 from ..weights import current_version, publish_weights, weights_frame
-from .check import RoundLog, Verdict, judge
 from .hostile import HostileActor
 
 HANG_MARGIN_S = 10.0

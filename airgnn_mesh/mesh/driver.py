@@ -64,7 +64,7 @@ class ZenohDriver:
             for i in range(n_nodes)
         }
         self._out_sub = session.declare_subscriber(
-            wire.key(mesh, "out", "*"), lambda s: self._q.put(("out", s.payload.to_bytes()))
+            wire.key(mesh, "out", "*"), lambda s: self._q.put(("out", (str(s.key_expr), s.payload.to_bytes())))
         )
 
         def on_alive(sample: Any) -> None:
@@ -185,8 +185,11 @@ class ZenohDriver:
                 continue
             if kind != "out":
                 continue
+            key, payload = payload
             try:
                 f = wire.decode(payload, expect="out")
+                if f.node != wire.node_of_key(key):  # a node speaks for itself only (out/<i> is node i's)
+                    raise wire.FrameError(f"out frame of node {f.node} on {key}")
             except wire.FrameError:
                 self.decode_rejected += 1
                 continue
@@ -242,6 +245,31 @@ class ZenohDriver:
             inf, b, t0, targets = inflight.pop(0)
             out, missing = self.collect(inf, b, targets, timeout_s)
             yield inf, out, missing, time.perf_counter() - t0
+
+    def run_results(self, batches: Iterable[tuple[int, np.ndarray]], window: int = 1, timeout_s: float = 10.0):
+        """Pipelined inference that never raises for one inference: yields (inference, x,
+        InferenceResult or None, error text or None, latency_s) in order. An inference that
+        times out or loses its outputs yields (inf, x, None, why, latency); the rest go on."""
+        inflight: list = []
+        it = iter(batches)
+        done = False
+        while True:
+            while not done and len(inflight) < window:
+                try:
+                    inf, x = next(it)
+                except StopIteration:
+                    done = True
+                    break
+                inflight.append((inf, x, time.perf_counter(), self.submit(inf, x)))
+            if not inflight:
+                return
+            inf, x, t0, targets = inflight.pop(0)
+            try:
+                res, err = self.collect_result(inf, x.shape[0], targets, timeout_s), None
+            except MeshTimeoutError as exc:
+                self._buffer.pop(inf, None)  # late outputs of it are dropped
+                res, err = None, str(exc)
+            yield inf, x, res, err, time.perf_counter() - t0
 
     # ---- topology and stats ---------------------------------------------------------------
     def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0) -> None:

@@ -1,27 +1,34 @@
-"""Decentralized inference over a test set, compared with the centralized model on the same draws.
+"""Decentralized inference over a test set, each inference judged against the centralized model.
 
 Used by ``airgnn-mesh mesh infer`` and ``airgnn-mesh demo``. Inference ``base + b`` carries
-test samples ``[b*B, (b+1)*B)`` (x: (B, N, F0)); the centralized reference re-draws the same
-keyed realizations with that inference id and silences the senders the mesh reported
-missing (tx_mask), so ``max_abs_diff`` is ~1e-15 on a healthy float64 mesh.
+test samples ``[b*B, (b+1)*B)`` (x: (B, N, F0)). Every inference is judged per round, as the
+fault scenarios judge it (:func:`airgnn_mesh.mesh.judge.judge`): the emulator reports each
+round's missing senders (dead or late past the deadline), and the outputs of the nodes that
+answered must equal the centralized model with exactly those senders silenced in exactly
+those rounds (the same keyed realizations). A node that dies mid-inference transmitted in the
+rounds before, so silencing it for the whole inference would be wrong. Verdicts: ``correct``
+(max |mesh - semantics| below ``judge.TOLERANCE``; ~1e-15 on a float64 mesh, whatever died),
+``failed_clean`` (the inference reported a failure: a timeout, a node error) and ``wrong``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..checkpoint import Checkpoint
+from ..config import RunConfig
+from ..tasks.source_localization import make_data, per_node_accuracy
+from .judge import RoundLog, Verdict, judge
+from .reference import CentralizedReference
 
 
 def test_set(ckpt: Checkpoint, samples: int | None) -> tuple[np.ndarray, np.ndarray]:
     """The run's test inputs x (M, N, 1) and labels y (M,) (source localization)."""
-    from ..config import RunConfig
-    from ..tasks.source_localization import make_data
-
     run = RunConfig.from_dict(ckpt.config)
     if run.task != "source-localization":
         raise ValueError(f"mesh infer supports the source-localization task, the run is {run.task!r}")
@@ -43,68 +50,120 @@ def run_test_set(
     window: int = 2,
     timeout_s: float = 30.0,
     base: int = 0,
+    on_inference: Callable[[int], None] | None = None,
 ) -> dict:
-    """Run the mesh on (x, y) in batches and compare with the centralized model. Returns the report."""
-    from ..tasks.source_localization import per_node_accuracy
-    from .reference import CentralizedReference
+    """Run the mesh on (x, y) in batches, judge every inference, and report.
 
+    ``driver``: a :class:`airgnn_mesh.mesh.driver.ZenohDriver`; the emulator's round reports
+    are read from its session. ``on_inference(k)``: called after the k-th inference (0-based)
+    is judged. Accuracies count the inferences judged correct and the nodes that answered every
+    one of them; ``max_abs_diff`` is the largest deviation over the correct inferences."""
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
-    pin = getattr(driver, "pin_weights", None)  # the version the mesh serves now, for every batch
-    served = pin() if pin is not None else None
+    rounds = RoundLog(driver.session, driver.mesh)  # subscribed before the first round
+    served = driver.pin_weights()  # the version the mesh serves now, for every batch
     weights = ckpt.weights if served is None else served
-    ref = CentralizedReference(weights, ckpt.graph, channel, seed)
+    references = {
+        int(driver.weights_version or weights.version): CentralizedReference(weights, ckpt.graph, channel, seed)
+    }
+    n_rounds = sum(layer.n_shifts for layer in weights.layers)
     m = x.shape[0]
-    starts = list(range(0, m, batch))
-    jobs = [(base + j, x[s : s + batch]) for j, s in enumerate(starts)]
-    mesh_out, cen_out, lat, missing_all, missing_per = [], [], [], set(), []
+    jobs = [(base + j, x[s : s + batch], y[s : s + batch]) for j, s in enumerate(range(0, m, batch))]
+    labels = {inf: yb for inf, _, yb in jobs}
+    verdicts: list[dict] = []
+    mesh_out, cen_out, ys, lat, missing_all = [], [], [], [], set()
     t0 = time.perf_counter()
-    for _inf, out, missing, latency in driver.run(jobs, window=window, timeout_s=timeout_s):
+    stream = driver.run_results(((inf, xb) for inf, xb, _ in jobs), window=window, timeout_s=timeout_s)
+    for k, (inf, xb, result, error, latency) in enumerate(stream):
         lat.append(latency)
-        mesh_out.append(out)
-        missing_per.append(missing | _missing_of(out))
-        missing_all |= missing
+        if result is None:
+            v = Verdict("failed_clean", error or "no result")
+        else:
+            v = judge(
+                result,
+                xb,
+                rounds.wait(inf, n_rounds, timeout_s=min(timeout_s, 5.0)),
+                references,
+                driver.weights_version,
+            )
+            missing_all |= result.missing
+        verdicts.append(
+            {
+                "inference": int(inf),
+                "outcome": v.outcome,
+                "detail": v.detail,
+                "max_abs_diff": v.max_abs_diff,
+                "answered": int(v.answered),
+            }
+        )
+        if v.outcome == "correct":
+            mesh_out.append(result.outputs)
+            cen_out.append(v.reference)
+            ys.append(labels[inf])
+        if on_inference is not None:
+            on_inference(k)
     wall = time.perf_counter() - t0
-    for (inf, xb), silent in zip(jobs, missing_per):
-        cen_out.append(ref.outputs(inf, xb, silenced=silent))
-    mo, co = np.concatenate(mesh_out), np.concatenate(cen_out)  # (M, N, C)
-    live = ~np.any(np.isnan(mo), axis=(0, 2))  # nodes that answered every inference
-    diff = float(np.max(np.abs(mo[:, live] - co[:, live]))) if live.any() else float("nan")
-    lat_ms = np.asarray(lat) * 1e3
-    return {
-        "nodes": int(live.sum()),
+    counts = {o: sum(v["outcome"] == o for v in verdicts) for o in OUTCOMES}
+    report = {
         "graph_nodes": int(ckpt.graph.n_nodes),
         "samples": int(m),
         "batch": int(batch),
-        "accuracy_mesh": per_node_accuracy(mo[:, live], y),
-        "accuracy_centralized": per_node_accuracy(co[:, live], y),
-        "max_abs_diff": diff,
-        "latency_ms_p50": float(np.percentile(lat_ms, 50)),
-        "latency_ms_p99": float(np.percentile(lat_ms, 99)),
+        "inferences": [base, base + len(jobs) - 1],
+        "verdicts": counts,
+        "failed_clean": [v for v in verdicts if v["outcome"] == "failed_clean"],
+        "wrong": [v for v in verdicts if v["outcome"] == "wrong"],
+        "latency_ms_p50": float(np.percentile(np.asarray(lat) * 1e3, 50)),
+        "latency_ms_p99": float(np.percentile(np.asarray(lat) * 1e3, 99)),
         "samples_per_s": float(m / wall) if wall > 0 else float("inf"),
         "missing_senders": sorted(int(i) for i in missing_all),
-        "frames_rejected": int(driver.frames_rejected()),
+        "frames_rejected": int(driver.frames_rejected()) + rounds.rejected,
         "channel": channel.describe(),
         "channel_seed": int(seed),
-        "inferences": [base, base + len(jobs) - 1],
+        "weights_version": int(driver.weights_version),
     }
+    if mesh_out:
+        mo, co, yy = np.concatenate(mesh_out), np.concatenate(cen_out), np.concatenate(ys)  # (M', N, C), (M',)
+        live = ~np.any(np.isnan(mo), axis=(0, 2))  # nodes that answered every correct inference
+        report |= {
+            "nodes": int(live.sum()),
+            "samples_judged_correct": int(mo.shape[0]),
+            "accuracy_mesh": per_node_accuracy(mo[:, live], yy),
+            "accuracy_centralized": per_node_accuracy(co[:, live], yy),
+            "max_abs_diff": max(v["max_abs_diff"] for v in verdicts if v["outcome"] == "correct"),
+        }
+    else:
+        report |= {
+            "nodes": 0,
+            "samples_judged_correct": 0,
+            "accuracy_mesh": float("nan"),
+            "accuracy_centralized": float("nan"),
+            "max_abs_diff": float("nan"),
+        }
+    return report
 
 
-def _missing_of(out: np.ndarray) -> set:
-    """Nodes without output in this batch are the ones that did not transmit (dead)."""
-    return set(np.flatnonzero(np.any(np.isnan(out), axis=(0, 2))).tolist())
+OUTCOMES = ("correct", "failed_clean", "wrong")
 
 
 def format_report(r: dict) -> str:
+    c = r["verdicts"]
     lines = [
         f"mesh: {r['nodes']} nodes, {r['samples']} samples in batches of {r['batch']}, channel {r['channel']} "
-        f"(seed {r['channel_seed']})",
+        f"(seed {r['channel_seed']}), weights version {r['weights_version']}",
+        f"  inferences {c['correct']} correct, {c['failed_clean']} failed cleanly, {c['wrong']} wrong "
+        f"(judged per round against the centralized model)",
         f"  accuracy  mesh {r['accuracy_mesh']:.4f}   centralized {r['accuracy_centralized']:.4f}   max |diff| "
-        f"{r['max_abs_diff']:.3g}",
+        f"{r['max_abs_diff']:.3g} (over the {r['samples_judged_correct']} samples of the correct inferences)",
         f"  latency   p50 {r['latency_ms_p50']:.1f} ms   p99 {r['latency_ms_p99']:.1f} ms per batch;  "
         f"{r['samples_per_s']:.0f} samples/s",
         f"  missing senders {r['missing_senders'] or 'none'};  frames rejected {r['frames_rejected']}",
     ]
+    for v in r["failed_clean"][:10]:
+        lines.append(f"  failed cleanly: inference {v['inference']}: {v['detail']}")
+    if len(r["failed_clean"]) > 10:
+        lines.append(f"  ... and {len(r['failed_clean']) - 10} more failed cleanly")
+    for v in r["wrong"]:
+        lines.append(f"  WRONG: inference {v['inference']}: {v['detail']}")
     if "ready_seconds" in r:
         lines.insert(1, f"  ready in {r['ready_seconds']:.1f} s")
     return "\n".join(lines)

@@ -10,8 +10,9 @@ driver session -> paced start -> readiness -> stop sequence exists once:
 A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes) is
 ready once spawned (and its router listens): the readiness of the whole mesh is the driver's
 business on the host that runs it. Zenoh sessions are opened only here and at the processes'
-entry points (ZENOH-NOTES.md: never fork after opening a session; the children are spawned
-before the driver session exists).
+entry points. The paced node agents are spawned while the driver session is open: each is a
+fresh interpreter (subprocess: fork, then exec at once), so no child runs on a copy of the
+session (ZENOH-NOTES.md: never fork after opening a session and keep running).
 """
 
 from __future__ import annotations

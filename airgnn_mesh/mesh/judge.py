@@ -1,5 +1,8 @@
 """What a correct inference is under faults, and the check of every inference against it.
 
+Used by ``mesh infer`` and ``demo`` (:func:`airgnn_mesh.mesh.evaluate.run_test_set`) and by the
+fault scenarios of ``airgnn-mesh chaos``: one judgement for both.
+
 Semantics (DESIGN.md "Round protocol", docs/mesh.md): a sender that is dead or late past a
 round's deadline contributes nothing to that round; the emulator says who, per round, in a
 :class:`airgnn_mesh.wire.RoundFrame` on ``rounds``. So the output of every node that answers
@@ -12,7 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -60,6 +63,7 @@ class Verdict:
     detail: str = ""
     max_abs_diff: float = float("nan")
     answered: int = 0
+    reference: np.ndarray | None = field(default=None, repr=False)  # (B, N, C) the semantics' outputs
 
 
 def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pinned: int) -> Verdict:
@@ -90,5 +94,7 @@ def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pin
     want = ref.outputs(result.inference, x, silenced=silenced)
     diff = float(np.max(np.abs(result.outputs[:, answered, :] - want[:, answered, :])))
     if not diff < TOLERANCE:
-        return Verdict("wrong", f"max |mesh - semantics| = {diff:.3g} over {len(answered)} nodes", diff, len(answered))
-    return Verdict("correct", "", diff, len(answered))
+        return Verdict(
+            "wrong", f"max |mesh - semantics| = {diff:.3g} over {len(answered)} nodes", diff, len(answered), want
+        )
+    return Verdict("correct", "", diff, len(answered), want)

@@ -1,0 +1,168 @@
+"""What a running mesh is doing, seen from outside: ``airgnn-mesh mesh status``.
+
+A :class:`MeshObserver` is light (it feeds no inputs and takes no outputs): one subscriber on
+``rounds`` (the emulator's report of every closed round: the round rate and who was missing)
+and, per snapshot, a liveliness query of ``alive/**`` (who is up now) and a query of
+``stats/**`` (every process's counters: weights version, rejected frames, open rounds); every
+wait has a timeout. On a secure mesh it speaks as the driver identity,
+which may query anything and subscribe to every key of its mesh.
+
+:meth:`MeshObserver.snapshot` gives a plain dict (``mesh status --json``); :func:`status_table`
+renders one as a rich table (``--watch`` refreshes it in place).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from typing import Any
+
+import msgpack
+import zenoh
+
+from .. import wire
+
+RATE_WINDOW_S = 5.0  # rounds per second: over the rounds closed in the last this-many seconds
+RECENT_ROUNDS = 5  # rounds listed with their missing senders
+
+
+class MeshObserver:
+    """Observes mesh ``mesh`` of ``expected_nodes`` node agents through ``session``."""
+
+    def __init__(self, session: Any, mesh: str, expected_nodes: int) -> None:
+        self.session, self.mesh, self.expected_nodes = session, mesh, int(expected_nodes)
+        self._lock = threading.Lock()
+        self.rounds: collections.deque = collections.deque(maxlen=10_000)  # (monotonic time, RoundFrame)
+        self.rounds_seen = 0
+        self.rounds_rejected = 0
+        self._alive_prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
+
+        def on_round(sample: Any) -> None:
+            try:
+                frame = wire.decode(sample.payload.to_bytes(), expect="round")
+            except wire.FrameError:
+                with self._lock:
+                    self.rounds_rejected += 1
+                return
+            with self._lock:
+                self.rounds.append((time.monotonic(), frame))
+                self.rounds_seen += 1
+
+        self._rounds_sub = session.declare_subscriber(wire.key(mesh, "rounds"), on_round)  # referenced: kept alive
+        self._started = time.monotonic()
+
+    def alive_now(self, timeout_s: float = 3.0) -> dict[str, set]:
+        """The liveliness tokens up now (a liveliness query: the router answers for every token it
+        knows), by role: node ids, emulator, weights service."""
+        alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
+        for reply in self.session.liveliness().get(self._alive_prefix + "/**", timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            parts = str(reply.ok.key_expr)[len(self._alive_prefix) + 1 :].split("/")
+            if len(parts) == 2 and parts[0] in alive:
+                alive[parts[0]].add(int(parts[1]) if parts[1].isdigit() else parts[1])
+        return alive
+
+    def snapshot(self, timeout_s: float = 3.0) -> dict:
+        """The mesh now: liveliness, every process's counters, the recent rounds. Waits at most
+        ``timeout_s`` for the stats replies (a process that does not answer in time is absent)."""
+        replies = []
+        for reply in self.session.get(wire.key(self.mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    replies.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
+                except Exception:  # noqa: BLE001 - a bad stats reply is not fatal: it is left out
+                    pass
+        alive = self.alive_now(timeout_s)
+        now = time.monotonic()
+        with self._lock:
+            rounds = list(self.rounds)
+            seen, rejected_rounds = self.rounds_seen, self.rounds_rejected
+        nodes = {int(r["id"]): r for r in replies if r.get("role") == "node" and isinstance(r.get("id"), int)}
+        emulator = next((r for r in replies if r.get("role") == "emulator"), None)
+        weights = next((r for r in replies if r.get("role") == "weights"), None)
+        versions = collections.Counter(int(r.get("weights_version") or 0) for r in nodes.values())
+        window = min(RATE_WINDOW_S, now - self._started)
+        recent = [f for t, f in rounds if now - t <= RATE_WINDOW_S]
+        expected = set(range(self.expected_nodes))
+        rejected = {f"node-{i}": int(r.get("rejected", 0)) for i, r in sorted(nodes.items())}
+        if emulator is not None:
+            rejected["emulator"] = int(emulator.get("rejected", 0))
+        if weights is not None:
+            rejected["weights"] = int(weights.get("rejected", 0))
+        return {
+            "mesh": self.mesh,
+            "expected_nodes": self.expected_nodes,
+            "alive_nodes": len(alive["node"] & expected),
+            "not_alive": sorted(expected - alive["node"]),
+            "emulator_alive": bool(alive["emulator"]),
+            "weights_service_alive": bool(alive["weights"]),
+            "served_weights_version": None if weights is None else int(weights.get("version", 0)),
+            "weights_versions": {str(v): n for v, n in sorted(versions.items())},  # version -> nodes on it
+            "node_weights_version": {str(i): int(r.get("weights_version") or 0) for i, r in sorted(nodes.items())},
+            "nodes_answering_stats": len(nodes),
+            "rounds_per_s": len(recent) / window if window > 0 else 0.0,
+            "rounds_observed": seen,
+            "recent_rounds": [
+                {"inference": f.inference, "layer": f.layer, "shift": f.shift, "missing": list(f.missing)}
+                for _, f in rounds[-RECENT_ROUNDS:]
+            ],
+            "open_rounds": None if emulator is None else int(emulator.get("open_rounds", 0)),
+            "topology_version": None if emulator is None else int(emulator.get("topology_version", 0)),
+            "rejected": rejected,
+            "rejected_total": sum(rejected.values()) + rejected_rounds,
+        }
+
+
+def status_table(s: dict) -> Any:
+    """A rich renderable of one :meth:`MeshObserver.snapshot`."""
+    from rich.table import Table
+
+    up = "[green]up[/]"
+    down = "[red]down[/]"
+    t = Table(title=f"mesh '{s['mesh']}'", show_header=False, box=None, pad_edge=False)
+    t.add_column(style="bold")
+    t.add_column()
+    missing = s["not_alive"]
+    t.add_row(
+        "node agents",
+        f"{s['alive_nodes']} / {s['expected_nodes']} alive"
+        + (f"  (not alive: {_ids(missing)})" if missing else "")
+        + f"; {s['nodes_answering_stats']} answer stats",
+    )
+    t.add_row("emulator", up if s["emulator_alive"] else down)
+    served = s["served_weights_version"]
+    t.add_row(
+        "weights service", (up if s["weights_service_alive"] else down) + (f", serves v{served}" if served else "")
+    )
+    spread = ", ".join(f"v{v}: {n} nodes" for v, n in s["weights_versions"].items()) or "-"
+    t.add_row("weights versions", spread)
+    t.add_row("rounds", f"{s['rounds_per_s']:.1f}/s over the last {RATE_WINDOW_S:g} s; {s['rounds_observed']} observed")
+    t.add_row("open rounds", "-" if s["open_rounds"] is None else str(s["open_rounds"]))
+    for r in s["recent_rounds"]:
+        t.add_row(
+            f"  inference {r['inference']} l{r['layer']} k{r['shift']}",
+            f"missing {_ids(r['missing'])}" if r["missing"] else "no sender missing",
+        )
+    bad = {p: n for p, n in s["rejected"].items() if n}
+    t.add_row(
+        "rejected frames",
+        f"{s['rejected_total']} in total" + (": " + ", ".join(f"{p} {n}" for p, n in bad.items()) if bad else ""),
+    )
+    return t
+
+
+def _ids(ids: list) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out, run = [], []
+    for i in sorted(ids):
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [i]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(out)
