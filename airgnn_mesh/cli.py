@@ -145,6 +145,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
         Path(args.out),
         progress=not args.quiet,
     )
+    if args.figures:
+        if args.task != "flocking":
+            raise UsageError("--figures applies to --task flocking")
+        from .flocking_plots import write_flocking_figures
+
+        root, s0 = Path(args.out), args.seed
+        figures = write_flocking_figures(
+            root,
+            {
+                "ideal (ideal channel)": (root / "ideal" / f"seed-{s0}", {}),
+                "gnn-air": (root / "ideal" / f"seed-{s0}", {"mode": "gnn-air"}),
+                "airgnn-nocsi": (root / "airgnn-nocsi" / f"seed-{s0}", {}),
+                "airgnn-csi": (root / "airgnn-csi" / f"seed-{s0}", {}),
+            },
+            gif_label="airgnn-nocsi",
+        )
+        table["figures"] = {k: str(v) for k, v in figures.items() if k != "velocity_variance"}
     if args.json:
         _print_json(table)
     else:
@@ -214,6 +231,9 @@ def build_parser() -> Parser:
     p.add_argument("--out", default="runs/compare", help="directory of the runs (default runs/compare)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.add_argument(
+        "--figures", action="store_true", help="flocking: also the swarm GIF and variance curves of the first seed"
+    )
     p.set_defaults(func=cmd_compare)
 
     bench = sub.add_parser("bench", help="benchmarks (figures and ratios measured in one run)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -76,74 +77,84 @@ def _run_is_current(run_dir: Path, cfg_dict: dict) -> dict | None:
     return metrics if metrics.get("config") == cfg_dict else None
 
 
+@dataclass(frozen=True)
+class TableMetric:
+    """One column of the comparison table: ``key`` in a run's metrics.json (and in an evaluation's
+    result), ``name`` in the table's rows (``<name>_mean``, ``<name>_std``, per seed ``<name>``)."""
+
+    key: str
+    name: str
+    label: str
+    digits: int
+
+
+# the task interface of `compare`: what a task's table reports (first: the task's figure of merit)
+COMPARE_METRICS = {
+    "source-localization": (
+        TableMetric("test_accuracy", "accuracy", "per-node accuracy", 3),
+        TableMetric("test_accuracy_majority", "accuracy_majority", "majority-vote accuracy", 3),
+    ),
+    "flocking": (
+        TableMetric("velocity_variance", "velocity_variance", "velocity variance (m^2/s^2, lower is better)", 4),
+        TableMetric("min_distance", "min_distance", "min distance (m)", 3),
+    ),
+}
+
+
 def compare_modes(
     task: str, preset: str, seeds: list[int], overrides: dict[str, dict[str, Any]], out_dir: Path, progress: bool = True
 ) -> dict:
-    """Train and test ideal / gnn-air / airgnn-nocsi / airgnn-csi over ``seeds``.
+    """Train and test ideal / gnn-air / airgnn-nocsi / airgnn-csi over ``seeds`` (either task).
 
     ``gnn-air`` is trained exactly as ``ideal`` (same seed gives the same weights), so its row
     re-evaluates the ideal run over the channel without CSI instead of training it again.
-    Runs already trained with the same config are reused.
+    Runs already trained with the same config are reused. Flocking also reports the expert
+    (global information) on the same test states.
     """
     from . import config
     from .train import evaluate_run, source_localization_config, train_run
 
-    if task != "source-localization":
-        raise ConfigError(f"compare supports task 'source-localization' for now, got {task!r}")
+    if task not in COMPARE_METRICS:
+        raise ConfigError(f"compare: task must be one of {sorted(COMPARE_METRICS)}, got {task!r}")
+    metrics_of = COMPARE_METRICS[task]
+    recorded = source_localization_config if task == "source-localization" else (lambda c: c)
     per_mode: dict[str, list[dict]] = {m: [] for m in TABLE_MODES}
+    expert: list[dict] = []
     channel_label = None
+
+    def entry(seed: int, m: dict, run_dir: Path, train_seconds: float) -> dict:
+        e = {"seed": seed, **{t.name: float(m[t.key]) for t in metrics_of}}
+        return e | {"train_seconds": train_seconds, "run": str(run_dir), "channel": _label(m["test_channel"])}
+
     for seed in seeds:
         for mode in ("ideal", "airgnn-nocsi", "airgnn-csi"):
             cfg = config.resolve(task, mode, preset, seed, overrides)
             run_dir = out_dir / mode / f"seed-{seed}"
-            metrics = _run_is_current(run_dir, source_localization_config(cfg).to_dict())
+            metrics = _run_is_current(run_dir, recorded(cfg).to_dict())
             if metrics is None:
                 metrics = train_run(cfg, run_dir, progress=progress)
-            per_mode[mode].append(
-                {
-                    "seed": seed,
-                    "accuracy": metrics["test_accuracy"],
-                    "accuracy_majority": metrics["test_accuracy_majority"],
-                    "train_seconds": metrics["train_seconds"],
-                    "run": str(run_dir),
-                    "channel": metrics["test_channel"]["label"],
-                }
-            )
+            per_mode[mode].append(entry(seed, metrics, run_dir, metrics["train_seconds"]))
             if mode == "airgnn-nocsi":
-                channel_label = metrics["test_channel"]["label"]
+                channel_label = _label(metrics["test_channel"])
+            if mode == "ideal" and metrics.get("velocity_variance_expert") is not None:
+                expert.append(
+                    {
+                        "seed": seed,
+                        "velocity_variance": metrics["velocity_variance_expert"],
+                        "min_distance": metrics["min_distance_expert"],
+                    }
+                )
         ideal_dir = out_dir / "ideal" / f"seed-{seed}"
-        ev = evaluate_run(ideal_dir, {}, test_channel="nocsi")
-        per_mode["gnn-air"].append(
-            {
-                "seed": seed,
-                "accuracy": ev["test_accuracy"],
-                "accuracy_majority": ev["test_accuracy_majority"],
-                "train_seconds": 0.0,
-                "run": str(ideal_dir),
-                "channel": ev["test_channel"]["label"],
-            }
-        )
-    rows = []
-    for mode in TABLE_MODES:
-        acc = np.array([r["accuracy"] for r in per_mode[mode]])
-        maj = np.array([r["accuracy_majority"] for r in per_mode[mode]])
-        rows.append(
-            {
-                "mode": mode,
-                "label": MODE_LABELS[mode],
-                "accuracy_mean": float(acc.mean()),
-                "accuracy_std": float(acc.std(ddof=1)) if acc.size > 1 else 0.0,
-                "accuracy_majority_mean": float(maj.mean()),
-                "accuracy_majority_std": float(maj.std(ddof=1)) if maj.size > 1 else 0.0,
-                "test_channel": per_mode[mode][0]["channel"],
-                "per_seed": per_mode[mode],
-            }
-        )
+        per_mode["gnn-air"].append(entry(seed, evaluate_run(ideal_dir, {}, test_channel="nocsi"), ideal_dir, 0.0))
+    rows = [_row(mode, MODE_LABELS[mode], per_mode[mode], metrics_of) for mode in TABLE_MODES]
+    if expert:
+        rows.append(_row("expert", "expert (global information)", [e | {"channel": "-"} for e in expert], metrics_of))
     table = {
         "task": task,
         "preset": preset,
         "seeds": seeds,
         "channel": channel_label,
+        "metrics": [t.name for t in metrics_of],
         "rows": rows,
         "overrides": overrides,
     }
@@ -153,19 +164,28 @@ def compare_modes(
     return table
 
 
+def _row(mode: str, label: str, per_seed: list[dict], metrics_of: tuple) -> dict:
+    row: dict = {"mode": mode, "label": label}
+    for t in metrics_of:
+        v = np.array([r[t.name] for r in per_seed], dtype=float)
+        row[f"{t.name}_mean"] = float(v.mean())
+        row[f"{t.name}_std"] = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    return row | {"test_channel": per_seed[0]["channel"], "per_seed": per_seed}
+
+
 def format_table(table: dict) -> str:
-    """Markdown table: per-node and majority-vote accuracy, mean ± std over seeds."""
+    """Markdown table of the task's metrics, mean ± std over seeds."""
+    metrics_of = COMPARE_METRICS[table["task"]]
     n = len(table["seeds"])
+    title = "Source localization" if table["task"] == "source-localization" else "Flocking"
     lines = [
-        f"Source localization ({table['preset']} preset), channel: {table['channel']}; "
+        f"{title} ({table['preset']} preset), channel: {table['channel']}; "
         f"mean ± std over {n} seed{'s' if n > 1 else ''} ({', '.join(map(str, table['seeds']))})",
         "",
-        "| method | test channel | per-node accuracy | majority-vote accuracy |",
-        "|---|---|---|---|",
+        "| method | test channel | " + " | ".join(t.label for t in metrics_of) + " |",
+        "|---|---|" + "---|" * len(metrics_of),
     ]
     for row in table["rows"]:
-        lines.append(
-            f"| {row['label']} | {row['test_channel']} | {row['accuracy_mean']:.3f} ± {row['accuracy_std']:.3f}"
-            f" | {row['accuracy_majority_mean']:.3f} ± {row['accuracy_majority_std']:.3f} |"
-        )
+        cells = [f"{row[t.name + '_mean']:.{t.digits}f} ± {row[t.name + '_std']:.{t.digits}f}" for t in metrics_of]
+        lines.append(f"| {row['label']} | {row['test_channel']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -3,7 +3,7 @@
 Pure parts without a network: the tx fault injector, the checker (it must flag a wrong output
 and mixed versions, not only pass good ones), the emulator's suspect senders, the nodes'
 pinned weights versions. Then the chaos scenarios end to end on a 12-node mesh (``faults``,
-``mesh``), and on the issue's 50 nodes (also ``slow``).
+``mesh``), and on 50 nodes, the size of ``airgnn-mesh chaos``'s default (also ``slow``).
 """
 
 from __future__ import annotations

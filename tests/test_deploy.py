@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import json
 import queue
-import socket
-import threading
 from pathlib import Path
 
 import pytest
@@ -26,13 +24,15 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
+from airgnn_mesh.mesh.runinfo import free_port  # noqa: E402
 from airgnn_mesh.mesh.secure import make_pki  # noqa: E402
+from airgnn_mesh.zenoh_wait import wait_matching  # noqa: E402
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 CONFIGS = sorted(DEPLOY.glob("*.json5"))
 
 
-def test_deploy_has_the_configs_of_the_issue():
+def test_deploy_has_its_documented_configs():
     names = {p.name for p in CONFIGS}
     assert {
         "local-client.json5",
@@ -85,12 +85,6 @@ def test_config_parses(path):
 # ---- certificates: airgnn_mesh.mesh.secure.make_pki (a CA, one cert per CN, SAN localhost + 127.0.0.1)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _router_conf(pki: dict, port: int):
     conf = zenoh.Config.from_file(str(DEPLOY / "acl-router.json5"))
     conf.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
@@ -116,19 +110,14 @@ def _client_conf(ca: str, port: int, cert: tuple[str, str] | None, timeout_ms: i
 
 def _wait_matching(pub, timeout_s: float = 10.0) -> None:
     """Until a subscriber matches ``pub`` (Zenoh drops puts nobody subscribed to yet)."""
-    matched = threading.Event()
-    listener = pub.declare_matching_listener(lambda status: matched.set() if status.matching else None)
-    try:
-        if not pub.matching_status.matching and not matched.wait(timeout_s):
-            raise AssertionError(f"no subscriber matched {pub.key_expr} within {timeout_s} s")
-    finally:
-        listener.undeclare()
+    if not wait_matching(pub, timeout_s):
+        raise AssertionError(f"no subscriber matched {pub.key_expr} within {timeout_s} s")
 
 
 @pytest.fixture()
 def acl_router(tmp_path):
     pki = make_pki(tmp_path / "certs", ["emulator", "node-0", "node-1", "driver"])
-    port = _free_port()
+    port = free_port()
     sessions = []
 
     def client(cert_name: str | None, timeout_ms: int = 3000):

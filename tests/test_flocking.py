@@ -283,3 +283,26 @@ def test_flocking_trains_on_cuda_and_its_checkpoint_runs_on_the_cpu(tmp_path):
     assert m["velocity_variance"] == pytest.approx(cpu["velocity_variance"], rel=0.5)
     ev = ft.evaluate_flocking(tmp_path)  # the exported controller is a CPU model
     assert ev["velocity_variance"] == pytest.approx(m["velocity_variance"])
+
+
+def test_compare_flocking_table_has_the_four_methods_and_the_expert(tmp_path, capsys):
+    """``airgnn-mesh compare --task flocking`` works like source localization: the four methods
+    over seeds (gnn-air re-tests the ideal run over the channel) plus the expert."""
+    from airgnn_mesh.cli import main
+
+    tiny = ["--set", "data.n_robots=10", "--set", "data.n_steps=10", "--set", "data.n_train=2", "--set",
+            "data.n_val=1", "--set", "data.n_test=1", "--set", "data.eval_trajectories=1", "--set",
+            "model.hidden=[8]", "--set", "model.n_shifts=2", "--set", "train.epochs=1"]  # fmt: skip
+    out = tmp_path / "cmp"
+    argv = ["compare", "--task", "flocking", "--seeds", "2", *tiny, "--out", str(out), "--quiet", "--json"]
+    assert main(argv) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert [r["mode"] for r in table["rows"]] == ["ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi", "expert"]
+    for row in table["rows"]:
+        v = [s["velocity_variance"] for s in row["per_seed"]]
+        assert len(v) == 2 and row["velocity_variance_mean"] == pytest.approx(np.mean(v))
+    ideal = json.loads((out / "ideal" / "seed-0" / "metrics.json").read_text())
+    assert table["rows"][0]["per_seed"][0]["velocity_variance"] == ideal["velocity_variance"]
+    assert table["rows"][1]["per_seed"][0]["run"].endswith("ideal/seed-0")  # gnn-air: no training of its own
+    assert "rayleigh" in table["rows"][1]["test_channel"]
+    assert "expert (global information)" in (out / "table.md").read_text()

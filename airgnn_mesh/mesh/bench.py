@@ -1,6 +1,6 @@
 """``airgnn-mesh bench mesh``: the mesh against raw Zenoh rounds and the centralized model.
 
-Measured in one run, medians (issue "Performance"):
+Measured in one run, medians (docs/benchmarks.md):
 
 * ``raw_round_ms[N]``: one synchronized round of N client processes through one relay
   (:mod:`airgnn_mesh.mesh.raw_round`), frames the size of the mesh's single-sample tx frame.
