@@ -303,7 +303,7 @@ def mutate_bytes(data, buf: bytearray, lo: int, hi: int) -> bytearray:
 )
 def test_canonical_round_layout_reads_what_msgpack_reads(t, shape, missing, fill, data):
     """float64 tx/rx frames are written with fixed-width integers and read with one ``struct``
-    call (``wire._canonical_round``); byte mutations of such frames (sealed afresh, so the
+    call (``wire.fast.canonical_round``); byte mutations of such frames (sealed afresh, so the
     body itself is judged) must decode to exactly what the msgpack path gives, frame for
     frame, rejection for rejection."""
     x = np.full(shape, fill)
@@ -350,13 +350,13 @@ def test_canonical_round_layout_bounds_are_the_validators_bounds(t, fields, data
         "f": 3,
         "nb": 0,
         "fill": 0.25,
-        "tail": b"" if t == "tx" else wire._NO_MISSING,
+        "tail": b"" if t == "tx" else wire.fast.NO_MISSING,
     }
     for name in fields:
         v[name] = data.draw(st.sampled_from(CANONICAL_EDGES[name]), label=name)
     if t == "rx" and "tail" in fields and v["tail"] == b"":
-        v["tail"] = wire._MISS_KEY + msgpack.packb([wire.MAX_NODES])
-    layout, c = (wire._TX_LAYOUT, wire._TX_CONSTS) if t == "tx" else (wire._RX_LAYOUT, wire._RX_CONSTS)
+        v["tail"] = wire.fast.MISS_KEY + msgpack.packb([wire.MAX_NODES])
+    layout, c = (wire.fast.TX_LAYOUT, wire.fast.TX_CONSTS) if t == "tx" else (wire.fast.RX_LAYOUT, wire.fast.RX_CONSTS)
     count = v["b"] * v["f"] if v["b"] * v["f"] <= 1 << 14 else 1  # no 2**26-element payloads
     values = np.full(count, v["fill"]).tobytes()
     values = (values + b"\0" * 8)[: max(0, len(values) + v["nb"])]
