@@ -35,7 +35,11 @@ def main(argv: list[str] | None = None) -> int:
     ckpt = load_checkpoint(args.run)
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
     core = EmulatorCore(
-        Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed), args.deadline_ms / 1000.0, alive=set()
+        Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed),
+        args.deadline_ms / 1000.0,
+        alive=set(),
+        report_rounds=True,  # published on `rounds`
+        draws=RoundDraws(args.draw_ahead_min),
     )
     core.warm_up()
     import zenoh
@@ -44,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     conf = zenoh_config.from_args(args, "router")
     with zenoh.open(conf) as session:
-        return run_emulator(session, args.mesh, core, stop, args.parent_pid, RoundDraws(args.draw_ahead_min))
+        return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 
 
 if __name__ == "__main__":

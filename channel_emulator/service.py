@@ -1,14 +1,20 @@
-"""The emulator's Zenoh loop (DESIGN.md "The mesh runtime").
+"""The emulator's Zenoh loop (DESIGN.md "The mesh runtime") around :class:`EmulatorCore`.
 
 Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
 joined earlier count) -- a node's DELETE removes it from the expected senders at once;
 subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
 acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
-queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``. One loop owns the core; callbacks only enqueue.
+queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
+
+The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
+events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
+the time, publishes). The core arrives configured (its round reports on, its draw-ahead
+worker) from the entry point.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import queue
 import threading
@@ -19,141 +25,160 @@ import msgpack
 import zenoh
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws
+from airgnn_mesh.mesh.emulation import EmulatorCore
+
+MAX_BURST = 100_000  # events handled before the deadlines are looked at again
 
 
-def run_emulator(
-    session: Any,
-    mesh: str,
-    core: EmulatorCore,
-    stop: threading.Event,
-    parent_pid: int | None = None,
-    draws: RoundDraws | None = None,
-) -> int:
-    """Serve until ``stop`` is set or the ``parent_pid`` process is gone. ``draws``: large
-    rounds' realizations are drawn ahead on its worker thread (closed on return)."""
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    counters = {"decode_rejected": 0, "topology_rejected": 0}
-    alive_prefix = wire.alive_key(mesh, "node", "")
-    subs = [
-        session.declare_subscriber(
-            wire.key(mesh, "tx", "*"), lambda s: q.put(("tx", str(s.key_expr), s.payload.to_bytes()))
-        ),
-        session.declare_subscriber(
-            wire.key(mesh, "topology"), lambda s: q.put(("topology", None, s.payload.to_bytes()))
-        ),
-        session.liveliness().declare_subscriber(
-            wire.alive_key(mesh, "node", "*"),
-            lambda s: q.put(("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
-            history=True,
-        ),
-    ]
-    topo_q = session.declare_queryable(
-        wire.key(mesh, "topology"), lambda query: q.put(("topology-query", None, query)), complete=True
-    )
+class EmulatorService:
+    """The emulator of mesh ``mesh`` on ``session``: declarations, event queue, loop."""
 
-    def on_stats(query: Any) -> None:
-        c = dict(core.counters)
+    def __init__(self, session: Any, mesh: str, core: EmulatorCore) -> None:
+        if not core.report_rounds:
+            raise ValueError("the emulator service publishes round reports: make the core with report_rounds=True")
+        self.session, self.mesh, self.core = session, mesh, core
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.counters = {"decode_rejected": 0, "topology_rejected": 0}
+        self.tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
+        self.rx_pubs: dict[int, Any] = {}
+        self._alive_prefix = wire.alive_key(mesh, "node", "")
+        self._declared = [  # referenced until close: a dropped declaration stops delivering
+            session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx),
+            session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
+            session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
+            session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
+            session.declare_queryable(wire.key(mesh, "stats/emulator", 0), self._on_stats, complete=True),
+        ]
+        self.rounds_pub = session.declare_publisher(
+            wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+    # ---- callbacks: enqueue only (stats replies from a snapshot of the counters) ------------
+    def _on_tx(self, sample: Any) -> None:
+        self.q.put(("tx", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_topology(self, sample: Any) -> None:
+        self.q.put(("topology", None, sample.payload.to_bytes()))
+
+    def _on_alive(self, sample: Any) -> None:
+        self.q.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _on_topology_query(self, query: Any) -> None:
+        self.q.put(("topology-query", None, query))
+
+    def _on_stats(self, query: Any) -> None:
+        core, c = self.core, dict(self.core.counters)
         stats = {
             "role": "emulator",
             **c,
-            **(draws.counters if draws else {}),
-            "rejected": c["rejected"] + counters["decode_rejected"] + counters["topology_rejected"],
+            **(core.draws.counters if core.draws else {}),
+            "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
             "topology_version": core.topology.version,
             "alive": len(core.alive),
             "open_rounds": len(core.rounds),
             "suspect": sorted(core.suspect),
         }
         with query:
-            query.reply(wire.key(mesh, "stats/emulator", 0), msgpack.packb(stats))
+            query.reply(wire.key(self.mesh, "stats/emulator", 0), msgpack.packb(stats))
 
-    stats_q = session.declare_queryable(wire.key(mesh, "stats/emulator", 0), on_stats, complete=True)
-    pubs: dict[int, Any] = {}
-    core.report_rounds = True  # this loop publishes them
-    rounds_pub = session.declare_publisher(wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK)
-
-    def publish(frames: list) -> None:
-        for f in frames:  # the nodes wait for these: before the round reports
-            pub = pubs.get(f.node)
+    # ---- the loop's work ------------------------------------------------------------------------
+    def publish(self, frames: list) -> None:
+        """Each rx frame to its node, then the round reports (the nodes wait for the rx)."""
+        for f in frames:
+            pub = self.rx_pubs.get(f.node)
             if pub is None:
-                pub = pubs[f.node] = session.declare_publisher(
-                    wire.key(mesh, "rx", f.node), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                pub = self.rx_pubs[f.node] = self.session.declare_publisher(
+                    wire.key(self.mesh, "rx", f.node), congestion_control=zenoh.CongestionControl.BLOCK, express=True
                 )
             pub.put(wire.encode(f))
-        if core.reports:
-            for r in core.reports:
-                rounds_pub.put(wire.encode(r))
-            core.reports.clear()
+        reports = self.core.reports
+        if reports:
+            for r in reports:
+                self.rounds_pub.put(wire.encode(r))
+            reports.clear()
 
-    def topology(payload: bytes) -> str | None:
+    def set_topology(self, payload: bytes) -> str | None:
+        """Adopt a TopologyFrame; the reason it was rejected, or None."""
         try:
-            core.set_topology(wire.decode(payload, expect="topology"))
+            self.core.set_topology(wire.decode(payload, expect="topology"))
             return None
         except ValueError as exc:
-            counters["topology_rejected"] += 1
+            self.counters["topology_rejected"] += 1
             return str(exc)
 
-    tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
-
-    def handle(kind: str, k: Any, item: Any, now: float) -> None:
+    def handle(self, kind: str, key: Any, item: Any, now: float) -> None:
         if kind == "tx":
             try:
                 frame = wire.decode(item, expect="tx")
-                if tx_keys.get(frame.node) != k:
-                    if frame.node != wire.node_of_key(k):
+                if self.tx_keys.get(frame.node) != key:
+                    if frame.node != wire.node_of_key(key):
                         raise wire.FrameError("tx frame node differs from its key")
-                    if frame.node < core.topology.graph.n_nodes:  # bounded by the graph
-                        tx_keys[frame.node] = k
+                    if frame.node < self.core.topology.graph.n_nodes:  # bounded by the graph
+                        self.tx_keys[frame.node] = key
             except wire.FrameError:
-                counters["decode_rejected"] += 1
+                self.counters["decode_rejected"] += 1
             else:
-                publish(core.on_tx(frame, now))
+                self.publish(self.core.on_tx(frame, now))
         elif kind == "alive":
             try:
-                node = int(k[len(alive_prefix) :])
+                node = int(key[len(self._alive_prefix) :])
             except ValueError:
                 return
-            publish(core.on_alive(node, item, now))
+            self.publish(self.core.on_alive(node, item, now))
         elif kind == "topology":
-            topology(item)
+            self.set_topology(item)
         elif kind == "topology-query":
             query = item
-            err = topology(query.payload.to_bytes()) if query.payload is not None else "no payload"
+            err = self.set_topology(query.payload.to_bytes()) if query.payload is not None else "no payload"
             with query:
                 query.reply(
-                    wire.key(mesh, "topology"),
-                    msgpack.packb({"ok": err is None, "error": err, "version": core.topology.version}),
+                    wire.key(self.mesh, "topology"),
+                    msgpack.packb({"ok": err is None, "error": err, "version": self.core.topology.version}),
                 )
 
-    core.draws = draws
-    import gc
-
-    gc.freeze()
-    token = session.liveliness().declare_token(wire.alive_key(mesh, "emulator", 0))
-    try:
-        while not stop.is_set():
-            if parent_pid is not None and os.getppid() != parent_pid:
-                break
-            nd = core.next_deadline()
-            wait = 0.2 if nd is None else max(0.0, min(0.2, nd - time.monotonic()))
-            try:
-                kind, k, item = q.get(timeout=wait)
-            except queue.Empty:
-                kind = None
-            # handle everything already queued before expiring rounds: a busy emulator must not
-            # declare senders late whose frames are waiting in its own queue
-            for _ in range(100_000):
-                if kind is None:
+    def run(self, stop: threading.Event, parent_pid: int | None = None) -> int:
+        """Serve until ``stop`` is set or the ``parent_pid`` process is gone. Returns 0."""
+        gc.freeze()
+        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", 0))
+        try:
+            while not stop.is_set():
+                if parent_pid is not None and os.getppid() != parent_pid:
                     break
-                handle(kind, k, item, time.monotonic())
+                nd = self.core.next_deadline()
+                wait = 0.2 if nd is None else max(0.0, min(0.2, nd - time.monotonic()))
                 try:
-                    kind, k, item = q.get_nowait()
+                    kind, key, item = self.q.get(timeout=wait)
                 except queue.Empty:
                     kind = None
-            now = time.monotonic()
-            publish(core.expire(now))
+                # handle everything already queued before expiring rounds: a busy emulator must not
+                # declare senders late whose frames are waiting in its own queue
+                for _ in range(MAX_BURST):
+                    if kind is None:
+                        break
+                    self.handle(kind, key, item, time.monotonic())
+                    try:
+                        kind, key, item = self.q.get_nowait()
+                    except queue.Empty:
+                        kind = None
+                self.publish(self.core.expire(time.monotonic()))
+        finally:
+            del token
+        return 0
+
+    def close(self) -> None:
+        if self.core.draws is not None:
+            self.core.draws.close()
+        self._declared.clear()
+
+
+def run_emulator(
+    session: Any, mesh: str, core: EmulatorCore, stop: threading.Event, parent_pid: int | None = None
+) -> int:
+    """Serve ``core`` on ``session`` until ``stop`` is set or ``parent_pid`` is gone; its draw-ahead
+    worker (``core.draws``) is closed on return. ``core.report_rounds`` should be on: the round
+    reports are published on ``rounds``."""
+    service = EmulatorService(session, mesh, core)
+    try:
+        return service.run(stop, parent_pid)
     finally:
-        if draws is not None:
-            draws.close()
-        del token, subs, topo_q, stats_q
-    return 0
+        service.close()

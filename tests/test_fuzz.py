@@ -920,7 +920,9 @@ def emulator_loop():
 
     rxs: queue.Queue = queue.Queue()
     session = FakeSession(on_put=lambda k, p: rxs.put(wire.decode(p, expect="rx")) if "/rx/" in k else None)
-    core = EmulatorCore(Topology(5, Graph.from_edges(1, [], []), ch.IDEAL, 0), deadline_s=30.0, alive={0})
+    core = EmulatorCore(
+        Topology(5, Graph.from_edges(1, [], []), ch.IDEAL, 0), deadline_s=30.0, alive={0}, report_rounds=True
+    )
     loop = _Loop(run_emulator, session, "fz", core)
     loop.rxs, loop.next_inference = rxs, 0
     yield loop

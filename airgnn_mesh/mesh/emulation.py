@@ -71,8 +71,15 @@ class EmulatorCore:
     """Round collection and channel application (pure: time comes in as ``now``)."""
 
     def __init__(
-        self, topology: Topology, deadline_s: float = 1.0, alive: set | None = None, report_rounds: bool = False
+        self,
+        topology: Topology,
+        deadline_s: float = 1.0,
+        alive: set | None = None,
+        report_rounds: bool = False,
+        draws: RoundDraws | None = None,
     ) -> None:
+        """``report_rounds``: keep a RoundFrame per closed round in :attr:`reports` (the caller
+        drains them); ``draws``: large rounds' realizations are drawn ahead on its worker thread."""
         self.topology = topology
         self.deadline_s = float(deadline_s)
         self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
@@ -93,7 +100,7 @@ class EmulatorCore:
             "collect_s": 0.0,
             "apply_s": 0.0,
         }
-        self.draws: RoundDraws | None = None  # set: large rounds are drawn ahead, while they collect
+        self.draws = draws  # set: large rounds are drawn ahead, while they collect
 
     def warm_up(self) -> None:
         """Apply the channel once on zeros (imports, caches), so the first real round is not slow."""
