@@ -106,6 +106,12 @@ class MeshSpec:
         host, _, port = addr.rpartition(":")
         return f"{proto}/{'127.0.0.1' if host in ('0.0.0.0', '[::]') else host}:{port}"
 
+    @property
+    def listen_host(self) -> str:
+        """The address this host reaches its own router at: the listen address (0.0.0.0 / [::]: loopback)."""
+        host = self.listen_endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+        return {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+
     def nodes(self) -> list[int]:
         """The node agents this spec runs."""
         if "nodes" not in self.roles:
@@ -253,7 +259,7 @@ class MeshProcesses:
                 raise ValueError(f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/secure.py)")
         if "emulator" in s.roles:
             self._spawn("emulator", self.emulator_args())
-            wait_listening(s.port, timeout_s, self.procs["emulator"])
+            wait_listening(s.port, timeout_s, self.procs["emulator"], s.listen_host)
         if "weights" in s.roles:
             self._spawn("weights", self.weights_args())
         for k, i in enumerate(s.nodes()):
@@ -271,7 +277,7 @@ class MeshProcesses:
         p = self._spawn(name, self.args_of(name))
         self.restarts += 1
         if name == "emulator":
-            wait_listening(self.spec.port, timeout_s, p)
+            wait_listening(self.spec.port, timeout_s, p, self.spec.listen_host)
         return p
 
     def pids(self) -> dict[str, int]:
@@ -322,8 +328,8 @@ class MeshProcesses:
         self.stop()
 
 
-def wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
-    """Block until something accepts on 127.0.0.1:port (TimeoutError; RuntimeError if proc died)."""
+def wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = None, host: str = "127.0.0.1") -> None:
+    """Block until something accepts on host:port (TimeoutError; RuntimeError if proc died)."""
     deadline = time.monotonic() + timeout_s
     while True:
         if proc is not None and proc.poll() is not None:
@@ -332,9 +338,9 @@ def wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = 
                 "before listening"
             )
         try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            with socket.create_connection((host, port), timeout=0.2):
                 return
         except OSError:
             if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:g} s") from None
+                raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s") from None
             time.sleep(0.02)
