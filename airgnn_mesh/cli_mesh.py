@@ -31,6 +31,7 @@ from .mesh.runinfo import channel_seed, free_port, read_state, run_test_channel,
 from .mesh.serve_weights import serve
 from .mesh.status import MeshObserver, status_table
 from .weights import publish_weights
+from .zenoh_config import lease_ms_arg
 
 PROG = "airgnn-mesh"
 
@@ -127,14 +128,12 @@ def _secure_spec(
             )
         out = Path(args.run) / "mesh" / "secure"
         shutil.rmtree(out, ignore_errors=True)  # a fresh CA per run
-        secure.make_secure_dir(out, n_mesh, args.mesh, listen_ep, connect_ep, lease_ms=getattr(args, "lease_ms", None))
+        secure.make_secure_dir(out, n_mesh, args.mesh, listen_ep, connect_ep, lease_ms=args.lease_ms)
         return out
     certs = Path(args.certs) / "certs" if (Path(args.certs) / "certs").is_dir() else Path(args.certs)
     driver = ["driver"] if (certs / "driver.pem").is_file() else []
     out = Path(args.run) / "mesh" / "zenoh"
-    secure.write_configs(
-        certs, out, local + driver, args.mesh, n_mesh, listen_ep, connect_ep, lease_ms=getattr(args, "lease_ms", None)
-    )
+    secure.write_configs(certs, out, local + driver, args.mesh, n_mesh, listen_ep, connect_ep, lease_ms=args.lease_ms)
     return out
 
 
@@ -179,6 +178,7 @@ def cmd_mesh_up(args: Any) -> int:
             seed=args.seed,
             deadline_ms=args.deadline_ms,
             rx_timeout_s=args.rx_timeout,
+            lease_ms=args.lease_ms,
             **spec_kw,
         )
         with contextlib.ExitStack() as running:
@@ -526,6 +526,13 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--rx-timeout", type=float, default=5.0, help="a node's wait for one round, s (default 5)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="wait for readiness, s (default 60)")
     p.add_argument("--restart-crashed", action="store_true", help="restart node agents that die")
+    p.add_argument(
+        "--lease-ms",
+        type=lease_ms_arg,
+        default=None,
+        help="Zenoh link lease of this host's processes, ms: a cut link is declared gone after about this long "
+        "(default Zenoh's 10000)",
+    )
     p.add_argument(
         "--secure",
         action="store_true",

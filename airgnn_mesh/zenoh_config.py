@@ -52,7 +52,8 @@ def build_config(
     return conf
 
 
-def _lease_ms(text: str) -> int:
+def lease_ms_arg(text: str) -> int:
+    """An argparse type: a Zenoh link lease in ms (an integer >= 100)."""
     import argparse
 
     try:
@@ -80,7 +81,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--lease-ms",
-        type=_lease_ms,
+        type=lease_ms_arg,
         default=None,
         help="Zenoh link lease in ms: a hung peer is declared gone after about this long",
     )
