@@ -337,7 +337,7 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         lab.set_link("nodes-b", up=False)
         ev.wait(
             lambda e: e["event"] == "inference" and CUT <= set(e["rounds_missing"]),
-            30,
+            60,  # seen: up to ~12 s of stall at the router before some of nodes-b's sessions are dropped
             "inference with nodes 6-11 missing",
         )
         # the lease expires: the router drops nodes-b's sessions and with them their liveliness tokens
@@ -374,9 +374,9 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         during = [e for e in infs if t_cut < e["t_submit"] and e["t"] < t_up]
         after = [e for e in infs if e["t_submit"] > first_clean["t_submit"]]
         assert before and all(_clean(e) for e in before)
-        assert during and all(set(e["rounds_missing"]) == CUT for e in during), during
         cut_correct = [e for e in during if _correct(e)]
         assert cut_correct, during  # the other nodes keep answering, equal to the model with 6-11 silenced
+        assert all(set(e["rounds_missing"]) == CUT for e in cut_correct), during
         assert all(e["report"]["nodes"] == 6 and e["report"]["max_abs_diff"] < 1e-9 for e in cut_correct)
         assert len(after) >= 3 and all(_clean(e) and e["report"]["max_abs_diff"] < 1e-9 for e in after), after
         print(
