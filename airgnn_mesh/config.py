@@ -52,6 +52,10 @@ class TrainConfig:
     # divide tap k by E[g]^k of the training channel (filters.AirGF tap_gain): the same model
     # class, better-conditioned optimization; exported taps are plain (no effect on the mesh)
     precondition: bool = True
+    # probability that a node is dead (sends nothing) in one training minibatch: each node
+    # independently, silenced in every shift of every layer (docs/node-loss.md); 0 = off, and
+    # a 0 training is the one made before the option existed (no extra random draws)
+    sender_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "eval_batch_size", "val_every"):
@@ -66,6 +70,9 @@ class TrainConfig:
                 raise ConfigError(f"train.{name} must be 'batch' or 'sample', got {getattr(self, name)!r}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError(f"train.device must be 'cpu' or 'cuda', got {self.device!r}")
+        p = self.sender_dropout
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p < 1.0:
+            raise ConfigError(f"train.sender_dropout must be a probability in [0, 1), got {p!r}")
 
 
 def _section_types() -> dict[str, type]:
@@ -273,7 +280,17 @@ def resolve(
     )
     if task == "flocking" and run.train.lr_schedule != "constant":  # said, not silently ignored
         raise ConfigError(f"flocking trains with train.lr_schedule='constant' only, got {run.train.lr_schedule!r}")
+    check_sender_dropout_task(run)
     return run
+
+
+def check_sender_dropout_task(run: RunConfig) -> None:
+    """Sender dropout is implemented for source localization; flocking refuses it (said, not ignored)."""
+    if run.task == "flocking" and run.train.sender_dropout != 0.0:
+        raise ConfigError(
+            f"train.sender_dropout is supported for source-localization only, got {run.train.sender_dropout!r} "
+            "for flocking"
+        )
 
 
 def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:

@@ -6,7 +6,10 @@ forward a minibatch through the AirGNN realized on that draw, compute the loss a
 Adam step (beta1 = 0.9, beta2 = 0.999). The training draw is shared by the minibatch by
 default (``train.train_draws = "batch"``, the paper's "batch size of channels 1");
 evaluation draws per sample (``train.eval_draws = "sample"``). The model with the best
-validation accuracy (under the training channel) is kept.
+validation accuracy (under the training channel) is kept. With ``train.sender_dropout > 0``
+each minibatch also silences a random set of dead senders in every round and leaves their
+outputs out of the loss (``airgnn_mesh.sender_dropout``, beyond the paper); validation and test
+stay healthy.
 
 A run directory holds ``model.npz`` (see ``airgnn_mesh.checkpoint``) and ``metrics.json``.
 """
@@ -31,6 +34,7 @@ from .config import ConfigError, RunConfig, channels_for_mode
 from .convergence import convergence
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
 from .graph import Graph
+from .sender_dropout import SENDER_DROPOUT_KEY, draw_alive_mask, surviving_cross_entropy
 from .tasks import source_localization as sl
 
 METRICS_NAME = "metrics.json"
@@ -115,15 +119,20 @@ def predict(
     generator: torch.Generator,
     batch_size: int = 500,
     per_sample: bool = True,
+    tx_mask: torch.Tensor | None = None,
 ) -> np.ndarray:
-    """Every node's outputs for every sample: x (M, N, F0) -> (M, N, C), fresh channel draws."""
+    """Every node's outputs for every sample: x (M, N, F0) -> (M, N, C), fresh channel draws.
+
+    ``tx_mask``: (N,) 0/1 on the generator's device, 0 for a sender silenced in every round
+    (``AirGNN.forward``); None: every node transmits.
+    """
     model.eval()
     device = generator.device
     draw = ChannelDraw(channel, generator, per_sample)
     out = []
     for start in range(0, x.shape[0], batch_size):
         xb = torch.as_tensor(x[start : start + batch_size], device=device, dtype=model.dtype)
-        out.append(model(xb, graph, draw=draw).cpu().numpy())
+        out.append(model(xb, graph, draw=draw, tx_mask=tx_mask).cpu().numpy())
     return np.concatenate(out)
 
 
@@ -175,6 +184,8 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
     model = build_model(cfg.model, cfg.seed, input_scale, device=device, tap_gain=tap_gain)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999), weight_decay=cfg.train.weight_decay)
     gen_train = make_generator(device, cfg.seed, 1)
+    dead_probability = cfg.train.sender_dropout
+    gen_dropout = make_generator(device, cfg.seed, SENDER_DROPOUT_KEY) if dead_probability > 0 else None
     shuffle_rng = np.random.default_rng([cfg.seed, 2])
     steps_per_epoch = math.ceil(data.x_train.shape[0] / cfg.train.batch_size)
     sched = lr_schedule(opt, cfg.train.lr_schedule, steps_per_epoch * cfg.train.epochs)
@@ -208,8 +219,11 @@ def train_source_localization(cfg: RunConfig, out_dir: Path, progress: bool = Tr
         running = 0.0
         for b in range(steps_per_epoch):
             idx = order[b * cfg.train.batch_size : (b + 1) * cfg.train.batch_size]
-            logits = model(x_train[idx], data.graph, draw=draw)  # (B, N, C)
-            loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), y_train[idx].repeat_interleave(n_nodes))
+            alive = (
+                None if gen_dropout is None else draw_alive_mask(gen_dropout, n_nodes, dead_probability, model.dtype)
+            )
+            logits = model(x_train[idx], data.graph, draw=draw, tx_mask=alive)  # (B, N, C)
+            loss = surviving_cross_entropy(logits, y_train[idx], alive)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -318,7 +332,10 @@ def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True) -> dic
     """Train the run ``cfg`` into ``out_dir`` (model.npz + metrics.json); return the metrics."""
     out_dir = Path(out_dir)
     if cfg.task == "flocking":
+        from .config import check_sender_dropout_task
         from .tasks.flocking_train import train_flocking
+
+        check_sender_dropout_task(cfg)
 
         return train_flocking(cfg, out_dir, progress)
     return train_source_localization(cfg, out_dir, progress)
