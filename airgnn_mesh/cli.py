@@ -101,6 +101,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- evaluate-dead: accuracy with dead senders ------------------------------------------------
+def cmd_evaluate_dead(args: argparse.Namespace) -> int:
+    from .dead_senders import evaluate_dead_senders, format_dead_senders
+
+    _set_threads(args.threads)
+    result = evaluate_dead_senders(args.run, args.fractions, args.sets, args.seed)
+    if args.out:
+        from .train import write_json
+
+        write_json(Path(args.out), result)
+    _print_json(result) if args.json else print(format_dead_senders(result))
+    return 0
+
+
 # ---- compare: the four methods over seeds -----------------------------------------------------
 def cmd_compare(args: argparse.Namespace) -> int:
     from . import config
@@ -170,6 +184,24 @@ def build_parser() -> Parser:
     p.add_argument("--out", default=None, help="also write the result JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "evaluate-dead", help="test accuracy of a run with a fraction of its nodes dead (silenced in every round)"
+    )
+    p.add_argument("--run", required=True, help="source-localization run directory written by 'train'")
+    p.add_argument(
+        "--fractions",
+        type=float,
+        nargs="+",
+        default=[0.0, 0.05, 0.1, 0.2],
+        help="fractions of dead nodes, each in [0, 1) (default 0 0.05 0.1 0.2)",
+    )
+    p.add_argument("--sets", type=int, default=5, help="random dead sets per fraction (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the dead sets (default 0)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--out", default=None, help="also write the result JSON here")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_evaluate_dead)
 
     p = sub.add_parser("compare", help="train and test the four methods over seeds; print the results table")
     _add_config_flags(p)

@@ -397,6 +397,7 @@ def cmd_mesh_infer(args: Any) -> int:
 
     _check_positive("--samples", args.samples)
     _check_positive("--batch", args.batch)
+    _check_positive("--nodes", args.nodes)
     endpoint, mesh, state = _endpoint_of(args)
     if args.zenoh_config is None and state.get("zenoh_config") and (args.connect is None or args.connect == endpoint):
         args.zenoh_config = state["zenoh_config"]  # a secure mesh: the driver's certificate
@@ -406,7 +407,9 @@ def cmd_mesh_infer(args: Any) -> int:
     try:
         with _open_client(endpoint, args) as session:
             drv = ZenohDriver(session, mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
-            drv.wait_ready(int(state.get("nodes", ckpt.graph.n_nodes)), args.timeout)
+            drv.wait_ready(
+                int(state.get("nodes", ckpt.graph.n_nodes)) if args.nodes is None else args.nodes, args.timeout
+            )
             report = run_test_set(
                 drv,
                 ckpt,
@@ -657,6 +660,9 @@ def register(subparsers: Any, bench_subparsers: Any = None) -> None:
     p.add_argument("--batch", type=int, default=100, help="samples per inference frame (default 100)")
     p.add_argument("--window", type=int, default=2, help="inferences in flight (default 2)")
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the mesh's)")
+    p.add_argument(
+        "--nodes", type=int, default=None, help="node agents to wait for (default: the mesh's; fewer once some died)"
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_mesh_infer)
     mesh.set_defaults(func=lambda a: _usage("mesh needs an action: up | infer | certs"))
