@@ -35,10 +35,15 @@ DEFAULT_FRACTIONS = (0.0, 0.05, 0.1, 0.2)
 DEFAULT_SETS = 5
 
 
+def check_fraction(fraction: float) -> None:
+    """A dead fraction is a number in [0, 1); ConfigError naming it otherwise."""
+    if isinstance(fraction, bool) or not (isinstance(fraction, (int, float)) and 0.0 <= fraction < 1.0):
+        raise ConfigError(f"dead fraction must be in [0, 1), got {fraction!r}")
+
+
 def dead_count(n_nodes: int, fraction: float) -> int:
     """round(fraction N) dead nodes (halves round up); at least one node must survive."""
-    if not (isinstance(fraction, (int, float)) and 0.0 <= fraction < 1.0):
-        raise ConfigError(f"dead fraction must be in [0, 1), got {fraction!r}")
+    check_fraction(fraction)
     count = int(math.floor(fraction * n_nodes + 0.5))
     if count >= n_nodes:
         raise ConfigError(f"dead fraction {fraction!r} kills all {n_nodes} nodes")
@@ -88,6 +93,8 @@ def evaluate_dead_senders(
     """
     if int(n_sets) < 1:
         raise ConfigError(f"dead sets per fraction must be >= 1, got {n_sets!r}")
+    for fraction in fractions:
+        check_fraction(fraction)  # before any loading
     run_cfg, c, model = load_run(run_dir)
     if run_cfg.task != "source-localization":
         raise ConfigError(f"dead-sender evaluation supports source-localization runs, {run_dir} is {run_cfg.task!r}")

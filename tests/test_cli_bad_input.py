@@ -103,6 +103,13 @@ CASES = [
     ("evaluate-tampered", C("evaluate", "--run", "{tampered}"), "model.npz"),
     ("evaluate-bad-channel", C("evaluate", "--run", "{good}", "--test-channel", "warp"), "warp"),
     # compare
+    # evaluate-dead
+    ("evaluate-dead-flag", C("evaluate-dead", "--run", "{good}", "--bogus"), "--bogus"),
+    ("evaluate-dead-missing", C("evaluate-dead", "--run", "{missing}"), "no checkpoint"),
+    ("evaluate-dead-corrupt", C("evaluate-dead", "--run", "{corrupt}"), "not a readable checkpoint"),
+    ("evaluate-dead-tampered", C("evaluate-dead", "--run", "{tampered}"), "model.npz"),
+    ("evaluate-dead-fraction", C("evaluate-dead", "--run", "{good}", "--fractions", "0", "1.5"), "1.5"),
+    ("evaluate-dead-sets", C("evaluate-dead", "--run", "{good}", "--sets", "0"), "got 0"),
     ("compare-flag", C("compare", "--bogus"), "--bogus"),
     ("compare-value", C("compare", "--seeds", "0"), "--seeds"),
     ("train-threads", C("train", "--mode", "ideal", "--out", "{under_file}", "--threads", "0"), "--threads"),
@@ -132,6 +139,7 @@ CASES = [
     # mesh infer
     ("mesh-infer-flag", C("mesh", "infer", "--run", "{good}", "--bogus"), "--bogus"),
     ("mesh-infer-no-mesh", C("mesh", "infer", "--run", "{missing}"), "no running mesh"),
+    ("mesh-infer-nodes", C("mesh", "infer", "--run", "{good}", "--nodes", "0"), "--nodes"),
     ("mesh-infer-missing", C("mesh", "infer", "--run", "{missing}", "--connect", NOWHERE), "no checkpoint"),
     ("mesh-infer-corrupt", C("mesh", "infer", "--run", "{corrupt}", "--connect", NOWHERE), "not a readable checkpoint"),
     (
@@ -211,6 +219,7 @@ def test_matrix_covers_every_command():
     for cmd in (
         "train",
         "evaluate",
+        "evaluate-dead",
         "compare",
         "bench-train",
         "bench-mesh",
