@@ -28,7 +28,7 @@ import torch
 from . import checkpoint as ckpt
 from .config import ConfigError, channels_for_mode
 from .tasks import source_localization as sl
-from .train import channel_record, load_run, make_generator, predict, resolve_device
+from .train import channel_record, load_run, make_generator, predict, prediction_entropy, resolve_device
 
 DEAD_SET_KEY = 11  # numpy key of the dead-set permutations: default_rng([seed, 11, r])
 DEFAULT_FRACTIONS = (0.0, 0.05, 0.1, 0.2)
@@ -65,11 +65,16 @@ def alive_mask(n_nodes: int, dead: Sequence[int], device: torch.device, dtype: t
     return mask
 
 
-def surviving_accuracy(logits: np.ndarray, labels: np.ndarray, dead: Sequence[int]) -> float:
-    """Per-node accuracy over the surviving nodes: logits (M, N, C), labels (M,)."""
+def surviving(logits: np.ndarray, dead: Sequence[int]) -> np.ndarray:
+    """The outputs of the surviving nodes: logits (M, N, C) -> (M, N - len(dead), C)."""
     live = np.ones(logits.shape[1], dtype=bool)
     live[list(dead)] = False
-    return sl.per_node_accuracy(logits[:, live], labels)
+    return logits[:, live]
+
+
+def surviving_accuracy(logits: np.ndarray, labels: np.ndarray, dead: Sequence[int]) -> float:
+    """Per-node accuracy over the surviving nodes: logits (M, N, C), labels (M,)."""
+    return sl.per_node_accuracy(surviving(logits, dead), labels)
 
 
 def evaluate_dead_senders(
@@ -88,8 +93,10 @@ def evaluate_dead_senders(
     Returns:
         ``{"run", "mode", "seed", "dead_set_seed", "n_nodes", "test_channel", "rows"}``; a
         row holds ``fraction``, ``n_dead``, ``dead_sets`` (node ids), ``accuracies`` (one per
-        set), ``accuracy_mean``, ``accuracy_std`` (ddof 1; 0 for one set) and
-        ``retained`` (mean / healthy accuracy).
+        set), ``accuracy_mean``, ``accuracy_std`` (ddof 1; 0 for one set),
+        ``prediction_entropy_mean`` (``train.prediction_entropy`` of the surviving nodes'
+        decisions: 1 = every class equally often, 0 = one class) and ``retained`` (mean /
+        healthy accuracy).
     """
     if int(n_sets) < 1:
         raise ConfigError(f"dead sets per fraction must be >= 1, got {n_sets!r}")
@@ -106,7 +113,8 @@ def evaluate_dead_senders(
     n = c.graph.n_nodes
     channel = channels_for_mode(run_cfg)[1]
 
-    def accuracy_with(dead: list[int]) -> float:
+    def scores_with(dead: list[int]) -> tuple[float, float]:
+        """(accuracy, prediction entropy) of the surviving nodes with ``dead`` silenced."""
         logits = predict(
             model,
             c.graph,
@@ -117,12 +125,13 @@ def evaluate_dead_senders(
             run_cfg.train.eval_draws == "sample",
             tx_mask=alive_mask(n, dead, device, model.dtype),
         )  # (M, N, C)
-        return surviving_accuracy(logits, data.y_test, dead)
+        return surviving_accuracy(logits, data.y_test, dead), prediction_entropy(surviving(logits, dead))
 
     rows = []
     for fraction in fractions:
         sets = [dead_set(n, fraction, seed, r) for r in range(int(n_sets) if dead_count(n, fraction) else 1)]
-        accuracies = [accuracy_with(dead) for dead in sets]
+        scores = [scores_with(dead) for dead in sets]
+        accuracies = [accuracy for accuracy, _ in scores]
         rows.append(
             {
                 "fraction": float(fraction),
@@ -131,10 +140,11 @@ def evaluate_dead_senders(
                 "accuracies": accuracies,
                 "accuracy_mean": float(np.mean(accuracies)),
                 "accuracy_std": float(np.std(accuracies, ddof=1)) if len(accuracies) > 1 else 0.0,
+                "prediction_entropy_mean": float(np.mean([entropy for _, entropy in scores])),
             }
         )
     healthy = next((row["accuracy_mean"] for row in rows if row["n_dead"] == 0), None)
-    healthy = accuracy_with([]) if healthy is None else healthy
+    healthy = scores_with([])[0] if healthy is None else healthy
     for row in rows:
         row["retained"] = row["accuracy_mean"] / healthy if healthy > 0 else float("nan")
     return {
@@ -157,12 +167,13 @@ def format_dead_senders(result: dict) -> str:
         f"{result['n_nodes']} nodes, channel {result['test_channel']['label']}, "
         f"dead sets seed {result['dead_set_seed']}",
         "per-node test accuracy of the surviving nodes",
-        "| dead fraction | dead nodes | sets | accuracy | retained |",
-        "|---|---|---|---|---|",
+        "| dead fraction | dead nodes | sets | accuracy | retained | prediction entropy |",
+        "|---|---|---|---|---|---|",
     ]
     for row in result["rows"]:
         lines.append(
             f"| {row['fraction']:g} | {row['n_dead']} | {len(row['accuracies'])} | "
-            f"{row['accuracy_mean']:.4f} ± {row['accuracy_std']:.4f} | {row['retained']:.3f} |"
+            f"{row['accuracy_mean']:.4f} ± {row['accuracy_std']:.4f} | {row['retained']:.3f} | "
+            f"{row['prediction_entropy_mean']:.3f} |"
         )
     return "\n".join(lines)
