@@ -91,7 +91,8 @@ def evaluate_dead_senders(
         n_sets: random dead sets per fraction > 0 (fraction 0 has one, the empty set).
         seed: seed of the dead sets (the channel draws are the run's test draws).
     Returns:
-        ``{"run", "mode", "seed", "dead_set_seed", "n_nodes", "test_channel", "rows"}``; a
+        ``{"run", "mode", "seed", "sender_dropout", "dead_set_seed", "n_nodes",
+        "healthy_accuracy", "test_channel", "rows"}``; a
         row holds ``fraction``, ``n_dead``, ``dead_sets`` (node ids), ``accuracies`` (one per
         set), ``accuracy_mean``, ``accuracy_std`` (ddof 1; 0 for one set),
         ``prediction_entropy_mean`` (``train.prediction_entropy`` of the surviving nodes'
