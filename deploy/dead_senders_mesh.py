@@ -25,12 +25,11 @@ import queue
 import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.dead_senders import DEFAULT_FRACTIONS, dead_set, evaluate_dead_senders
+from airgnn_mesh.mesh.proc_output import output_lines, wait_line
 from airgnn_mesh.mesh.runinfo import read_state
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
@@ -49,33 +48,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def pump_lines(proc: subprocess.Popen) -> queue.Queue:
-    """A queue of ``proc``'s stdout lines (None at EOF), filled by a daemon thread."""
-    lines: queue.Queue = queue.Queue()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return lines
-
-
 def wait_for(lines: queue.Queue, done, timeout_s: float, what: str) -> None:
-    """Read lines until ``done(line)`` is true; RuntimeError after ``timeout_s`` or at EOF."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
-        except queue.Empty:
-            break
-        if line is None:
-            raise RuntimeError(f"mesh up exited while waiting for {what}")
-        sys.stderr.write(f"  [mesh up] {line}")
-        if done(line):
-            return
-    raise RuntimeError(f"no {what} within {timeout_s:g} s")
+    """Read ``mesh up``'s lines (echoed to stderr) until ``done(line)``; RuntimeError naming
+    ``what`` after ``timeout_s`` or when it exits."""
+    try:
+        wait_line(lines, done, timeout_s, on_line=lambda line: sys.stderr.write(f"  [mesh up] {line}"))
+    except (TimeoutError, EOFError) as exc:
+        raise RuntimeError(f"no {what}: {exc}") from None
 
 
 def exits_reported(reported: set, expected: set):
@@ -128,7 +107,7 @@ def measure(args: argparse.Namespace) -> list[dict]:
     )
     rows, killed, reported = [], set(), set()
     try:
-        lines = pump_lines(up)
+        lines = output_lines(up)
         wait_for(lines, lambda line: "ready in" in line, args.ready_timeout + 30, "'ready in'")
         pids = read_state(args.run)["pids"]
         for fraction, row in zip(fractions, central["rows"]):

@@ -17,46 +17,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import queue
 import random
 import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 from airgnn_mesh.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from airgnn_mesh.mesh.driver import ZenohDriver
 from airgnn_mesh.mesh.evaluate import run_test_set, test_set
 from airgnn_mesh.mesh.launch import open_client
+from airgnn_mesh.mesh.proc_output import output_lines, wait_line
 from airgnn_mesh.mesh.runinfo import channel_seed, read_state, run_test_channel
 from airgnn_mesh.mesh.status import MeshObserver
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
-
-
-def _lines(proc: subprocess.Popen) -> queue.Queue:
-    q: queue.Queue = queue.Queue()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            q.put(line)
-        q.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
-
-
-def _wait_line(q: queue.Queue, needle: str, timeout_s: float) -> str:
-    while True:
-        try:
-            line = q.get(timeout=timeout_s)
-        except queue.Empty:
-            raise TimeoutError(f"no line with {needle!r} within {timeout_s:g} s") from None
-        if line is None:
-            raise RuntimeError(f"mesh up exited before printing {needle!r}")
-        if needle in line:
-            return line
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         [*CLI, "mesh", "up", "--run", str(run)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     try:
-        ready = _wait_line(_lines(up), "ready in", 600).strip()
+        ready = wait_line(output_lines(up), "ready in", 600).strip()
         state = read_state(run)
         ckpt = load_checkpoint(run)
         n = ckpt.graph.n_nodes

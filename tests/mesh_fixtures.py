@@ -115,40 +115,46 @@ class ZenohMesh:
 
 
 def output_lines(proc):
-    """A queue of ``proc``'s stdout lines (None at EOF), filled by a daemon thread."""
-    import queue
-    import threading
+    """A queue of ``proc``'s stdout lines (None at EOF): airgnn_mesh.mesh.proc_output."""
+    from airgnn_mesh.mesh.proc_output import output_lines as lines_of
 
-    q = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            q.put(line)
-        q.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
+    return lines_of(proc)
 
 
 def wait_line(q, needle: str, timeout_s: float, what: str = "") -> str:
-    """The first line from ``q`` (see :func:`output_lines`) containing ``needle``; AssertionError
-    listing what came instead after ``timeout_s`` or at EOF."""
-    import queue
-    import time
+    """The first line from ``q`` containing ``needle``; AssertionError (with ``what`` and the
+    lines that came instead) after ``timeout_s`` or at EOF."""
+    from airgnn_mesh.mesh.proc_output import wait_line as first_line
 
-    deadline = time.monotonic() + timeout_s
-    seen = []
-    while time.monotonic() < deadline:
-        try:
-            line = q.get(timeout=max(0.01, deadline - time.monotonic()))
-        except queue.Empty:
-            break
-        if line is None:
-            break
-        seen.append(line)
-        if needle in line:
-            return line
-    raise AssertionError(f"{what}no line with {needle!r} within {timeout_s} s; got {seen}")
+    try:
+        return first_line(q, needle, timeout_s)
+    except (TimeoutError, EOFError) as exc:
+        raise AssertionError(f"{what}{exc}") from None
+
+
+def stop_host_parts(procs: dict, root: Path, endpoint: str, secure: bool, pids: set) -> None:
+    """SIGTERM to the ``mesh up`` supervisor of every host part (``procs``: host -> Popen, its
+    run under ``root/<host>/run``); asserts each part ran on ``endpoint`` (``secure``: over TLS),
+    that the 14 mesh processes (emulator, weights service, 12 node agents) were theirs, that each
+    supervisor exits 0 and removes its state, and that no process is left. ``pids`` collects
+    every pid seen (for a reap on failure)."""
+    import json
+    import signal
+
+    import psutil
+
+    for host, p in procs.items():
+        state = json.loads((root / host / "run" / "mesh" / "state.json").read_text())
+        pids |= set(state["pids"].values()) | {c.pid for c in psutil.Process(p.pid).children(recursive=True)}
+        assert state["endpoint"] == endpoint and state["secure"] == secure
+    assert len(pids) == 14  # emulator, weights service, 12 node agents
+    pids |= {p.pid for p in procs.values()}
+    for p in procs.values():
+        p.send_signal(signal.SIGTERM)
+    for host, p in procs.items():
+        assert p.wait(timeout=30) == 0, host
+        assert not (root / host / "run" / "mesh" / "state.json").exists()
+    assert_no_process_left(pids)
 
 
 def reap(procs, pids=()) -> None:

@@ -19,12 +19,11 @@ from __future__ import annotations
 import json
 import queue
 import shutil
-import signal
 import subprocess
 import sys
 
 import pytest
-from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
+from mesh_fixtures import make_run_dir, output_lines, reap, stop_host_parts, wait_line
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.mesh.runinfo import free_port
@@ -53,7 +52,6 @@ def _start(argv: list[str]) -> tuple[subprocess.Popen, queue.Queue]:
 
 @pytest.mark.parametrize("transport", ["tcp", "tls"])
 def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transport):
-    import psutil
 
     if transport == "tls":
         pytest.importorskip("cryptography")
@@ -114,17 +112,6 @@ def test_mesh_split_over_four_hosts_equals_centralized(tmp_path, capsys, transpo
         report = json.loads(capsys.readouterr().out)
         assert report["nodes"] == 12 and report["samples"] == 8 and report["missing_senders"] == []
         assert report["max_abs_diff"] < 1e-9
-        for host, p in procs.items():
-            state = json.loads((tmp_path / host / "run" / "mesh" / "state.json").read_text())
-            pids |= set(state["pids"].values()) | {c.pid for c in psutil.Process(p.pid).children(recursive=True)}
-            assert state["endpoint"] == endpoint and state["secure"] == (transport == "tls")
-        assert len(pids) == 14  # emulator, weights service, 12 node agents
-        pids |= {p.pid for p in procs.values()}
-        for p in procs.values():
-            p.send_signal(signal.SIGTERM)
-        for host, p in procs.items():
-            assert p.wait(timeout=30) == 0, host
-            assert not (tmp_path / host / "run" / "mesh" / "state.json").exists()
-        assert_no_process_left(pids)
+        stop_host_parts(procs, tmp_path, endpoint, transport == "tls", pids)
     finally:
         reap(procs.values(), pids)  # whatever happened above, nothing survives the test

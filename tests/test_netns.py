@@ -53,7 +53,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mesh_fixtures import assert_no_process_left, make_run_dir, output_lines, reap, wait_line
+from mesh_fixtures import make_run_dir, output_lines, reap, stop_host_parts, wait_line
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.mesh.procs import MeshSpec
@@ -254,7 +254,6 @@ def _clean(ev: dict) -> bool:
 
 
 def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
-    import psutil
 
     pytest.importorskip("cryptography")
     from cryptography import x509
@@ -391,17 +390,6 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         assert status["alive_nodes"] == 12 and status["not_alive"] == [], status
 
         # SIGTERM to every supervisor leaves nothing behind
-        for host, p in procs.items():
-            state = json.loads((tmp_path / host / "run" / "mesh" / "state.json").read_text())
-            pids |= set(state["pids"].values()) | {c.pid for c in psutil.Process(p.pid).children(recursive=True)}
-            assert state["endpoint"] == ENDPOINT and state["secure"]
-        assert len(pids) == 14  # emulator, weights service, 12 node agents
-        pids |= {p.pid for p in procs.values()}
-        for p in procs.values():
-            p.send_signal(signal.SIGTERM)
-        for host, p in procs.items():
-            assert p.wait(timeout=30) == 0, host
-            assert not (tmp_path / host / "run" / "mesh" / "state.json").exists()
-        assert_no_process_left(pids)
+        stop_host_parts(procs, tmp_path, ENDPOINT, True, pids)
     finally:  # whatever happened above, nothing survives the test (then the lab fixture deletes the namespaces)
         _stop([*procs.values(), *([stream] if stream is not None else [])], pids)

@@ -228,23 +228,15 @@ class ZenohDriver:
         return self.collect(inference, x.shape[0], self.submit(inference, x), timeout_s)
 
     def run(self, batches: Iterable[tuple[int, np.ndarray]], window: int = 1, timeout_s: float = 10.0):
-        """Pipelined inference: yields (inference, outputs, missing, latency_s) in order."""
-        inflight: list = []
-        it = iter(batches)
-        done = False
-        while True:
-            while not done and len(inflight) < window:
-                try:
-                    inf, x = next(it)
-                except StopIteration:
-                    done = True
-                    break
-                inflight.append((inf, x.shape[0], time.perf_counter(), self.submit(inf, x)))
-            if not inflight:
-                return
-            inf, b, t0, targets = inflight.pop(0)
-            out, missing = self.collect(inf, b, targets, timeout_s)
-            yield inf, out, missing, time.perf_counter() - t0
+        """Pipelined inference: yields (inference, outputs, missing, latency_s) in order; raises
+        MeshTimeoutError / MeshNodeError at the first inference that fails."""
+        for inf, _, res, err, latency in self.run_results(batches, window, timeout_s):
+            if res is None:
+                raise MeshTimeoutError(err)
+            if res.errors:
+                node, why = min(res.errors.items())
+                raise MeshNodeError(f"node {node}, inference {inf}: {why}")
+            yield inf, res.outputs, res.missing, latency
 
     def run_results(self, batches: Iterable[tuple[int, np.ndarray]], window: int = 1, timeout_s: float = 10.0):
         """Pipelined inference that never raises for one inference: yields (inference, x,
