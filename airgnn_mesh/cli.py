@@ -13,6 +13,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import cli_mesh, config
+from .chaos import cli as chaos_cli
+from .checkpoint import CheckpointError
+from .config import ConfigError
+from .experiments import cli as experiments_cli
+from .flocking_plots import write_flocking_figures
+from .mesh.publish_to import MeshPublisher
+from .report import compare_modes, format_evaluation, format_run, format_table
+
 PROG = "airgnn-mesh"
 
 
@@ -65,7 +74,6 @@ def _print_json(obj: Any) -> None:
 
 # ---- train ------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
-    from . import config
     from .train import train_run
 
     cfg = config.resolve(args.task, args.mode, args.preset, args.seed, config.parse_set(args.overrides))
@@ -79,15 +87,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(summary)
     else:
-        from .report import format_run
-
         print(format_run(metrics, out))
     return 0
 
 
 def _train_publishing(cfg, out: Path, args: argparse.Namespace) -> dict:
     """Train, publishing each new best model to the running mesh of ``--publish-to``."""
-    from .mesh.publish_to import MeshPublisher
     from .train import train_run
 
     if cfg.task != "source-localization":
@@ -111,7 +116,6 @@ def _train_publishing(cfg, out: Path, args: argparse.Namespace) -> dict:
 
 # ---- evaluate ---------------------------------------------------------------------------------
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from . import config
     from .train import evaluate_run
 
     result = evaluate_run(args.run, config.parse_set(args.overrides), args.test_channel, args.seed)
@@ -122,8 +126,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         _print_json({k: v for k, v in result.items() if k != "config"})
     else:
-        from .report import format_evaluation
-
         print(format_evaluation(result))
     return 0
 
@@ -144,8 +146,6 @@ def cmd_evaluate_dead(args: argparse.Namespace) -> int:
 
 # ---- compare: the four methods over seeds -----------------------------------------------------
 def cmd_compare(args: argparse.Namespace) -> int:
-    from . import config
-    from .report import compare_modes, format_table
 
     if args.seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
@@ -162,7 +162,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.figures:
         if args.task != "flocking":
             raise UsageError("--figures applies to --task flocking")
-        from .flocking_plots import write_flocking_figures
 
         root, s0 = Path(args.out), args.seed
         figures = write_flocking_figures(
@@ -277,32 +276,13 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_train)
 
-    _register_optional("airgnn_mesh.cli_mesh", sub, bsub)  # mesh, weights, demo, bench mesh
-    _register_optional("airgnn_mesh.experiments.cli", sub, bsub)  # reproduce
-    _register_optional("airgnn_mesh.chaos.cli", sub, bsub)  # chaos
+    cli_mesh.register(sub, bsub)  # mesh, weights, demo, bench mesh
+    experiments_cli.register(sub, bsub)  # reproduce, bench reproduce
+    chaos_cli.register(sub)  # chaos
     return parser
 
 
-def _register_optional(module: str, sub: Any, bench_sub: Any) -> None:
-    """Add the subcommands of ``module.register(subparsers[, bench_subparsers])`` if it exists."""
-    import importlib
-    import inspect
-
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name and (module.startswith(exc.name) or exc.name == "zenoh"):
-            return  # not installed / not built yet: the core commands still work
-        raise
-    if len(inspect.signature(mod.register).parameters) >= 2:
-        mod.register(sub, bench_sub)
-    else:
-        mod.register(sub)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    from .checkpoint import CheckpointError
-    from .config import ConfigError
 
     parser = build_parser()
     try:
