@@ -18,6 +18,8 @@ from importlib import resources
 from typing import Any
 
 from .channel import ChannelConfig
+from .tasks.flocking import FlockingConfig
+from .tasks.source_localization import SourceLocalizationConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -25,7 +27,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
-TASKS = ("source-localization", "flocking")
+DATA_CONFIGS = {"source-localization": SourceLocalizationConfig, "flocking": FlockingConfig}  # task -> its data section
+TASKS = tuple(DATA_CONFIGS)
 PRESETS = ("quick", "paper")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -82,16 +85,11 @@ def _section_types() -> dict[str, type]:
 
 
 def data_config_type(task: str) -> type:
-    """The data-config dataclass of a task."""
-    if task == "source-localization":
-        from .tasks.source_localization import SourceLocalizationConfig
-
-        return SourceLocalizationConfig
-    if task == "flocking":
-        from .tasks.flocking import FlockingConfig  # type: ignore[attr-defined]
-
-        return FlockingConfig
-    raise ConfigError(f"task must be one of {TASKS}, got {task!r}")
+    """The data-config dataclass of a task (the ``data`` section of its config)."""
+    try:
+        return DATA_CONFIGS[task]
+    except KeyError:
+        raise ConfigError(f"task must be one of {TASKS}, got {task!r}") from None
 
 
 @dataclass(frozen=True)

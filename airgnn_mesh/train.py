@@ -22,6 +22,7 @@ import math
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +32,11 @@ import torch.nn.functional as F
 
 from . import checkpoint as ckpt
 from .channel import ChannelConfig
-from .config import ConfigError, RunConfig, channels_for_mode
+from .config import TASKS, ConfigError, RunConfig, channels_for_mode, check_sender_dropout_task
 from .convergence import convergence
 from .device import resolve_device
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
+from .flocking_train import evaluate_flocking, train_flocking
 from .graph import Graph
 from .local import ModelWeights
 from .sender_dropout import SENDER_DROPOUT_KEY, draw_alive_mask, surviving_cross_entropy
@@ -337,20 +339,27 @@ def train_source_localization(
 # --------------------------------------------------------------------------------------------
 # runs: train, load, re-evaluate
 # --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TaskRunner:
+    """How :func:`train_run` and :func:`evaluate_run` run one task (the trainer's task interface)."""
+
+    train: Callable[..., dict]  # (cfg, out_dir, progress, on_best) -> metrics; writes model.npz, metrics.json
+    evaluate: Callable[..., dict]  # (run_dir, overrides, test_channel, seed) -> the re-test's result
+    publishes_best: bool  # takes on_best (``train --publish-to``)
+
+
 def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True, on_best: OnBest | None = None) -> dict:
     """Train the run ``cfg`` into ``out_dir`` (model.npz + metrics.json); return the metrics.
-    ``on_best``: see :func:`train_source_localization` (source localization only)."""
-    out_dir = Path(out_dir)
-    if cfg.task == "flocking":
-        if on_best is not None:
-            raise ConfigError("publishing each best model (--publish-to) supports the source-localization task only")
-        from .config import check_sender_dropout_task
-        from .flocking_train import train_flocking
+    ``on_best``: see :func:`train_source_localization` (a task whose runner publishes its bests)."""
+    runner = TASK_RUNNERS[cfg.task]
+    if on_best is not None and not runner.publishes_best:
+        raise ConfigError(f"publishing each best model (--publish-to) is not supported for task {cfg.task!r}")
+    check_sender_dropout_task(cfg)
+    return runner.train(cfg, Path(out_dir), progress, on_best)
 
-        check_sender_dropout_task(cfg)
 
-        return train_flocking(cfg, out_dir, progress)
-    return train_source_localization(cfg, out_dir, progress, on_best)
+def _train_flocking_run(cfg: RunConfig, out_dir: Path, progress: bool, on_best: OnBest | None) -> dict:
+    return train_flocking(cfg, out_dir, progress)
 
 
 def load_run(run_dir: Path | str, dtype: str | None = None) -> tuple[RunConfig, ckpt.Checkpoint, AirGNN]:
@@ -377,18 +386,21 @@ def evaluate_run(
     test_channel: str = "mode",
     seed: int | None = None,
 ) -> dict:
-    """Re-evaluate a trained run on its test set under another channel.
+    """Re-evaluate a trained run on its test set under another channel (either task).
 
     Args:
         overrides: ``{"channel": {...}, "train": {...}}`` applied to the saved config.
         test_channel: "mode" (the mode's test channel), or force "ideal", "nocsi" or "csi".
         seed: seed of the evaluation's channel draws (default: the run's seed).
     """
-    run_cfg, c, model = load_run(run_dir)
-    if run_cfg.task == "flocking":
-        from .flocking_train import evaluate_flocking
+    run_cfg, _, _ = load_run(run_dir)  # a bad checkpoint is rejected here, whatever the task
+    return TASK_RUNNERS[run_cfg.task].evaluate(run_dir, overrides, test_channel, seed)
 
-        return evaluate_flocking(Path(run_dir), overrides or {}, test_channel, seed)
+
+def _evaluate_source_localization(
+    run_dir: Path | str, overrides: dict | None, test_channel: str, seed: int | None
+) -> dict:
+    run_cfg, c, model = load_run(run_dir)
     bad = set(overrides or {}) - {"channel", "train"}
     if bad:
         raise ConfigError(f"evaluate can change only channel.* and train.* (got {sorted(bad)[0]}.*)")
@@ -432,3 +444,15 @@ def evaluate_run(
         "test_prediction_entropy": m["prediction_entropy"],
         "config": run_cfg.to_dict(),
     }
+
+
+def _evaluate_flocking_run(run_dir: Path | str, overrides: dict | None, test_channel: str, seed: int | None) -> dict:
+    return evaluate_flocking(Path(run_dir), overrides or {}, test_channel, seed)
+
+
+# the task registry of training and re-evaluation (config.TASKS names the same tasks)
+TASK_RUNNERS = {
+    "source-localization": TaskRunner(train_source_localization, _evaluate_source_localization, publishes_best=True),
+    "flocking": TaskRunner(_train_flocking_run, _evaluate_flocking_run, publishes_best=False),
+}
+assert set(TASK_RUNNERS) == set(TASKS), "a task without a runner"
