@@ -86,10 +86,9 @@ def _section_types() -> dict[str, type]:
 
 def data_config_type(task: str) -> type:
     """The data-config dataclass of a task (the ``data`` section of its config)."""
-    try:
-        return DATA_CONFIGS[task]
-    except KeyError:
-        raise ConfigError(f"task must be one of {TASKS}, got {task!r}") from None
+    if not isinstance(task, str) or task not in DATA_CONFIGS:
+        raise ConfigError(f"task must be one of {TASKS}, got {task!r}")
+    return DATA_CONFIGS[task]
 
 
 @dataclass(frozen=True)
