@@ -13,6 +13,7 @@ receives an open session and never builds a Zenoh config.
 from __future__ import annotations
 
 import os
+import queue
 import threading
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,9 @@ def load_state(state_dir: Path | None) -> wire.WeightsFrame | None:
 class WeightsService:
     """Serves the newest verified weights blob; adopts newer versions announced by a put.
 
-    Declares: queryable + subscriber on ``weights``, liveliness ``alive/weights/<ident>``.
+    Declares: queryable + subscriber on ``weights``, liveliness ``alive/weights/<ident>``. The
+    shape of every mesh service: the subscriber only enqueues, :meth:`run` adopts; the
+    queryables answer from the current blob.
     ``counters['rejected']`` counts blobs that failed decoding or verification. With
     ``state_dir``, every adopted version is saved there and a restarted service starts from
     the newest saved one that is newer than ``frame`` (a restart loses no published version).
@@ -129,6 +132,7 @@ class WeightsService:
         self._frame = frame
         self._payload = wire.encode(frame)
         self.counters = {"rejected": 0, "served": 0, "versions": 1}
+        self._q: queue.SimpleQueue = queue.SimpleQueue()  # published blobs, adopted by run()
         k = wire.key(mesh, "weights")
         self._queryable = session.declare_queryable(k, self._on_query, complete=True)
         self._subscriber = session.declare_subscriber(k, self._on_put)
@@ -157,19 +161,41 @@ class WeightsService:
             )
 
     def _on_put(self, sample: Any) -> None:
-        payload = sample.payload.to_bytes()
+        self._q.put(sample.payload.to_bytes())  # adopted by the run loop
+
+    def adopt(self, payload: bytes) -> bool:
+        """Verify a published blob and serve it if it is newer (saved first with ``state_dir``);
+        a blob that fails is counted in ``rejected``. True when it was adopted."""
         try:
             frame, _ = decode_weights(payload)
         except ValueError:
             with self._lock:
                 self.counters["rejected"] += 1
-            return
+            return False
         with self._lock:
-            if frame.version > self._frame.version:
-                if self.state_dir is not None:
-                    save_state(self.state_dir, payload, frame.version)
-                self._frame, self._payload = frame, payload
-                self.counters["versions"] += 1
+            if frame.version <= self._frame.version:
+                return False
+            if self.state_dir is not None:
+                save_state(self.state_dir, payload, frame.version)
+            self._frame, self._payload = frame, payload
+            self.counters["versions"] += 1
+        return True
+
+    def run(self, stop: threading.Event, parent_pid: int | None = None) -> int:
+        """Adopt published versions until ``stop`` is set or the ``parent_pid`` process is gone."""
+        while not stop.is_set():
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break
+            try:
+                payload = self._q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.adopt(payload)
+        return 0
+
+    def close(self) -> None:
+        """Drop the declarations (the token first: the mesh sees the service go)."""
+        self._token = self._stats = self._subscriber = self._queryable = None
 
 
 def current_version(session: Any, mesh: str, timeout_s: float = 3.0) -> int | None:

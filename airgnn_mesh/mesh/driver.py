@@ -115,6 +115,13 @@ class ZenohDriver:
                 raise MeshTimeoutError(f"input publisher of node {i} matched no subscriber in {timeout_s:g} s")
         return time.monotonic() - t0
 
+    def _emulator_answers(self, timeout_s: float) -> bool:
+        """Whether the emulator's liveliness token answers a query now (a round trip to the router)."""
+        for reply in self.session.liveliness().get(wire.alive_key(self.mesh, "emulator", "*"), timeout=timeout_s):
+            if reply.ok is not None:
+                return True
+        return False
+
     def wait_nodes(self, count: int, timeout_s: float) -> bool:
         """Wait until at least ``count`` nodes are alive (holding weights); False on timeout."""
         deadline = time.monotonic() + timeout_s
@@ -164,15 +171,22 @@ class ZenohDriver:
         deadline = time.monotonic() + timeout_s
         got = self._buffer.setdefault(inference, {})
         dropped: set = set().union(*(f.missing for f in got.values()))  # kept up to date as outputs come
+        router_lost = False  # the emulator did not answer when the nodes' departure would end the wait
         while True:
             with self._cv:
-                emulator_up = bool(self.alive["emulator"])
+                emulator_up = bool(self.alive["emulator"]) and not router_lost
                 # a node that left counts as dead only while the emulator (the router) is up;
                 # without it every token vanishes and nothing can be concluded
                 waiting = ((targets & self.alive["node"]) if emulator_up else set(targets)) - set(got) - dropped
-            if not waiting:
-                break
             left = deadline - time.monotonic()
+            if not waiting:
+                departed = set(targets) - set(got) - dropped
+                # a killed router drops every token at once, the emulator's maybe after the nodes':
+                # nodes count as dead only once the emulator answers a liveliness query
+                if not departed or self._emulator_answers(min(1.0, max(0.05, left))):
+                    break
+                router_lost = True
+                continue
             if left <= 0:
                 why = "the channel emulator is gone" if not emulator_up else "the emulator is alive"
                 raise MeshTimeoutError(

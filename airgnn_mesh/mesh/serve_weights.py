@@ -3,7 +3,6 @@ service process (``airgnn-mesh weights serve``). numpy + zenoh only."""
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 
@@ -23,11 +22,10 @@ def serve(
     service = WeightsService(
         session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident, state_dir=state_dir
     )
-    while not stop.wait(0.2):
-        if parent_pid is not None and os.getppid() != parent_pid:
-            break
-    del service
-    return 0
+    try:
+        return service.run(stop, parent_pid)
+    finally:
+        service.close()
 
 
 def main(argv: list[str] | None = None) -> int:
