@@ -24,6 +24,19 @@ from .. import wire
 from ..zenoh_wait import wait_matching
 
 
+def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:
+    """The counters every process of ``mesh`` answers on ``stats/**`` within ``timeout_s``
+    (a reply that does not decode is left out: stats are not worth failing over)."""
+    out = []
+    for reply in session.get(wire.key(mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+        if reply.ok is not None:
+            try:
+                out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
+            except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
+                pass
+    return out
+
+
 class MeshTimeoutError(TimeoutError):
     """An inference (or readiness) did not complete in time."""
 
@@ -290,14 +303,7 @@ class ZenohDriver:
 
     def stats(self, timeout_s: float = 3.0) -> list[dict]:
         """Counters of every process answering on ``stats/**``."""
-        out = []
-        for reply in self.session.get(wire.key(self.mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
-            if reply.ok is not None:
-                try:
-                    out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
-                except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
-                    pass
-        return out
+        return query_stats(self.session, self.mesh, timeout_s)
 
     def next_inference(self, timeout_s: float = 3.0) -> int:
         """An inference id above every one the emulator has seen (ids must only grow)."""

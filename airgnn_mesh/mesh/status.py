@@ -18,10 +18,8 @@ import threading
 import time
 from typing import Any
 
-import msgpack
-import zenoh
-
 from .. import wire
+from .driver import query_stats
 
 RATE_WINDOW_S = 5.0  # rounds per second: over the rounds closed in the last this-many seconds
 RECENT_ROUNDS = 5  # rounds listed with their missing senders
@@ -67,13 +65,7 @@ class MeshObserver:
     def snapshot(self, timeout_s: float = 3.0) -> dict:
         """The mesh now: liveliness, every process's counters, the recent rounds. Waits at most
         ``timeout_s`` for the stats replies (a process that does not answer in time is absent)."""
-        replies = []
-        for reply in self.session.get(wire.key(self.mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
-            if reply.ok is not None:
-                try:
-                    replies.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
-                except Exception:  # noqa: BLE001 - a bad stats reply is not fatal: it is left out
-                    pass
+        replies = query_stats(self.session, self.mesh, timeout_s)
         alive = self.alive_now(timeout_s)
         now = time.monotonic()
         with self._lock:
