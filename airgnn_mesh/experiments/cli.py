@@ -18,6 +18,7 @@ from ..config import ConfigError
 from . import figures as F
 from .bench import register_bench
 from .executors import EXECUTORS, RAY_EXTRA, ray_available
+from .merge import merge_dirs
 from .plots import plot_figure
 from .report_md import CALLS_NAME, SKIPPED_NAME, write_report
 from .runner import kind_of, prior_seconds, run_sweep
@@ -50,7 +51,14 @@ def register(sub: Any, bench_sub: Any) -> None:
         "committed reference results), long (standard with twice the steps: the check of a "
         "verdict against the training budget), paper (Sec. VII sizes, 10 seeds), tiny (tests only)",
     )
-    p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: the scale's)")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the scale's)")
+    p.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="seeds S..S+N-1 (default 0): later seeds of a figure go to another DIR, joined by reproduce-merge",
+    )
     p.add_argument(
         "--jobs",
         type=int,
@@ -75,6 +83,16 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
     p.set_defaults(func=handler)
+    m = sub.add_parser(
+        "reproduce-merge",
+        help="join reproduce outputs of disjoint seeds (--first-seed) into one set of figures and REPORT.md",
+        description="Join the figure JSONs of reproduce output directories computed for disjoint seeds of the "
+        "same scale and grids; writes CSV + PNG + JSON per figure, calls.json and REPORT.md into --out "
+        "(which may be one of the sources). Refuses different scales, grids, or a seed with two values.",
+    )
+    m.add_argument("sources", nargs="+", type=Path, metavar="SRC", help="reproduce output directories")
+    m.add_argument("--out", required=True, type=Path, help="output directory")
+    m.set_defaults(func=merge_handler)
 
 
 def log_call(out: Path, call: dict, index: int | None = None) -> int:
@@ -125,12 +143,20 @@ def code_revision() -> str:
     return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
 
 
+def merge_handler(args: Any) -> int:
+    report = merge_dirs(list(args.sources), args.out)
+    print(f"reproduce-merge: joined {len(args.sources)} director(ies) into {args.out}; wrote {report}")
+    return 0
+
+
 def handler(args: Any) -> int:
     figures = F.resolve_figures(list(args.figures))
     scale = F.SCALES[args.scale]
     n_seeds = scale.seeds if args.seeds is None else args.seeds
     if n_seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {n_seeds}")
+    if args.first_seed < 0:
+        raise ConfigError(f"--first-seed must be >= 0, got {args.first_seed}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     if args.ray_address and args.executor != "ray":
@@ -159,14 +185,17 @@ def handler(args: Any) -> int:
         out.mkdir(parents=True, exist_ok=True)
         skipped_path.write_text(json.dumps(skipped, indent=1))
 
-    seeds = list(range(n_seeds))
+    seeds = list(range(args.first_seed, args.first_seed + n_seeds))
     b = F.build(figures, scale, seeds, args.device)
     if args.dry_run:
         kinds: dict[str, list[int]] = {}
         for k, u in b.units.items():
             c = kinds.setdefault(f"{u.kind} {u.spec.get('task', '')}".strip(), [0, 0])
             c[0 if is_done(out, k) else 1] += 1
-        print(f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {n_seeds} seeds:")
+        print(
+            f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {n_seeds} seeds "
+            f"({seeds[0]}..{seeds[-1]}):"
+        )
         for k, (done, todo) in sorted(kinds.items()):
             print(f"  {k}: {done} cached, {todo} to run")
         prior = prior_seconds(b.units, out)  # measured seconds of cached units, per timing class
@@ -194,6 +223,7 @@ def handler(args: Any) -> int:
         "figures": figures,
         "scale": scale.name,
         "seeds": n_seeds,
+        "first_seed": args.first_seed,
         "jobs": args.jobs,
         "executor": args.executor,
         "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
@@ -240,6 +270,7 @@ def handler(args: Any) -> int:
         meta = {
             "scale": scale.name,
             "n_seeds": n_seeds,
+            "seeds": seeds,
             "units": len(keys),
             "compute_seconds": compute,
             "units_done": len(done),
