@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -105,7 +106,6 @@ def _secure_spec(
 ) -> Path | None:
     """Write this host's Zenoh configs (``--secure``: a fresh PKI in <run>/mesh/secure; ``--certs
     DIR``: the certificates of ``mesh certs``) and return their folder (None: plain TCP)."""
-    import shutil
 
     if not (args.secure or args.certs):
         return None

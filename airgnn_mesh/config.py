@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
-from .channel import ChannelConfig
+from .channel import IDEAL, ChannelConfig
 from .tasks.flocking import FlockingConfig
 from .tasks.source_localization import SourceLocalizationConfig
 
@@ -298,7 +298,6 @@ def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:
     * ``airgnn-nocsi``: trained and tested over the channel without CSI (Alg. 3).
     * ``airgnn-csi``: trained and tested with truncated channel inversion (Alg. 2).
     """
-    from .channel import IDEAL
 
     air = dataclasses.replace(cfg.channel, csi=False)
     if cfg.mode == "ideal":

@@ -17,6 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from .checkpoint import load_checkpoint
+from .config import RunConfig, channels_for_mode
+from .tasks import flocking as fl
+
 
 def _plt():
     import matplotlib
@@ -111,10 +115,7 @@ def write_flocking_figures(
     """
     import torch
 
-    from .checkpoint import load_checkpoint
-    from .config import RunConfig, channels_for_mode
     from .filters import model_from_weights
-    from .tasks import flocking as fl
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

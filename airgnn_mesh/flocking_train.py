@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .channel import IDEAL
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import RunConfig, channels_for_mode
 from .device import resolve_device
@@ -386,7 +387,6 @@ def evaluate_flocking(
     The test states are the run's. Returns the metrics (velocity variance, min distance,
     curves) and the channel used.
     """
-    from .channel import IDEAL
 
     ck = load_checkpoint(run_dir)
     cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from . import config
 from .config import ConfigError
 
 TABLE_MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
@@ -111,7 +112,6 @@ def compare_modes(
     Runs already trained with the same config are reused. Flocking also reports the expert
     (global information) on the same test states.
     """
-    from . import config
     from .train import evaluate_run, source_localization_config, train_run
 
     if task not in COMPARE_METRICS:

@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 from . import checkpoint as ckpt
-from .channel import ChannelConfig
+from .channel import IDEAL, ChannelConfig
 from .config import TASKS, ConfigError, RunConfig, channels_for_mode, check_sender_dropout_task
 from .convergence import convergence
 from .device import resolve_device
@@ -415,8 +415,6 @@ def _evaluate_source_localization(
     if test_channel == "mode":
         channel = channels_for_mode(run_cfg)[1]
     elif test_channel == "ideal":
-        from .channel import IDEAL
-
         channel = IDEAL
     else:
         channel = dataclasses.replace(run_cfg.channel, csi=(test_channel == "csi"))

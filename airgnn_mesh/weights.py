@@ -18,6 +18,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import msgpack
+
 from . import wire
 from .checkpoint import CheckpointError, digest, weights_from_arrays, weights_to_arrays
 from .local import ModelWeights
@@ -152,7 +154,6 @@ class WeightsService:
             query.reply(wire.key(self.mesh, "weights"), payload)
 
     def _on_stats(self, query: Any) -> None:
-        import msgpack
 
         with query:
             query.reply(

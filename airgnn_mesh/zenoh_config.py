@@ -7,6 +7,7 @@ as the ``router`` every other process (``client``) connects to.
 
 from __future__ import annotations
 
+import argparse
 import json
 from collections.abc import Sequence
 
@@ -54,7 +55,6 @@ def build_config(
 
 def lease_ms_arg(text: str) -> int:
     """An argparse type: a Zenoh link lease in ms (an integer >= 100)."""
-    import argparse
 
     try:
         value = int(text)

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import sys
 
+from airgnn_mesh import zenoh_config
+from airgnn_mesh.checkpoint import load_checkpoint
+from airgnn_mesh.mesh import runinfo
+from airgnn_mesh.mesh.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
+from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
+
 
 def main(argv: list[str] | None = None) -> int:
-    from airgnn_mesh import zenoh_config
-    from airgnn_mesh.checkpoint import load_checkpoint
-    from airgnn_mesh.mesh import runinfo
-    from airgnn_mesh.mesh.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
-    from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
 
     p = process_parser("channel_emulator", "AirComp channel emulator of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory (graph and test channel of its checkpoint)")

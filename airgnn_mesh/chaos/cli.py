@@ -11,7 +11,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .scenarios import SCENARIOS
+from ..checkpoint import load_checkpoint
+from ..mesh.bench import _bench_run_dir
+from .scenarios import SCENARIOS, ChaosMesh, run_scenarios
 
 
 def register(sub: Any) -> None:
@@ -35,9 +37,6 @@ def _parse_scenarios(text: str) -> list[str]:
 
 
 def cmd_chaos(args: Any) -> int:
-    from ..checkpoint import load_checkpoint
-    from ..mesh.bench import _bench_run_dir
-    from .scenarios import ChaosMesh, run_scenarios
 
     names = _parse_scenarios(args.scenarios)
     if args.inferences < 6:

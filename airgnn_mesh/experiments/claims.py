@@ -34,6 +34,7 @@ import numpy as np
 from ..convergence import CONVERGED_TOL, CONVERGED_WINDOW
 from .figures import entropy_panel
 from .tables import series
+from .theory import fit_loglog_slope
 
 Z = 2.0
 CHANCE = 0.1  # source localization: 10 communities
@@ -253,7 +254,6 @@ def slope_near(slopes: list[float], target: float, tol: float, what: str) -> Ver
 
 
 def theory_slopes(summary: list[dict], panel: str) -> list[float]:
-    from .theory import fit_loglog_slope
 
     x, y, seeds = series(summary, panel, "measured")
     return [fit_loglog_slope(x, y[:, j])[0] for j in range(len(seeds))] if x.size >= 2 else []

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -128,7 +129,6 @@ def command_line() -> str:
 
 def code_revision() -> str:
     """``git describe --always --dirty`` of the package's checkout, or "unknown" outside git."""
-    import subprocess
 
     try:
         r = subprocess.run(

@@ -27,6 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from ..config import RunConfig
+from .theory import bound_sweep, deviation_sweep
+
 UNIT_KINDS = ("train", "eval", "theory", "synthetic")
 RESULT_NAME = "result.json"
 WORKER_ENV = "AIRGNN_REPRODUCE_WORKER"  # set in worker processes: one torch thread each
@@ -119,7 +122,6 @@ def run_unit(root: str, kind: str, spec: dict) -> dict:
 
 
 def _compute_train(root: Path, d: Path, spec: dict) -> dict:
-    from ..config import RunConfig
     from ..train import train_run
 
     cfg = RunConfig.from_dict(spec["config"])
@@ -173,7 +175,6 @@ def _compute_eval(root: Path, d: Path, spec: dict) -> dict:
 
 
 def _compute_theory(root: Path, d: Path, spec: dict) -> dict:
-    from .theory import bound_sweep, deviation_sweep
 
     xs, ys = deviation_sweep(
         spec["sweep"],

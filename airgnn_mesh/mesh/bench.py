@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import subprocess
@@ -310,8 +311,6 @@ def run_bench(
 
 
 def _chan_dict(c: ch.ChannelConfig) -> dict:
-    import dataclasses
-    import math
 
     return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
 

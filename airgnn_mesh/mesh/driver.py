@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from .. import wire
+from ..weights import fetch_weights
 from ..zenoh_wait import wait_matching
 
 
@@ -100,7 +101,6 @@ class ZenohDriver:
         """Pin :attr:`weights_version` to what the weights service serves now (so a version
         published during a run does not split it); returns those ModelWeights (None, and no
         pin, if no service answered with a valid blob)."""
-        from ..weights import fetch_weights
 
         got = fetch_weights(self.session, self.mesh, timeout_s)
         self.weights_version = 0 if got is None else got[0].version

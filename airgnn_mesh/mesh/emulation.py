@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import channel as ch
+from ..config import channel_from_dict
 from ..graph import Graph
 from ..wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
@@ -356,6 +357,5 @@ def apply_round(
 
 
 def _channel_from_dict(d: dict) -> ch.ChannelConfig:
-    from ..config import channel_from_dict
 
     return channel_from_dict(d)

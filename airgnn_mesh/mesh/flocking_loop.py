@@ -26,6 +26,7 @@ inference id), so the two trajectories must agree to float rounding.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from collections.abc import Iterator
@@ -40,9 +41,12 @@ from .. import channel as ch
 from .. import wire
 from ..checkpoint import load_checkpoint
 from ..config import RunConfig
+from ..flocking_plots import animate_swarm, plot_variance_curves
 from ..graph import Graph
 from ..local import ModelWeights
 from ..tasks import flocking as fl
+from .driver import MeshNodeError
+from .inprocess import InProcessMesh
 from .launch import launch
 from .procs import MeshSpec
 from .reference import model_config_of
@@ -74,7 +78,6 @@ class InProcessTransport:
     """
 
     def __init__(self, weights: ModelWeights, n_robots: int, deadline_s: float = 1.0) -> None:
-        from .inprocess import InProcessMesh
 
         empty = Graph.from_edges(n_robots, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.mesh = InProcessMesh(empty, weights, ch.IDEAL, 0, deadline_s=deadline_s)
@@ -148,8 +151,6 @@ def mesh_rollout(
         t2 = time.perf_counter()
         u = out[0]
         if not np.all(np.isfinite(u)):
-            from .driver import MeshNodeError  # a RuntimeError the CLI reports as a mesh failure
-
             bad = sorted(np.nonzero(~np.isfinite(u).all(-1))[0].tolist())
             raise MeshNodeError(f"step {t} (inference {inference}): robots {bad[:10]} gave no acceleration")
         missing |= set(miss)
@@ -292,8 +293,6 @@ def run_flocking_demo(
         "missing_senders": sorted(m.missing),
     }
     if figures:
-        from ..flocking_plots import animate_swarm, plot_variance_curves
-
         png = plot_variance_curves(
             curves,
             cfg.sampling_time_s,
@@ -309,7 +308,6 @@ def run_flocking_demo(
             title="mesh",
         )
         report["png"], report["gif"] = str(png), str(gif)
-    import json
 
     (run_dir / "flocking_mesh.json").write_text(json.dumps(report, indent=1, default=float))
     return report

@@ -11,6 +11,8 @@ after a grace period) leaves no orphan, also when the supervisor's caller fails;
 
 from __future__ import annotations
 
+import compileall
+import importlib.util
 import os
 import signal
 import socket
@@ -34,8 +36,6 @@ def ensure_bytecode() -> bool:
     of start-up. Up-to-date caches cost one stat per file. Returns False where the package
     directories are not writable (nothing is lost: the children then compile in memory).
     """
-    import compileall
-    import importlib.util
 
     ok = True
     for pkg in ("airgnn_mesh", "node_agent", "channel_emulator"):

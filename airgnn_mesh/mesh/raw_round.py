@@ -22,15 +22,20 @@ import argparse
 import json
 import queue
 import sys
+import threading
 import time
+
+import numpy as np
+
+from .. import wire
+from ..zenoh_config import ROUTER_TX_QUEUE_DATA, build_config
+from ..zenoh_wait import wait_matching
 
 WARM_ROUNDS = 5  # rounds not timed
 
 
 def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
     import zenoh
-
-    from ..zenoh_config import ROUTER_TX_QUEUE_DATA, build_config
 
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(build_config("router", listen=[endpoint], tx_queue_data=ROUTER_TX_QUEUE_DATA)) as s:
@@ -60,9 +65,6 @@ def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
     """Receives like a node agent: the callback queues the payload's bytes, the main thread
     takes them (measured 7-17% faster than a client that waits on a ``threading.Event``)."""
     import zenoh
-
-    from ..zenoh_config import build_config
-    from ..zenoh_wait import wait_matching
 
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(build_config("client", connect=[endpoint])) as s:
@@ -94,14 +96,8 @@ def node(
 ) -> int:
     """One floor node (module doc). ``decode``: also decode every rx (``wire.decode``, all its
     checks) and encode the next tx from its values, the least a real node does per round."""
-    import threading
 
-    import numpy as np
     import zenoh
-
-    from .. import wire
-    from ..zenoh_config import build_config
-    from ..zenoh_wait import wait_matching
 
     lk = len(features) * shifts
     round_ids = [(r // lk, (r % lk) // shifts, r % shifts) for r in range(n_rounds)]

@@ -18,11 +18,11 @@ from types import SimpleNamespace
 
 from .. import channel as ch
 from ..checkpoint import Checkpoint
+from ..config import channel_from_dict, channels_for_mode
 
 
 def run_test_channel(ckpt: Checkpoint) -> ch.ChannelConfig:
     """The test channel of the checkpoint's mode (no torch: only mode and channel are read)."""
-    from ..config import channel_from_dict, channels_for_mode
 
     cfg = ckpt.config
     return channels_for_mode(SimpleNamespace(mode=cfg["mode"], channel=channel_from_dict(cfg["channel"])))[1]

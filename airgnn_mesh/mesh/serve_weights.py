@@ -6,6 +6,11 @@ from __future__ import annotations
 import sys
 import threading
 
+from .. import zenoh_config
+from ..checkpoint import load_checkpoint
+from ..weights import WeightsService, weights_frame
+from .entry import process_parser, stop_on_signals
+
 
 def serve(
     session,
@@ -16,8 +21,6 @@ def serve(
     ident: str = "0",
     state_dir: str | None = None,
 ) -> int:
-    from ..checkpoint import load_checkpoint
-    from ..weights import WeightsService, weights_frame
 
     service = WeightsService(
         session, mesh, weights_frame(load_checkpoint(run_dir).weights), ident=ident, state_dir=state_dir
@@ -29,8 +32,6 @@ def serve(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .. import zenoh_config
-    from .entry import process_parser, stop_on_signals
 
     p = process_parser("serve_weights", "the weights service of a Zenoh mesh")
     p.add_argument("--run", required=True, help="run directory whose checkpoint's weights are served")

@@ -18,6 +18,8 @@ import threading
 import time
 from typing import Any
 
+from rich.table import Table
+
 from .. import wire
 from .driver import query_stats
 
@@ -109,7 +111,6 @@ class MeshObserver:
 
 def status_table(s: dict) -> Any:
     """A rich renderable of one :meth:`MeshObserver.snapshot`."""
-    from rich.table import Table
 
     up = "[green]up[/]"
     down = "[red]down[/]"
