@@ -7,7 +7,8 @@ bad values where a command has no file input. Where a cell does not apply it say
 ``train``, ``compare`` and ``bench train`` read no checkpoint (their file case is an output
 directory that cannot be created); ``demo`` trains a model when the run has none, so its
 "missing file" is a run directory whose checkpoint path is a directory; ``reproduce`` reads
-no checkpoint, its corrupt input is the run directory's ``skipped.json``.
+no checkpoint, its corrupt input is the output directory's ``calls.json`` (and for
+``reproduce-merge`` a figure's JSON).
 All in-process via ``airgnn_mesh.cli.main`` except one subprocess check of the console
 entry point (a real interpreter, real stderr).
 """
@@ -70,7 +71,8 @@ def files(tmp_path_factory):
     garbage_cfg.write_text("{ mode: ")
     repro = root / "repro"
     repro.mkdir()
-    (repro / "skipped.json").write_text("{not json")
+    (repro / "calls.json").write_text("{not json")
+    (repro / "fig2_accuracy_vs_beta.json").write_text("{not json")
     return {
         "corrupt": str(corrupt),
         "truncated": str(truncated),
@@ -194,7 +196,11 @@ CASES = [
     ("reproduce-figure", C("reproduce", "fig99", "--out", "{repro}", "--dry-run"), "fig99"),
     ("reproduce-value", C("reproduce", "--out", "{repro}", "--seeds", "0"), "--seeds"),
     ("reproduce-no-out", C("reproduce"), "--out"),
-    ("reproduce-corrupt-skipped-json", C("reproduce", "fig1", "--scale", "tiny", "--out", "{repro}"), "Expecting"),
+    ("reproduce-corrupt-calls-json", C("reproduce", "fig1", "--scale", "tiny", "--out", "{repro}"), "Expecting"),
+    ("reproduce-value-first-seed", C("reproduce", "--out", "{repro}", "--first-seed", "-1"), "--first-seed"),
+    ("reproduce-merge-flag", C("reproduce-merge", "{repro}", "--out", "{repro}", "--bogus"), "--bogus"),
+    ("reproduce-merge-missing", C("reproduce-merge", "{missing}", "--out", "{repro}"), "no-such-run"),
+    ("reproduce-merge-corrupt", C("reproduce-merge", "{repro}", "--out", "{repro}"), "Expecting"),
     ("reproduce-out-under-file", C("reproduce", "fig1", "--scale", "tiny", "--out", "{under_file}"), "a-file"),
     # top level
     ("unknown-command", C("frobnicate"), "frobnicate"),

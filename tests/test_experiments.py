@@ -12,7 +12,7 @@ import pytest
 
 from airgnn_mesh.cli import main
 from airgnn_mesh.experiments import claims as C
-from airgnn_mesh.experiments.figures import SCALES, build, flocking_available, resolve_figures
+from airgnn_mesh.experiments.figures import SCALES, build, resolve_figures
 from airgnn_mesh.experiments.runner import run_sweep
 from airgnn_mesh.experiments.tables import collect, summarize, write_csv
 from airgnn_mesh.experiments.theory import deviation_sweep, fit_loglog_slope
@@ -446,7 +446,6 @@ def test_reproduce_bad_values_exit_2(argv, msg, tmp_path, capsys):
     assert msg in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not flocking_available(), reason="flocking module not installed")
 def test_reproduce_flocking_figure_tiny(tmp_path):
     out = tmp_path / "fl"
     assert main(["reproduce", "fig9", "--scale", "tiny", "--seeds", "1", "--out", str(out)]) == 0
@@ -474,15 +473,3 @@ def test_flocking_figures_carry_the_expert_reference_and_the_report_states_the_g
     text = "\n".join(_expert_section({"fig7": rows}))
     assert "learned / expert per seed: 1.250, 1.500 (mean 1.375)" in text
     assert _expert_section({"fig2": rows}) == []  # no flocking figure, no section
-
-
-def test_flocking_figures_skipped_with_a_message_when_the_module_is_missing(tmp_path, monkeypatch, capsys):
-    from airgnn_mesh.experiments import figures as F
-
-    monkeypatch.setattr(F, "flocking_available", lambda: False)
-    out = tmp_path / "nofl"
-    assert main(["reproduce", "fig8", "fig11", "--scale", "tiny", "--seeds", "1", "--out", str(out)]) == 0
-    assert "fig8 skipped" in capsys.readouterr().err
-    assert not (out / "fig8_flocking_vs_snr.csv").exists() and (out / "fig11_theory_check.csv").exists()
-    report = (out / "REPORT.md").read_text()
-    assert "flocking_train is not installed" in report

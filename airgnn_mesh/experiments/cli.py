@@ -21,12 +21,10 @@ from .bench import register_bench
 from .executors import EXECUTORS, RAY_EXTRA, ray_available
 from .merge import merge_dirs
 from .plots import plot_figure
-from .report_md import CALLS_NAME, SKIPPED_NAME, write_report
+from .report_md import CALLS_NAME, write_report
 from .runner import kind_of, prior_seconds, run_sweep
 from .tables import collect, summarize, write_csv, write_summary_json
 from .units import is_done, read_result
-
-FLOCKING_FIGURES = ("fig7", "fig8", "fig9")
 
 
 def register(sub: Any, bench_sub: Any) -> None:
@@ -171,19 +169,8 @@ def handler(args: Any) -> int:
         if not torch.cuda.is_available():
             raise ConfigError(f"--device {args.device} but no CUDA device is available")
     out: Path = args.out
-    skipped_path = out / SKIPPED_NAME
-    skipped = json.loads(skipped_path.read_text()) if skipped_path.is_file() else {}
-    if not F.flocking_available():
-        for fig in FLOCKING_FIGURES:
-            if fig in figures:
-                figures.remove(fig)
-                skipped[fig] = "skipped: airgnn_mesh.flocking_train is not installed"
-                print(f"reproduce: {fig} skipped (flocking module missing)", file=sys.stderr)
-    for fig in figures:
-        skipped.pop(fig, None)
     if not args.dry_run:  # a dry run writes nothing
         out.mkdir(parents=True, exist_ok=True)
-        skipped_path.write_text(json.dumps(skipped, indent=1))
 
     seeds = list(range(args.first_seed, args.first_seed + n_seeds))
     b = F.build(figures, scale, seeds, args.device)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import importlib.util
 import json
 from dataclasses import dataclass, field
 from typing import Any
@@ -319,14 +318,6 @@ ENTROPY_SUFFIX = ":entropy"
 def entropy_panel(panel: str) -> str:
     """The (unplotted) panel that holds the prediction entropy of a source-localization panel's points."""
     return panel + ENTROPY_SUFFIX
-
-
-def flocking_available() -> bool:
-    """True when the flocking training module (Figs. 7-9) is installed."""
-    try:
-        return importlib.util.find_spec("airgnn_mesh.flocking_train") is not None
-    except ModuleNotFoundError:
-        return False
 
 
 def resolve_figures(names: list[str]) -> list[str]:

@@ -19,7 +19,7 @@ from pathlib import Path
 from ..config import ConfigError
 from .figures import FIGURE_NAMES, FIGURES
 from .plots import plot_figure
-from .report_md import CALLS_NAME, SKIPPED_NAME, write_report
+from .report_md import CALLS_NAME, write_report
 from .tables import read_summary_json, summarize, write_csv, write_summary_json
 
 PART_TOTALS = ("units", "units_done", "compute_seconds")
@@ -127,14 +127,9 @@ def merge_dirs(sources: list[Path], out: Path) -> Path:
     if not merged:
         raise ConfigError(f"reproduce-merge: no figure JSON in {', '.join(map(str, sources))}")
     calls = _merged_calls(sources)
-    skipped: dict[str, str] = {}
-    for s in sources:
-        p = s / SKIPPED_NAME
-        skipped.update(json.loads(p.read_text()) if p.is_file() else {})
     out.mkdir(parents=True, exist_ok=True)
     for name, (summary, meta) in merged.items():
         spec = FIGURES[name]
-        skipped.pop(name, None)
         write_csv(out / f"{spec.slug}.csv", name, summary)
         write_summary_json(out / f"{spec.slug}.json", name, summary, meta)
         plot_figure(
@@ -144,5 +139,4 @@ def merge_dirs(sources: list[Path], out: Path) -> Path:
             subtitle=f"scale {meta['scale']}, {meta['n_seeds']} seed(s), mean ± std (shaded)",
         )
     (out / CALLS_NAME).write_text(json.dumps(calls, indent=1))
-    (out / SKIPPED_NAME).write_text(json.dumps(skipped, indent=1))
     return write_report(out)

@@ -29,7 +29,6 @@ from .claims import (
 from .figures import FIGURE_NAMES, FIGURES
 from .tables import read_summary_json
 
-SKIPPED_NAME = "skipped.json"
 CALLS_NAME = "calls.json"
 
 
@@ -157,7 +156,6 @@ def _calls_section(out: Path) -> list[str]:
 def write_report(out: Path) -> Path:
     out = Path(out)
     summaries, metas = load_summaries(out)
-    skipped = json.loads((out / SKIPPED_NAME).read_text()) if (out / SKIPPED_NAME).is_file() else {}
     verdicts = evaluate_claims(summaries)
     lines = [
         "# Reproduction report (paper Sec. VII)",
@@ -186,8 +184,7 @@ def write_report(out: Path) -> Path:
                 f"| [{spec.slug}.png]({spec.slug}.png) |"
             )
         else:
-            why = skipped.get(name, "not run")
-            lines.append(f"| {name}: {_cell(spec.title)} | - | - | - | - | - | - | - | - | {why} |")
+            lines.append(f"| {name}: {_cell(spec.title)} | - | - | - | - | - | - | - | - | not run |")
     lines += ["", *[f"![{name}]({FIGURES[name].slug}.png)" for name in FIGURE_NAMES if name in metas], ""]
     lines += _calls_section(out)
     if "fig11" in summaries:
@@ -223,8 +220,6 @@ def write_report(out: Path) -> Path:
             f"   - {v.evidence}",
             "",
         ]
-    if skipped:
-        lines += ["## Not run", "", *[f"* {k}: {v}" for k, v in skipped.items()], ""]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines))
     return path
