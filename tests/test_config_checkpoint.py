@@ -1,4 +1,8 @@
-"""Config resolution and checkpoints: bad values are named; bad files are rejected before use."""
+"""Config resolution and checkpoints: bad values are named; bad files are rejected before use.
+
+Last, the fuzz tests of ``checkpoint.weights_from_arrays`` and of ``config.parse_set`` / ``resolve`` /
+``RunConfig.from_dict`` (strategies in fuzz_strategies.py, which says how the fuzzing works).
+"""
 
 from __future__ import annotations
 
@@ -7,9 +11,14 @@ import math
 
 import numpy as np
 import pytest
+from fuzz_strategies import FUZZ, N_CASES, anything, finite, ignore_runtime_warnings, scalars, tiny_weights
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from airgnn_mesh import checkpoint as ck
 from airgnn_mesh import config
+from airgnn_mesh.checkpoint import CheckpointError, weights_from_arrays, weights_to_arrays
+from airgnn_mesh.config import ConfigError, RunConfig, parse_set, resolve
 from airgnn_mesh.filters import AirGNN, ModelConfig
 
 
@@ -126,3 +135,147 @@ def test_both_tasks_accept_cuda_and_a_missing_gpu_is_named_before_training(tmp_p
             with pytest.raises(ConfigError, match="no CUDA device is available"):
                 train_run(cfg, tmp_path / task, progress=False)
             assert not (tmp_path / task / "model.npz").exists()
+
+
+# ---- fuzz: weights from checkpoint arrays ----------------------------------------------------
+weights_header = st.fixed_dictionaries(
+    {},
+    optional={
+        "n_layers": st.one_of(st.integers(-1, 3), anything),
+        "nonlinearities": st.one_of(
+            st.lists(st.sampled_from(["relu", "tanh", "identity", "bogus"]), max_size=3), anything
+        ),
+        "output_nonlinearity": st.one_of(st.sampled_from(["identity", "tanh", "nope"]), anything),
+        "input_scale": st.one_of(finite, anything),
+        "output_scale": st.one_of(finite, anything),
+        "version": st.one_of(st.integers(0, 5), anything),
+        "meta": st.one_of(st.dictionaries(st.text(max_size=3), scalars, max_size=2), anything),
+    },
+)
+shapes = st.lists(st.integers(0, 4), min_size=0, max_size=4).map(tuple)
+weight_arrays = st.dictionaries(
+    st.sampled_from(
+        ["layer0/taps", "layer0/bias", "layer1/taps", "layer1/bias", "readout/weight", "readout/bias", "x"]
+    ),
+    st.one_of(
+        shapes.map(lambda s: np.ones(s)),
+        shapes.map(lambda s: np.full(s, np.nan)),
+        st.just(np.array(["a", "b"])),
+        anything,
+    ),
+    max_size=7,
+)
+
+
+@ignore_runtime_warnings
+@settings(max_examples=N_CASES["weights_from_arrays"], **FUZZ)
+@given(weight_arrays, st.one_of(weights_header, anything), st.booleans())
+def test_weights_from_arrays_only_checkpoint_errors(arrays, header, start_valid):
+    if start_valid:  # perturb a valid set instead of starting from nothing
+        good, ghdr = weights_to_arrays(tiny_weights())
+        arrays = {**good, **arrays}
+        header = {**ghdr, **header} if isinstance(header, dict) else header
+    try:
+        w = weights_from_arrays(arrays, header)
+    except CheckpointError:
+        return
+    w.validate()
+
+
+# ---- fuzz: configs ------------------------------------------------------------------------------
+@ignore_runtime_warnings
+@settings(max_examples=N_CASES["parse_set"], **FUZZ)
+@given(
+    st.lists(
+        st.one_of(
+            st.text(max_size=20),
+            st.builds(
+                "{}{}{}={}".format,
+                st.sampled_from(["", "model", "channel", " x "]),
+                st.sampled_from(["", ".", "..", "=", ". "]),
+                st.text("ab.= ", max_size=4),
+                st.text(max_size=6),
+            ),
+        ),
+        max_size=5,
+    )
+)
+def test_parse_set_only_config_errors(items):
+    try:
+        out = parse_set(items)
+    except ConfigError:
+        return
+    assert all(isinstance(kv, dict) for kv in out.values())
+
+
+SECTION_KEYS = {
+    "model": ["hidden", "n_shifts", "readout", "dtype", "in_features", "bogus"],
+    "channel": ["fading", "snr_db", "beta", "csi", "gamma", "path_loss", "fading_block"],
+    "train": ["epochs", "lr", "batch_size", "train_draws", "device", "progress"],
+    "data": ["n_nodes", "n_communities", "n_train", "n_test", "zz"],
+}
+override_value = st.one_of(
+    st.integers(-2, 50),
+    st.floats(),
+    st.booleans(),
+    st.text(max_size=6),
+    st.lists(st.integers(-1, 8), max_size=3),
+    st.sampled_from(["inf", "nan", "none", "1e999", "[2,3]"]),
+)
+overrides = st.dictionaries(
+    st.sampled_from(list(SECTION_KEYS) + ["bogus", "seed"]),
+    st.one_of(
+        st.dictionaries(st.sampled_from(sum(SECTION_KEYS.values(), [])), override_value, max_size=3), override_value
+    ),
+    max_size=3,
+)
+
+
+@ignore_runtime_warnings
+@settings(max_examples=N_CASES["resolve"], **FUZZ)
+@given(
+    st.sampled_from(["source-localization", "flocking", "nope"]),
+    st.sampled_from(["ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi", "x"]),
+    st.sampled_from(["quick", "paper", "huge"]),
+    overrides,
+)
+def test_resolve_only_config_errors(task, mode, preset, ov):
+    try:
+        cfg = resolve(task, mode, preset=preset, overrides=ov)
+    except ConfigError:
+        return
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg
+
+
+BASE = resolve("source-localization", "airgnn-nocsi").to_dict()
+
+
+@ignore_runtime_warnings
+@settings(max_examples=N_CASES["run_config_from_dict"], **FUZZ)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["task", "mode", "seed", "preset", "model", "channel", "train", "data"]),
+            st.one_of(st.none(), st.sampled_from(sum(SECTION_KEYS.values(), []))),
+            st.one_of(override_value, anything, st.just("__drop__")),
+        ),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_run_config_from_dict_only_config_errors(edits):
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in BASE.items()}
+    for section, name, value in edits:
+        if name is None or not isinstance(d.get(section), dict):
+            if value == "__drop__":
+                d.pop(section, None)
+            else:
+                d[section] = value
+        elif value == "__drop__":
+            d[section].pop(name, None)
+        else:
+            d[section][name] = value
+    try:
+        RunConfig.from_dict(d)
+    except ConfigError:
+        pass

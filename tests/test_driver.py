@@ -1,62 +1,16 @@
-"""The driver's collection of outputs (airgnn_mesh/mesh/driver.py) over an in-memory session."""
+"""The driver's collection of outputs (airgnn_mesh/mesh/driver.py) over an in-memory session (fake_zenoh.py)."""
 
 from __future__ import annotations
 
 import numpy as np
+from fake_zenoh import FakeSession
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.driver import ZenohDriver
 
 
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    def __init__(self, key_expr: str, payload: bytes) -> None:
-        self.key_expr, self.payload = key_expr, _Payload(payload)
-
-
-class MemorySession:
-    """What ZenohDriver declares, in memory: ``deliver(key, payload)`` calls the matching subscribers."""
-
-    def __init__(self) -> None:
-        self.subs: dict[str, list] = {}
-        self.puts: list[tuple[str, bytes]] = []
-
-    def declare_publisher(self, key_expr, **kw):
-        session = self
-
-        class Pub:
-            def put(self, payload):
-                session.puts.append((key_expr, bytes(payload)))
-
-        return Pub()
-
-    def declare_subscriber(self, key_expr, handler, **kw):
-        self.subs.setdefault(key_expr, []).append(handler)
-        return object()
-
-    def liveliness(self):
-        class Liveliness:
-            def declare_subscriber(self, key_expr, handler, history=False):
-                return object()
-
-        return Liveliness()
-
-    def deliver(self, key_expr: str, payload: bytes) -> None:
-        for pattern, handlers in self.subs.items():
-            if pattern.endswith("/*") and key_expr.rsplit("/", 1)[0] == pattern[:-2]:
-                for h in handlers:
-                    h(_Sample(key_expr, payload))
-
-
-def _driver(n_nodes: int = 3) -> tuple[ZenohDriver, MemorySession]:
-    session = MemorySession()
+def _driver(n_nodes: int = 3) -> tuple[ZenohDriver, FakeSession]:
+    session = FakeSession()
     drv = ZenohDriver(session, "m", n_nodes, 1)
     drv.alive["node"] |= set(range(n_nodes))  # as the liveliness subscriber would report them
     drv.alive["emulator"].add(0)

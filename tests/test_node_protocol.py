@@ -1,13 +1,20 @@
-"""The node's round protocol and the emulator core as pure state machines (no network)."""
+"""The node's round protocol and the emulator core as pure state machines (no network).
+
+Last, topology frames fuzzed into the emulator core (strategies in fuzz_strategies.py).
+"""
 
 import dataclasses
 
 import numpy as np
 import pytest
+from fuzz_strategies import FUZZ, N_CASES, anything, graph_value, ignore_runtime_warnings, pack
+from hypothesis import given, settings
+from hypothesis import strategies as hs
 from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local, wire
+from airgnn_mesh.graph import Graph
 from airgnn_mesh.mesh import node_protocol as proto
 from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws, Topology
 
@@ -273,3 +280,55 @@ def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted():
         assert (topo.version, (0, 1, 0), (2, 3)) not in draws.pending and draws.counters["draws_wasted"] == 1
     finally:
         draws.close()
+
+
+# ---- topology frames into the emulator core (fuzz) ------------------------------------------
+def _arr(a) -> dict:
+    return wire.pack_array(np.asarray(a))
+
+
+def _emulator_core():
+    return EmulatorCore(Topology(1, Graph.from_edges(2, [0, 1], [1, 0]), ch.IDEAL, 0), deadline_s=5.0)
+
+
+channel_dicts = hs.one_of(
+    hs.none(),
+    hs.dictionaries(
+        hs.sampled_from(
+            ["fading", "snr_db", "beta", "csi", "gamma", "path_loss", "path_loss_exponent", "fading_block", "bogus"]
+        ),
+        hs.one_of(anything, hs.sampled_from(["ideal", "rayleigh", "inf", "frame", "feature"])),
+        max_size=4,
+    ),
+)
+
+
+@ignore_runtime_warnings
+@settings(max_examples=N_CASES["topology_into_emulator"], **FUZZ)
+@given(
+    hs.dictionaries(
+        hs.sampled_from(["n_nodes", "senders", "receivers", "weights", "positions", "node_group", "x"]),
+        graph_value,
+        max_size=7,
+    ),
+    channel_dicts,
+    hs.one_of(hs.none(), hs.integers(-3, 1 << 62)),
+    hs.integers(-1, 5),
+)
+def test_topology_frames_into_emulator(graph, channel, seed, version):
+    d = {
+        "v": wire.WIRE_VERSION,
+        "t": "topology",
+        "ver": version,
+        "g": {k: _arr(v) for k, v in graph.items()},
+        "ch": channel,
+        "seed": seed,
+    }
+    emu = _emulator_core()
+    try:
+        frame = wire.decode(pack(d), expect="topology")
+        emu.set_topology(frame)
+    except ValueError:  # FrameError, ConfigError, "not newer", invalid graph: counted by the service
+        assert emu.topology.version == 1
+        return
+    assert emu.topology.version == version and emu.topology.graph.n_nodes <= wire.MAX_NODES

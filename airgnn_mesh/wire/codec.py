@@ -104,7 +104,7 @@ def decode(payload: bytes, expect: str | None = None, fast: bool = True) -> Any:
 
     ``fast=False`` skips the canonical-layout reader of tx/rx frames (:func:`canonical_round`)
     and their flat validator (:func:`fast_round`) and runs the per-field validators only: all
-    three accept the same frames (tests/test_fuzz.py checks it).
+    three accept the same frames (the fuzz tests in tests/test_wire.py check it).
     """
     try:
         return _decode(payload, expect, fast)

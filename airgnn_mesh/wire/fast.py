@@ -1,10 +1,10 @@
 """The hot path of tx / rx frames: every node decodes an rx and encodes a tx per round.
 
-Two readers that accept exactly the frames the full validators accept (tests/test_fuzz.py
-checks all three agree): :func:`fast_round`, a flat validator of a decoded msgpack map, and
-:func:`canonical_round`, which reads the fixed-width layout :func:`encode_round` writes with
-one ``struct`` call. Either returns None for anything it does not take; the full path then
-accepts the frame or says why not.
+Two readers that accept exactly the frames the full validators accept (the fuzz tests in
+tests/test_wire.py check all three agree): :func:`fast_round`, a flat validator of a decoded
+msgpack map, and :func:`canonical_round`, which reads the fixed-width layout
+:func:`encode_round` writes with one ``struct`` call. Either returns None for anything it does
+not take; the full path then accepts the frame or says why not.
 """
 
 from __future__ import annotations
