@@ -29,6 +29,14 @@ else:  # pragma: no cover
 MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
 DATA_CONFIGS = {"source-localization": SourceLocalizationConfig, "flocking": FlockingConfig}  # task -> its data section
 TASKS = tuple(DATA_CONFIGS)
+# what a task's trainer does not implement, as the train.* values it accepts: other values are refused
+# (said, not silently ignored). Flocking's behaviour cloning + DAgger keeps a constant learning rate, and
+# sender dropout is implemented for source localization only (docs/node-loss.md).
+TASK_TRAIN_LIMITS: dict[str, dict[str, tuple]] = {
+    "source-localization": {},
+    "flocking": {"lr_schedule": ("constant",), "sender_dropout": (0.0,)},
+}
+assert set(TASK_TRAIN_LIMITS) == set(TASKS), "a task without its train limits"
 PRESETS = ("quick", "paper")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -275,19 +283,20 @@ def resolve(
         train=_build(TrainConfig, sections["train"], "train"),
         data=_build(data_config_type(task), sections["data"], "data"),
     )
-    if task == "flocking" and run.train.lr_schedule != "constant":  # said, not silently ignored
-        raise ConfigError(f"flocking trains with train.lr_schedule='constant' only, got {run.train.lr_schedule!r}")
-    check_sender_dropout_task(run)
+    check_task_train_limits(run)
     return run
 
 
-def check_sender_dropout_task(run: RunConfig) -> None:
-    """Sender dropout is implemented for source localization; flocking refuses it (said, not ignored)."""
-    if run.task == "flocking" and run.train.sender_dropout != 0.0:
-        raise ConfigError(
-            f"train.sender_dropout is supported for source-localization only, got {run.train.sender_dropout!r} "
-            "for flocking"
-        )
+def check_task_train_limits(run: RunConfig) -> None:
+    """Refuse a ``train.*`` value that the task's trainer does not implement (:data:`TASK_TRAIN_LIMITS`)."""
+    for name, accepted in TASK_TRAIN_LIMITS[run.task].items():
+        value = getattr(run.train, name)
+        if value not in accepted:
+            others = [t for t in TASKS if name not in TASK_TRAIN_LIMITS[t]]
+            raise ConfigError(
+                f"{run.task} trains with train.{name} in {accepted} only, got {value!r}"
+                + (f" (supported for {', '.join(others)} only)" if others else "")
+            )
 
 
 def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 
 from . import checkpoint as ckpt
 from .channel import IDEAL, ChannelConfig
-from .config import TASKS, ConfigError, RunConfig, channels_for_mode, check_sender_dropout_task
+from .config import TASKS, ConfigError, RunConfig, channels_for_mode, check_task_train_limits
 from .convergence import convergence
 from .device import resolve_device
 from .filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights, precondition_gain
@@ -354,7 +354,7 @@ def train_run(cfg: RunConfig, out_dir: Path | str, progress: bool = True, on_bes
     runner = TASK_RUNNERS[cfg.task]
     if on_best is not None and not runner.publishes_best:
         raise ConfigError(f"publishing each best model (--publish-to) is not supported for task {cfg.task!r}")
-    check_sender_dropout_task(cfg)
+    check_task_train_limits(cfg)
     return runner.train(cfg, Path(out_dir), progress, on_best)
 
 

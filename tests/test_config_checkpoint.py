@@ -279,3 +279,10 @@ def test_run_config_from_dict_only_config_errors(edits):
         RunConfig.from_dict(d)
     except ConfigError:
         pass
+
+
+@pytest.mark.parametrize("key, value", [("lr_schedule", "cosine"), ("sender_dropout", "0.1")])
+def test_flocking_refuses_train_values_its_trainer_does_not_implement(key, value):
+    with pytest.raises(ConfigError, match=rf"flocking trains with train\.{key} in .* only, got .*{value}"):
+        resolve("flocking", "airgnn-nocsi", "quick", 0, {"train": {key: value}})
+    resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {key: value}})  # implemented there
