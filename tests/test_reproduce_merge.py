@@ -118,3 +118,15 @@ def test_cli_merge_of_an_empty_directory_is_one_line_and_nonzero(tmp_path: Path)
     )
     assert r.returncode != 0
     assert "no figure JSON" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_finished_call_replaces_its_running_record(tmp_path: Path) -> None:
+    a = _write(tmp_path / "a", [0, 1])
+    b = _write(tmp_path / "b", [2, 3])
+    call = {"command": "airgnn-mesh reproduce 6", "started": "2026-01-09"}
+    (b / "calls.json").write_text(json.dumps([{**call, "status": "running"}]))
+    merge_dirs([a, b], tmp_path / "out")
+    (b / "calls.json").write_text(json.dumps([{**call, "status": "finished", "wall_seconds": 60.0}]))
+    merge_dirs([tmp_path / "out", b], tmp_path / "out")
+    calls = json.loads((tmp_path / "out" / "calls.json").read_text())
+    assert [c.get("status") for c in calls if c["command"] == call["command"]] == ["finished"]

@@ -100,13 +100,16 @@ def merge_figure(name: str, sources: list[tuple[Path, dict]]) -> tuple[list[dict
 
 
 def _merged_calls(sources: list[Path]) -> list[dict]:
-    calls: list[dict] = []
+    """The calls of all sources, one per (start, command): a finished or interrupted record replaces the
+    "running" record of the same call that an earlier join copied."""
+    calls: dict[tuple, dict] = {}
     for src in sources:
         p = src / CALLS_NAME
         for c in json.loads(p.read_text()) if p.is_file() else []:
-            if c not in calls:
-                calls.append(c)
-    return sorted(calls, key=lambda c: str(c.get("started", "")))
+            key = (c.get("started"), c.get("command"))
+            if key not in calls or calls[key].get("status") == "running":
+                calls[key] = c
+    return sorted(calls.values(), key=lambda c: str(c.get("started", "")))
 
 
 def merge_dirs(sources: list[Path], out: Path) -> Path:
