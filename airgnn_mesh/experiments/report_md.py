@@ -138,7 +138,8 @@ def _calls_section(out: Path) -> list[str]:
     lines = [
         "## Calls",
         "",
-        "Every `reproduce` call into this directory (a unit computed once is cached for later calls):",
+        "Every `reproduce` call behind these outputs, including calls into directories joined by "
+        "`reproduce-merge` (a unit computed once is cached for later calls into the same directory):",
         "",
         "| started | command | code revision | units computed | wall | status |",
         "|---|---|---|---|---|---|",
