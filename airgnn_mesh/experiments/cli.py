@@ -20,10 +20,10 @@ from . import figures as F
 from .bench import register_bench
 from .executors import EXECUTORS, RAY_EXTRA, ray_available
 from .merge import merge_dirs
-from .plots import plot_figure
+from .plots import write_figure
 from .report_md import CALLS_NAME, write_report
 from .runner import kind_of, prior_seconds, run_sweep
-from .tables import collect, summarize, write_csv, write_summary_json
+from .tables import collect, summarize
 from .units import is_done, read_result
 
 
@@ -242,7 +242,6 @@ def handler(args: Any) -> int:
         index,
     )
     for fig in figures:
-        spec = F.FIGURES[fig]
         pts = [p for p in b.points if p.figure == fig]
         keys = {p.key for p in pts}
         keys |= {d for k in list(keys) for d in b.units[k].deps}
@@ -270,14 +269,7 @@ def handler(args: Any) -> int:
         if theory:
             unique = {json.dumps(r["constants"], sort_keys=True) for r in theory}  # one per seed (its graph)
             meta["theory_constants"] = [json.loads(c) for c in sorted(unique)]
-        write_csv(out / f"{spec.slug}.csv", fig, summary)
-        write_summary_json(out / f"{spec.slug}.json", fig, summary, meta)
-        plot_figure(
-            out / f"{spec.slug}.png",
-            spec,
-            summary,
-            subtitle=f"scale {scale.name}, {n_seeds} seed(s), mean ± std (shaded)",
-        )
+        write_figure(out, fig, summary, meta)
     report = write_report(out)
     print(
         f"reproduce: {len(figures)} figure(s), {res.computed} units computed, {res.cached} cached, "

@@ -18,9 +18,9 @@ from pathlib import Path
 
 from ..config import ConfigError
 from .figures import FIGURE_NAMES, FIGURES
-from .plots import plot_figure
+from .plots import write_figure
 from .report_md import CALLS_NAME, write_report
-from .tables import read_summary_json, summarize, write_csv, write_summary_json
+from .tables import read_summary_json, summarize
 
 PART_TOTALS = ("units", "units_done", "compute_seconds")
 
@@ -132,14 +132,6 @@ def merge_dirs(sources: list[Path], out: Path) -> Path:
     calls = _merged_calls(sources)
     out.mkdir(parents=True, exist_ok=True)
     for name, (summary, meta) in merged.items():
-        spec = FIGURES[name]
-        write_csv(out / f"{spec.slug}.csv", name, summary)
-        write_summary_json(out / f"{spec.slug}.json", name, summary, meta)
-        plot_figure(
-            out / f"{spec.slug}.png",
-            spec,
-            summary,
-            subtitle=f"scale {meta['scale']}, {meta['n_seeds']} seed(s), mean ± std (shaded)",
-        )
+        write_figure(out, name, summary, meta)
     (out / CALLS_NAME).write_text(json.dumps(calls, indent=1))
     return write_report(out)

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .figures import METHOD_LABELS, FigureSpec
+from .figures import FIGURES, METHOD_LABELS, FigureSpec
+from .tables import write_csv, write_summary_json
 from .theory import PREDICTED_SLOPE, fit_loglog_slope
 
 COLORS = {
@@ -79,3 +80,17 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def write_figure(out: Path, name: str, summary: list[dict], meta: dict) -> None:
+    """A figure's three outputs in ``out``: ``<slug>.csv`` (per seed, mean, std), ``<slug>.json``
+    (the summary and ``meta``) and ``<slug>.png`` (subtitled with ``meta``'s scale and seed count)."""
+    spec = FIGURES[name]
+    write_csv(out / f"{spec.slug}.csv", name, summary)
+    write_summary_json(out / f"{spec.slug}.json", name, summary, meta)
+    plot_figure(
+        out / f"{spec.slug}.png",
+        spec,
+        summary,
+        subtitle=f"scale {meta['scale']}, {meta['n_seeds']} seed(s), mean ± std (shaded)",
+    )
