@@ -130,3 +130,13 @@ def test_a_finished_call_replaces_its_running_record(tmp_path: Path) -> None:
     merge_dirs([tmp_path / "out", b], tmp_path / "out")
     calls = json.loads((tmp_path / "out" / "calls.json").read_text())
     assert [c.get("status") for c in calls if c["command"] == call["command"]] == ["finished"]
+
+
+@pytest.mark.parametrize("text", ['{"figure": "fig2"}', '{"meta": {}, "rows": [{"x": 1}]}', "[1, 2]"])
+def test_a_figure_json_of_another_shape_is_refused_naming_the_file(tmp_path: Path, text: str) -> None:
+    a = _write(tmp_path / "a", [0, 1])
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / f"{SLUG}.json").write_text(text)
+    with pytest.raises(ConfigError, match=f"{SLUG}.json is not a figure JSON"):
+        merge_dirs([a, bad], tmp_path / "out")

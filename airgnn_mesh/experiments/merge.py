@@ -99,6 +99,20 @@ def merge_figure(name: str, sources: list[tuple[Path, dict]]) -> tuple[list[dict
     return summary, meta
 
 
+def _read_figure(path: Path) -> dict:
+    """A figure JSON that ``reproduce`` wrote ({figure, meta, rows}); ConfigError naming the file otherwise."""
+    try:
+        d = read_summary_json(path)
+        for r in d["rows"]:
+            r["panel"], r["x"], r["method"]  # noqa: B018 (the fields a join needs)
+        d["meta"].get("scale")
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise ConfigError(
+            f"reproduce-merge: {path} is not a figure JSON of reproduce ({type(exc).__name__}: {exc})"
+        ) from None
+    return d
+
+
 def _merged_calls(sources: list[Path]) -> list[dict]:
     """The calls of all sources, one per (start, command): a finished or interrupted record replaces the
     "running" record of the same call that an earlier join copied."""
@@ -124,7 +138,7 @@ def merge_dirs(sources: list[Path], out: Path) -> Path:
     merged: dict[str, tuple[list[dict], dict]] = {}
     for name in FIGURE_NAMES:
         paths = [(s, s / f"{FIGURES[name].slug}.json") for s in sources]
-        found = [(s, read_summary_json(p)) for s, p in paths if p.is_file()]
+        found = [(s, _read_figure(p)) for s, p in paths if p.is_file()]
         if found:
             merged[name] = merge_figure(name, found)
     if not merged:
