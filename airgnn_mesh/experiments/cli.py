@@ -1,8 +1,9 @@
-"""``airgnn-mesh reproduce [FIGURE ...|all] [--scale S] [--seeds N] [--jobs J] [--executor local|ray] --out DIR``.
+"""``airgnn-mesh reproduce [FIGURE ...|all] [--scale S] [--seeds N] [--first-seed S] [--jobs J] --out DIR``
+and ``airgnn-mesh reproduce-merge SRC ... --out DIR`` (:mod:`.merge`).
 
-Registered by ``airgnn_mesh.cli`` when this module exists. Writes per figure
-``DIR/<slug>.csv`` (per seed, mean, std), ``DIR/<slug>.png`` and ``DIR/<slug>.json``, then
-``DIR/REPORT.md`` over every figure in DIR; the unit cache is ``DIR/units/``.
+Registered by ``airgnn_mesh.cli``. ``reproduce`` writes per figure ``DIR/<slug>.csv`` (per seed,
+mean, std), ``DIR/<slug>.png`` and ``DIR/<slug>.json``, then ``DIR/REPORT.md`` over every figure
+in DIR; the unit cache is ``DIR/units/``.
 """
 
 from __future__ import annotations

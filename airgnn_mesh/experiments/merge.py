@@ -103,9 +103,9 @@ def _read_figure(path: Path) -> dict:
     """A figure JSON that ``reproduce`` wrote ({figure, meta, rows}); ConfigError naming the file otherwise."""
     try:
         d = read_summary_json(path)
-        for r in d["rows"]:
-            r["panel"], r["x"], r["method"]  # noqa: B018 (the fields a join needs)
-        d["meta"].get("scale")
+        missing = [k for r in d["rows"] for k in ("panel", "x", "method") if k not in r]
+        if missing or not isinstance(d["meta"], dict):
+            raise ValueError(f"a row without {missing[0]!r}" if missing else "meta is not a map")
     except (KeyError, TypeError, AttributeError, ValueError) as exc:
         raise ConfigError(
             f"reproduce-merge: {path} is not a figure JSON of reproduce ({type(exc).__name__}: {exc})"
