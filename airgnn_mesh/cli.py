@@ -1,13 +1,15 @@
 """``airgnn-mesh``: the command line.
 
 Every command exits 0 on success, 2 with one line ``airgnn-mesh: error: ...`` on bad flags,
-values, files or checkpoints (no traceback), and 130 on Ctrl-C.
+values, files or checkpoints (no traceback), 130 on Ctrl-C, and 141 (128 + SIGPIPE, as a
+shell reports it) when the reader of its output goes away, e.g. ``... --dry-run | head``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -313,6 +315,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader closed the pipe: stop quietly, and point stdout at /dev/null so that
+        # the interpreter's flush at exit does not raise again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,6 +15,7 @@ entry point (a real interpreter, real stderr).
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -249,3 +250,18 @@ def test_console_script_corrupt_checkpoint_subprocess(files):
         r = subprocess.run(cmd + argv, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and r.stdout == ""
         assert r.stderr.startswith("airgnn-mesh: error:") and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_closed_stdout_pipe_exits_141_without_traceback(tmp_path):
+    """``airgnn-mesh ... | head``: a reader that goes away ends the command quietly, exit 141."""
+    exe = Path(sys.executable).with_name("airgnn-mesh")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "airgnn_mesh.cli"]
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # no reader: the command's first write to stdout fails with EPIPE
+    try:
+        argv = ["reproduce", "--dry-run", "--scale", "tiny", "--out", str(tmp_path / "out")]
+        r = subprocess.run(cmd + argv, stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert r.returncode == 141, r.stderr
+    assert "Traceback" not in r.stderr and "BrokenPipeError" not in r.stderr, r.stderr
