@@ -80,6 +80,7 @@ class NodeService:
             "role": "node",
             "id": self.node,
             "weights_version": self.state.weights_version,
+            "last_done": self.state.last_done,  # the largest inference id this node finished
             "injected": dict(getattr(self.pubs["tx"], "counts", {})),
             "rejected": c.pop("rejected") + self.counters["decode_rejected"] + self.counters["weights_rejected"],
             **c,

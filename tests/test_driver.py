@@ -34,3 +34,20 @@ def test_an_output_counts_only_on_its_own_nodes_key():
     res = drv.collect_result(0, 1, targets, timeout_s=2.0)
     np.testing.assert_array_equal(res.outputs[0, :, 0], [0.0, 1.0, 2.0])
     assert drv.decode_rejected == 1
+
+
+def test_next_inference_is_above_the_emulators_and_every_nodes_ids():
+    """Ids only grow: above the emulator's largest id and every node's last finished one, so an
+    emulator restarted under running nodes (its count back at -1) hands out no finished id."""
+    drv, _ = _driver()
+    replies: list[dict] = []
+    drv.stats = lambda timeout_s=3.0: replies
+    assert drv.next_inference() == 0  # nothing answered: a fresh mesh
+    replies[:] = [{"role": "emulator", "max_inference": 9}, {"role": "node", "id": 0, "last_done": 7}]
+    assert drv.next_inference() == 10
+    replies[:] = [{"role": "emulator", "max_inference": -1}] + [
+        {"role": "node", "id": i, "last_done": d} for i, d in enumerate((11, 12, -1))
+    ]
+    assert drv.next_inference() == 13  # the restarted emulator's -1 does not win
+    replies.append({"role": "weights", "max_inference": 99, "last_done": 99})
+    assert drv.next_inference() == 13  # other roles carry no inference ids

@@ -88,3 +88,14 @@ def test_node_agent_counts_every_rejected_frame(node_loop, frames):
     assert after["weights_rejected"] - before["weights_rejected"] == n_weights
     assert after["decode_rejected"] - before["decode_rejected"] == len(frames) - n_weights
     assert after["weights_version"] == 1  # a bad blob never replaces the weights
+
+
+def test_node_stats_report_the_last_finished_inference(node_loop):
+    """``last_done`` in a node's stats is the id of its last finished inference (the driver
+    continues above it, ZenohDriver.next_inference)."""
+    s = node_loop.session
+    assert s.stats(wire.key("fz", "stats/node", 0))["last_done"] == node_loop.next_inference - 1
+    inf = node_loop.next_inference = node_loop.next_inference + 5
+    s.deliver(wire.key("fz", "in", 0), wire.encode(wire.InputFrame(inf, 0, np.ones((1, 1)))))
+    assert wait(node_loop.outs, f"the out frame of inference {inf}").inference == inf
+    assert s.stats(wire.key("fz", "stats/node", 0))["last_done"] == inf

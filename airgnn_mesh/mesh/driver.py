@@ -306,8 +306,16 @@ class ZenohDriver:
         return query_stats(self.session, self.mesh, timeout_s)
 
     def next_inference(self, timeout_s: float = 3.0) -> int:
-        """An inference id above every one the emulator has seen (ids must only grow)."""
-        seen = [int(s.get("max_inference", -1)) for s in self.stats(timeout_s) if s.get("role") == "emulator"]
+        """An inference id above every one the emulator has seen and every one a node finished.
+
+        Ids must only grow: a node drops an input whose id is not above its ``last_done``. The
+        nodes' ids count too, so that an emulator restarted under running nodes (its count
+        starts again at -1) does not hand out ids the nodes have finished."""
+        seen = [
+            int(s.get("max_inference" if s.get("role") == "emulator" else "last_done", -1))
+            for s in self.stats(timeout_s)
+            if s.get("role") in ("emulator", "node")
+        ]
         return max(seen, default=-1) + 1
 
     def frames_rejected(self, timeout_s: float = 3.0) -> int:
