@@ -191,6 +191,8 @@ def _check_report(rep: dict, nodes: int) -> None:
     # (the driver's timeout naming the emulator, or the nodes' own rx timeouts reported first)
     inflight = sc["emulator-restart"]["notes"]
     assert inflight["inflight_outcome"] == "failed_clean" and inflight["inflight_error"], why
+    # the restarted emulator has seen no id: the next one comes from the nodes' finished ones
+    assert inflight["next_id_after_restart"] >= inflight["in_flight_id"] > 0, why
 
 
 @pytest.mark.mesh

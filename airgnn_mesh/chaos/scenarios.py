@@ -408,6 +408,10 @@ def emulator_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     cm.procs.restart("emulator")
     cm.driver.wait_ready(cm.n, timeout_s=60)
     t.notes["recovery_s"] = round(time.monotonic() - t1, 3)
+    # the restarted emulator's count starts again; the nodes' finished ids keep the next id above
+    t.notes["in_flight_id"] = inf
+    t.notes["next_id_after_restart"] = cm.driver.next_inference()
+    cm.next_inference = max(cm.next_inference, t.notes["next_id_after_restart"])
     cm.run(t, n - n // 3 - 1)
     return t
 
