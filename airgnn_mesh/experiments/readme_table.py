@@ -1,8 +1,11 @@
-"""The README's results block, generated from a committed reproduction directory.
+"""The README's results block, and docs/flocking.md's table, generated from a committed
+reproduction directory.
 
-``python -m airgnn_mesh.experiments.readme_table docs/reproduce README.md`` rewrites the text
-between ``<!-- results:begin -->`` and ``<!-- results:end -->`` in README.md from the figure
-summaries (``figN.json``) and verdicts of that directory, so the README's numbers are never
+``python -m airgnn_mesh.experiments.readme_table docs/reproduce README.md docs/flocking.md``
+rewrites, in each file, the text between ``<!-- results:begin -->`` and ``<!-- results:end -->``
+(the README's curves and verdict counts) and between ``<!-- flocking-table:begin -->`` and
+``<!-- flocking-table:end -->`` (velocity variance per test channel, Figs. 7 and 8) from the
+figure summaries (``figN.json``) and verdicts of that directory, so these numbers are never
 copied by hand; ``tests/test_readme_results.py`` fails when they differ.
 """
 
@@ -16,6 +19,16 @@ from .figures import METHOD_LABELS
 from .report_md import load_summaries
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+FLOCKING_BEGIN, FLOCKING_END = "<!-- flocking-table:begin -->", "<!-- flocking-table:end -->"
+FLOCKING_ROWS = (  # (figure, panel, x, row label) of docs/flocking.md's table
+    ("fig7", "beta", 0.5, "beta = 0.5"),
+    ("fig7", "beta", 0.8, "beta = 0.8"),
+    ("fig7", "beta", 1.0, "beta = 1"),
+    ("fig7", "beta", 1.5, "beta = 1.5"),
+    ("fig8", "snr_db", 10.0, "beta = 1, 10 dB"),
+    ("fig8", "snr_db", 0.0, "beta = 1, 0 dB"),
+)
+CHANNEL_FREE = ("expert", "ideal")  # the same at every test channel: shown in the first row only
 METHODS = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
 TABLES = (  # (figure, panel, x label, the fixed setting)
     ("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
@@ -78,14 +91,50 @@ def results_block(report_dir: Path, link: str) -> str:
     return "\n".join(lines)
 
 
+def flocking_table(report_dir: Path) -> str:
+    """Markdown: velocity variance (m^2/s^2, mean ± std over seeds) of the expert and the four
+    methods per test channel (``FLOCKING_ROWS``: Fig. 7's beta points at 40 dB, Fig. 8's 10 and
+    0 dB at beta = 1), between the flocking-table markers."""
+    summaries, metas = load_summaries(Path(report_dir))
+    missing = sorted({fig for fig, *_ in FLOCKING_ROWS} - set(summaries))
+    if missing:
+        raise ValueError(f"{report_dir} has no {', '.join(missing)}: the flocking table needs Figs. 7 and 8")
+    seeds = sorted({metas[fig]["n_seeds"] for fig, *_ in FLOCKING_ROWS})
+    methods = ("expert", "ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
+    lines = [
+        FLOCKING_BEGIN,
+        f"Mean ± std over {' / '.join(map(str, seeds))} seeds ({metas['fig7']['scale']} scale):",
+        "",
+        "| test channel | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+        "|---" * (len(methods) + 1) + "|",
+    ]
+    for i, (fig, panel, x, label) in enumerate(FLOCKING_ROWS):
+        cell = {r["method"]: r for r in summaries[fig] if r["panel"] == panel and r["x"] == x}
+        if not cell:
+            raise ValueError(f"{report_dir}: {fig} has no point {panel} = {x:g}")
+        row = ["" if (m in CHANNEL_FREE and i) else (_fmt(cell[m]) if m in cell else "-") for m in methods]
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    return "\n".join([*lines, FLOCKING_END])
+
+
+def _replace_block(text: str, path: Path, begin: str, end: str, block: str) -> str:
+    if text.count(begin) != 1 or text.count(end) != 1:
+        raise ValueError(f"{path} needs exactly one {begin} ... {end} block")
+    head, rest = text.split(begin, 1)
+    return head + block + rest.split(end, 1)[1]
+
+
 def update_readme(report_dir: Path, readme: Path, link: str = "docs/reproduce/REPORT.md") -> bool:
-    """Replace the results block of ``readme``; returns True when the file changed."""
+    """Replace the results block and/or the flocking table of ``readme`` (whichever it has; at
+    least one); returns True when the file changed."""
     text = Path(readme).read_text()
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{readme} has no {BEGIN} ... {END} block")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = head + results_block(report_dir, link) + tail
+    new = text
+    if BEGIN in text or END in text:
+        new = _replace_block(new, readme, BEGIN, END, results_block(report_dir, link))
+    if FLOCKING_BEGIN in text or FLOCKING_END in text:
+        new = _replace_block(new, readme, FLOCKING_BEGIN, FLOCKING_END, flocking_table(report_dir))
+    if new == text and BEGIN not in text and FLOCKING_BEGIN not in text:
+        raise ValueError(f"{readme} has no {BEGIN} ... {END} or {FLOCKING_BEGIN} ... {FLOCKING_END} block")
     if new == text:
         return False
     Path(readme).write_text(new)
@@ -93,11 +142,12 @@ def update_readme(report_dir: Path, readme: Path, link: str = "docs/reproduce/RE
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 2:
-        print("usage: python -m airgnn_mesh.experiments.readme_table REPORT_DIR README.md", file=sys.stderr)
+    if len(argv) < 2:
+        print("usage: python -m airgnn_mesh.experiments.readme_table REPORT_DIR FILE.md [FILE.md ...]", file=sys.stderr)
         return 2
-    changed = update_readme(Path(argv[0]), Path(argv[1]))
-    print(f"{argv[1]}: results block {'updated' if changed else 'already up to date'}")
+    for name in argv[1:]:
+        changed = update_readme(Path(argv[0]), Path(name))
+        print(f"{name}: generated blocks {'updated' if changed else 'already up to date'}")
     return 0
 
 
