@@ -128,13 +128,14 @@ def update_readme(report_dir: Path, readme: Path, link: str = "docs/reproduce/RE
     """Replace the results block and/or the flocking table of ``readme`` (whichever it has; at
     least one); returns True when the file changed."""
     text = Path(readme).read_text()
-    new = text
-    if BEGIN in text or END in text:
-        new = _replace_block(new, readme, BEGIN, END, results_block(report_dir, link))
-    if FLOCKING_BEGIN in text or FLOCKING_END in text:
-        new = _replace_block(new, readme, FLOCKING_BEGIN, FLOCKING_END, flocking_table(report_dir))
-    if new == text and BEGIN not in text and FLOCKING_BEGIN not in text:
+    has_results, has_flocking = (BEGIN in text or END in text), (FLOCKING_BEGIN in text or FLOCKING_END in text)
+    if not (has_results or has_flocking):
         raise ValueError(f"{readme} has no {BEGIN} ... {END} or {FLOCKING_BEGIN} ... {FLOCKING_END} block")
+    new = text
+    if has_results:
+        new = _replace_block(new, readme, BEGIN, END, results_block(report_dir, link))
+    if has_flocking:
+        new = _replace_block(new, readme, FLOCKING_BEGIN, FLOCKING_END, flocking_table(report_dir))
     if new == text:
         return False
     Path(readme).write_text(new)
