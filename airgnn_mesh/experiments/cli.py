@@ -79,6 +79,13 @@ def register(sub: Any, bench_sub: Any) -> None:
         help="with --executor ray: the cluster to join (auto, or HOST:PORT of the head); default: "
         "start a local Ray instance of --jobs CPUs",
     )
+    p.add_argument(
+        "--variant",
+        default=F.DEFAULT_VARIANT,
+        choices=tuple(F.VARIANTS),
+        help="preconditioned (the project's training, default) or published (the paper's Algs. 2-3 and "
+        "optimizer settings as stated in Sec. VII); a variant's outputs belong in their own DIR",
+    )
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")
     p.add_argument("--dry-run", action="store_true", help="list the units (cached / to run) and exit")
@@ -174,7 +181,7 @@ def handler(args: Any) -> int:
         out.mkdir(parents=True, exist_ok=True)
 
     seeds = list(range(args.first_seed, args.first_seed + n_seeds))
-    b = F.build(figures, scale, seeds, args.device)
+    b = F.build(figures, scale, seeds, args.device, args.variant)
     if args.dry_run:
         kinds: dict[str, list[int]] = {}
         for k, u in b.units.items():
@@ -210,6 +217,7 @@ def handler(args: Any) -> int:
         "revision": code_revision(),
         "figures": figures,
         "scale": scale.name,
+        **({"variant": args.variant} if args.variant != F.DEFAULT_VARIANT else {}),
         "seeds": n_seeds,
         "first_seed": args.first_seed,
         "jobs": args.jobs,
@@ -256,6 +264,7 @@ def handler(args: Any) -> int:
         trainings = [r for r in done if "convergence" in r]
         meta = {
             "scale": scale.name,
+            **({"variant": args.variant} if args.variant != F.DEFAULT_VARIANT else {}),
             "n_seeds": n_seeds,
             "seeds": seeds,
             "units": len(keys),

@@ -194,6 +194,37 @@ SCALES |= {
 }
 
 
+# Variants: named override sets applied to every training of a sweep, on top of the scale's. The
+# default variant ("preconditioned", no overrides) is the committed reference results; the others
+# answer "does a verdict depend on this choice of the project?". A variant's outputs go to their own
+# directory (its units differ: each key hashes the fully resolved config).
+VARIANTS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    "preconditioned": {"sl": {}, "fl": {}},
+    # The method as published (Sec. VII, Algs. 2 and 3): no preconditioning, Adam (0.9, 0.999) at the
+    # paper's constant learning rate (1e-3 source localization, 5e-4 flocking) and batch size (50, 20).
+    # Silent in the paper and kept from the scale: the number of epochs, the data sizes, the
+    # initialization (torch's default), the validation-best model selection.
+    "published": {
+        "sl": {"train": {"precondition": False, "lr": 1e-3, "lr_schedule": "constant", "batch_size": 50}},
+        "fl": {"train": {"precondition": False, "lr": 5e-4, "lr_schedule": "constant", "batch_size": 20}},
+    },
+}
+DEFAULT_VARIANT = "preconditioned"
+
+
+def with_variant(scale: Scale, variant: str) -> tuple[dict, dict]:
+    """The (sl, fl) training overrides of ``scale`` with ``variant``'s merged in, section by section."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (have {', '.join(VARIANTS)})")
+    out = []
+    for base, extra in ((scale.sl, VARIANTS[variant]["sl"]), (scale.fl, VARIANTS[variant]["fl"])):
+        merged = copy.deepcopy(base)
+        for section, values in extra.items():
+            merged.setdefault(section, {}).update(values)
+        out.append(merged)
+    return out[0], out[1]
+
+
 @dataclass(frozen=True)
 class Point:
     """One value of a figure: read ``metric`` from the result of unit ``key``.
@@ -344,6 +375,7 @@ class Builder:
     scale: Scale
     seeds: list[int]
     device: str = "cpu"
+    variant: str = DEFAULT_VARIANT
     units: dict = field(default_factory=dict)
     points: list = field(default_factory=list)
     _resolved: dict = field(default_factory=dict, repr=False)
@@ -362,7 +394,8 @@ class Builder:
         data: dict | None = None,
     ) -> str:
         """The key of a training unit (the ideal GNN ignores ``channel``)."""
-        ov: dict[str, dict[str, Any]] = copy.deepcopy(self.scale.sl if task == SL else self.scale.fl)
+        sl, fl = with_variant(self.scale, self.variant)
+        ov: dict[str, dict[str, Any]] = sl if task == SL else fl
         for section, extra in (("model", model), ("data", data), ("channel", None if mode == "ideal" else channel)):
             if extra:
                 ov.setdefault(section, {}).update(extra)
@@ -488,9 +521,11 @@ class Builder:
             raise ValueError(f"unknown figure {fig!r}")
 
 
-def build(figures: list[str], scale: Scale, seeds: list[int], device: str = "cpu") -> Builder:
-    """Units and points of ``figures`` (names from :func:`resolve_figures`)."""
-    b = Builder(scale, list(seeds), device)
+def build(
+    figures: list[str], scale: Scale, seeds: list[int], device: str = "cpu", variant: str = DEFAULT_VARIANT
+) -> Builder:
+    """Units and points of ``figures`` (names from :func:`resolve_figures`) under ``variant``."""
+    b = Builder(scale, list(seeds), device, variant)
     for fig in figures:
         b.build(fig)
     return b

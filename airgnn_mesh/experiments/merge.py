@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 
 from ..config import ConfigError
-from .figures import FIGURE_NAMES, FIGURES
+from .figures import DEFAULT_VARIANT, FIGURE_NAMES, FIGURES
 from .plots import write_figure
 from .report_md import CALLS_NAME, write_report
 from .tables import read_summary_json, summarize
@@ -49,6 +49,10 @@ def merge_figure(name: str, sources: list[tuple[Path, dict]]) -> tuple[list[dict
         raise ConfigError(
             f"{name}: cannot merge scales {sorted(map(str, scales))} ({', '.join(str(p) for p, _ in sources)})"
         )
+    variants = {d["meta"].get("variant", DEFAULT_VARIANT) for _, d in sources}
+    if len(variants) != 1:
+        raise ConfigError(f"{name}: cannot merge variants {sorted(variants)} ({', '.join(str(p) for p, _ in sources)})")
+    variant = variants.pop()
     grid0 = {(r["panel"], r["x"], r["method"]) for r in sources[0][1]["rows"]}
     for path, d in sources[1:]:
         grid = {(r["panel"], r["x"], r["method"]) for r in d["rows"]}
@@ -84,6 +88,7 @@ def merge_figure(name: str, sources: list[tuple[Path, dict]]) -> tuple[list[dict
     conv = [p["trainings_converged"] for p in parts if p.get("trainings_converged")]
     meta = {
         "scale": scales.pop(),
+        **({"variant": variant} if variant != DEFAULT_VARIANT else {}),
         "n_seeds": len(seeds),
         "seeds": seeds,
         **{k: sum(p.get(k) or 0 for p in parts) for k in PART_TOTALS},
