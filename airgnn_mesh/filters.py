@@ -23,13 +23,23 @@ powers of 2 (bitwise equal forward passes). Exported weights hold the plain taps
 node agents, the emulator and checkpoints never see ``theta``.
 
 The layers work on an edge list (gather/scatter), O(|E| F B) per shift, on any device, in
-float32 by default or float64. A shift uses either a realization drawn here from a
-``torch.Generator`` (training; one draw per minibatch or per sample) or an explicit
-realization given by the caller (the mesh's keyed draws), so both paths can be compared.
+float32 by default or float64 (the parameters' dtype and device follow ``.to()``). A shift
+uses either a realization drawn here from a ``torch.Generator`` (training; one draw per
+minibatch or per sample), an explicit realization given by the caller (the mesh's keyed
+draws), so both paths can be compared, or, with neither, the ideal channel (``S x``). Inputs
+are (B, N, F) or a single sample (N, F). The public API of these layers is
+``airgnn_mesh.nn`` (docs/api.md).
+
+The shift operator should have spectral norm ``||S||_2 <= 1`` (the paper's ``S = A /
+lambda_max(A)``, :meth:`Graph.normalized`): otherwise tap k grows as ``||S||^k``. A forward on
+a graph whose norm is above 1 warns once per graph (:class:`ShiftOperatorWarning`).
 """
 
 from __future__ import annotations
 
+import functools
+import sys
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -45,15 +55,30 @@ from .graph import Graph
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Architecture of an AirGNN."""
+    """Architecture of an AirGNN (eq. 7): L layers of F_l filters of order K, a per-node readout.
+
+    Args:
+        in_features: F0, values per node per sample.
+        hidden: (F_1, ..., F_L), the filters of each layer.
+        n_shifts: K, shifts per filter (taps k = 0..K).
+        nonlinearity: sigma of every layer, "relu" | "tanh" | "identity".
+        readout: C, outputs of a per-node linear readout shared by all nodes; None (the
+            default): no readout, the last layer's F_L features are the output.
+        output_nonlinearity: after the readout.
+        dtype: the parameters' dtype at construction ("float32" | "float64"); ``.to()`` changes it.
+
+    Example:
+        >>> ModelConfig(in_features=3, hidden=(16,), n_shifts=2, readout=4).feature_sizes()
+        [3]
+    """
 
     in_features: int = 1  # F0: values per node per sample (1 for source localization)
     hidden: tuple[int, ...] = (32, 32)  # F per layer (L = len(hidden)); paper: two layers of 32
     n_shifts: int = 5  # K: shifts per filter (taps k = 0..K); paper: order 5
     nonlinearity: str = "relu"  # paper: ReLU (source localization), tanh (flocking)
-    readout: int | None = 10  # C: per-node readout outputs (classes); None = last layer is output
+    readout: int | None = None  # C: per-node readout outputs; None = last layer is output (tasks set theirs)
     output_nonlinearity: str = "identity"  # after the readout
-    dtype: str = "float32"  # "float32" | "float64"
+    dtype: str = "float32"  # "float32" | "float64": the parameters' dtype at construction
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -87,6 +112,85 @@ def realization_to_torch(real: ch.Realization, device: Any, dtype: torch.dtype) 
     return ch.Realization(conv(real.edge_gain), conv(real.noise), conv(real.noise_scale))
 
 
+class ShiftOperatorWarning(UserWarning):
+    """A layer ran on a shift operator with spectral norm above 1 (module doc)."""
+
+
+SHIFT_NORM_TOLERANCE = 1e-6  # ||S||_2 <= 1 + this passes (a normalized graph is 1 up to rounding)
+
+
+def check_shift_operator(graph: Graph) -> float:
+    """Warn (:class:`ShiftOperatorWarning`, once per graph) when ``||S||_2 > 1``.
+
+    Uses the lower bound of :meth:`Graph.spectral_norm_bounds` (O(|E|) per power-iteration
+    step): a warning is never a false alarm. Returns that bound.
+    """
+    return graph.derived(("shift_operator_check",), lambda: _warn_if_norm_above_one(graph))
+
+
+def _warn_if_norm_above_one(graph: Graph) -> float:
+    lower, _ = graph.spectral_norm_bounds()
+    if lower > 1.0 + SHIFT_NORM_TOLERANCE:
+        warnings.warn(
+            f"shift operator has spectral norm ||S||_2 >= {lower:.4g} > 1: the k-th shift grows as ||S||^k; "
+            "normalize the graph: graph = graph.normalized() (S / lambda_max)",
+            ShiftOperatorWarning,
+            stacklevel=_caller_stacklevel(),
+        )
+    return lower
+
+
+def _caller_stacklevel() -> int:
+    """The ``stacklevel`` of the first frame outside this package and torch (the user's call)."""
+    frame, level = sys._getframe(1), 1  # frame 1: the function that calls warnings.warn (level 1)
+    while frame is not None and frame.f_globals.get("__name__", "").startswith(("airgnn_mesh", "torch")):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def _unbatched(x: torch.Tensor, name: str = "input") -> bool:
+    """True for a single sample (N, F) (the caller adds and removes the batch dimension)."""
+    if x.dim() not in (2, 3):
+        raise ValueError(f"{name} must have shape (B, N, F) or (N, F), got {tuple(x.shape)}")
+    return x.dim() == 2
+
+
+def ideal_realization(graph: Graph, device: Any, dtype: torch.dtype) -> ch.Realization:
+    """The identity channel of one shift: gain 1 on every edge, no noise (``S x``)."""
+    ones = torch.ones((1, graph.n_edges, 1), device=device, dtype=dtype)
+    return ch.Realization(ones, None, None)
+
+
+def draw_shift_realizations(
+    draw: ChannelDraw, graph: Graph, batch: int, n_features: int, n_shifts: int, device: Any, dtype: torch.dtype
+) -> list[ch.Realization]:
+    """``n_shifts`` fresh realizations of ``draw`` for frames of ``n_features`` values, in draw order."""
+    return [
+        ch.draw_realization_torch(
+            draw.generator, graph, draw.channel, batch, n_features, draw.per_sample, device=device, dtype=dtype
+        )
+        for _ in range(n_shifts)
+    ]
+
+
+def shift_realizations(
+    draw: ChannelDraw | None, graph: Graph, batch: int, n_features: int, n_shifts: int, device: Any, dtype: torch.dtype
+) -> list[ch.Realization]:
+    """The realizations of one filter's K shifts: drawn from ``draw``, or ideal when it is None or ideal."""
+    if draw is None or draw.channel.is_ideal:
+        return [ideal_realization(graph, device, dtype)] * n_shifts
+    return draw_shift_realizations(draw, graph, batch, n_features, n_shifts, device, dtype)
+
+
+def shift_taps(x: torch.Tensor, shifts: Sequence[Any]) -> torch.Tensor:
+    """Taps ``[z^(0), ..., z^(K)]`` with ``z^(0) = x``, ``z^(k) = shifts[k-1](z^(k-1))`` (eq. 4),
+    stacked: (B, N, F) -> (B, N, K+1, F). A shift is any function (B, N, F) -> (B, N, F)."""
+    z = [x]
+    for shift in shifts:
+        z.append(shift(z[-1]))
+    return torch.stack(z, dim=-2)
+
+
 def precondition_gain(train_channel: ch.ChannelConfig, precondition: bool = True, graph: Graph | None = None) -> float:
     """The ``tap_gain`` of a training: the training channel's mean effective gain E[g]
     (:func:`airgnn_mesh.channel.mean_effective_gain`) with ``train.precondition``, else 1."""
@@ -104,15 +208,69 @@ def tap_divisors(tap_gain: float, n_shifts: int) -> np.ndarray:
     return out
 
 
+class AirGSO(nn.Module):
+    """One graph shift over the air (AirGSO, eq. 5): ``y = S_air x + n``, no parameters.
+
+    ``[S_air x]_i = sum_{j -> i} w_ij g_ij x_j`` (node i's AirComp sum of its neighbours' frames;
+    ``g`` the realized effective gains), ``n_i = noise_std_i z_i`` at the channel's SNR
+    (:mod:`airgnn_mesh.channel`). Ideal channel (the default): ``y = S x``.
+
+    Args of ``forward(x, graph, realization=None, tx_mask=None, draw=None)``:
+        x: the frames every node transmits, (B, N, F) or (N, F).
+        graph: :class:`Graph`, the shift operator S (its weights ``w``).
+        realization: an explicit :class:`airgnn_mesh.channel.Realization` (torch tensors), or
+        draw: a :class:`ChannelDraw` to draw one from; neither: the ideal channel.
+        tx_mask: optional (N,) 0/1, 0 for a node that does not transmit.
+    Shapes:
+        (B, N, F) -> (B, N, F); (N, F) -> (N, F).
+
+    Example:
+        >>> g = Graph.from_edge_index([[0, 1], [1, 0]], num_nodes=2)
+        >>> AirGSO()(torch.tensor([[1.0], [2.0]]), g).tolist()
+        [[2.0], [1.0]]
+    """
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        graph: Graph,
+        realization: ch.Realization | None = None,
+        tx_mask: torch.Tensor | None = None,
+        draw: ChannelDraw | None = None,
+    ) -> torch.Tensor:
+        single = _unbatched(x)
+        xb = x[None] if single else x
+        if xb.shape[1] != graph.n_nodes:
+            raise ValueError(f"input has {xb.shape[1]} nodes, the graph {graph.n_nodes}")
+        check_shift_operator(graph)
+        if realization is None:
+            (realization,) = shift_realizations(draw, graph, xb.shape[0], xb.shape[2], 1, xb.device, xb.dtype)
+        y = ch.apply(xb, realization, graph, tx_mask)
+        return y[0] if single else y
+
+
 class AirGF(nn.Module):
-    """A bank of AirGFs with a pointwise nonlinearity: one AirGNN layer (eq. 7).
+    """A bank of AirGFs with a pointwise nonlinearity: one AirGNN layer (eq. 4, 6-7).
+
+    ``z^(0) = x``, ``z^(k) = S_air^(k) z^(k-1) + n^(k)`` (K shifts, :class:`AirGSO`), then per node
+    ``x'_f = sigma(sum_g sum_k alpha_k^{fg} z_g^(k) + b_f)``.
 
     Args:
         in_features: F_in. out_features: F_out. n_shifts: K. nonlinearity: "relu" | "tanh" | "identity".
+        dtype: of the parameters at construction (``.to()`` changes it; inputs are cast to it).
         tap_gain: c > 0, the training channel's mean effective gain; the trained parameter
             ``taps`` is theta and the filter uses ``alpha_k = theta_k / c^k`` (module doc).
+    Args of ``forward(x, graph, realizations=None, tx_mask=None, draw=None)``:
+        realizations: K explicit realizations, one per shift; or draw: a :class:`ChannelDraw`;
+        neither: the ideal channel. tx_mask: (N,) 0/1, or a list of K such masks.
     Shapes:
-        input (B, N, F_in) -> output (B, N, F_out); taps (K+1, F_in, F_out); bias (F_out,).
+        input (B, N, F_in) -> output (B, N, F_out), or (N, F_in) -> (N, F_out);
+        taps (K+1, F_in, F_out); bias (F_out,).
+
+    Example:
+        >>> g = Graph.from_edge_index([[0, 1, 1, 2], [1, 0, 2, 1]], num_nodes=3).normalized()
+        >>> AirGF(2, 8, n_shifts=3)(torch.randn(3, 2), g).shape
+        torch.Size([3, 8])
     """
 
     def __init__(
@@ -159,10 +317,11 @@ class AirGF(nn.Module):
         gain = "" if self.tap_gain == 1.0 else f", tap_gain={self.tap_gain:.4g}"
         return f"AirGF({self.taps.shape[1]}, {self.taps.shape[2]}, K={self.n_shifts}, {self.nonlinearity}{gain})"
 
-    def shifted(
-        self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization], tx_mask: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """Taps ``[z^(0), ..., z^(K)]`` stacked: (B, N, F_in) -> (B, N, K+1, F_in) (eq. 4).
+    def shift_functions(
+        self, graph: Graph, realizations: Sequence[ch.Realization], tx_mask: Any = None
+    ) -> list[functools.partial]:
+        """The K shifts of this layer as functions (B, N, F_in) -> (B, N, F_in): shift k is
+        ``channel.apply`` with ``realizations[k]`` (eq. 4-5).
 
         ``tx_mask``: (N,) 0/1 for every shift, or a list of K such masks (or None), one per shift.
         """
@@ -171,24 +330,57 @@ class AirGF(nn.Module):
         masks = list(tx_mask) if isinstance(tx_mask, (list, tuple)) else [tx_mask] * self.n_shifts
         if len(masks) != self.n_shifts:
             raise ValueError(f"{self!r} needs {self.n_shifts} per-shift masks, got {len(masks)}")
-        z = [x]
-        for real, mask in zip(realizations, masks):
-            z.append(ch.apply(z[-1], real, graph, mask))  # (B, N, F_in)
-        return torch.stack(z, dim=-2)  # (B, N, K+1, F_in)
+        return [functools.partial(ch.apply, realization=r, graph=graph, tx_mask=m) for r, m in zip(realizations, masks)]
 
-    def forward(
+    def shifted(
         self, x: torch.Tensor, graph: Graph, realizations: Sequence[ch.Realization], tx_mask: torch.Tensor | None = None
     ) -> torch.Tensor:
+        """Taps ``[z^(0), ..., z^(K)]`` stacked: (B, N, F_in) -> (B, N, K+1, F_in) (eq. 4).
+
+        ``tx_mask``: (N,) 0/1 for every shift, or a list of K such masks (or None), one per shift.
+        """
+        return shift_taps(x, self.shift_functions(graph, realizations, tx_mask))
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        graph: Graph,
+        realizations: Sequence[ch.Realization] | None = None,
+        tx_mask: torch.Tensor | None = None,
+        draw: ChannelDraw | None = None,
+    ) -> torch.Tensor:
+        single = _unbatched(x)
+        xb = (x[None] if single else x).to(self.taps.dtype)
+        if xb.shape[1:] != (graph.n_nodes, self.taps.shape[1]):
+            raise ValueError(
+                f"input must have shape (B, {graph.n_nodes}, {self.taps.shape[1]}) or "
+                f"({graph.n_nodes}, {self.taps.shape[1]}), got {tuple(x.shape)}"
+            )
+        check_shift_operator(graph)
+        if realizations is None:
+            realizations = shift_realizations(draw, graph, xb.shape[0], xb.shape[2], self.n_shifts, xb.device, xb.dtype)
+        out = self.combine(self.shifted(xb, graph, realizations, tx_mask))  # (B, N, F_out)
+        return out[0] if single else out
+
+    def combine(self, taps: torch.Tensor) -> torch.Tensor:
+        """The local half (eq. 6-7): ``sigma(sum_g sum_k alpha_k^{fg} z_g^(k) + b_f)``,
+        (B, N, K+1, F_in) -> (B, N, F_out)."""
         alpha = local.LayerWeights(self.effective_taps, self.bias, self.nonlinearity)
-        return local.finish_layer(self.shifted(x, graph, realizations, tx_mask), alpha)  # (B, N, F_out)
+        return local.finish_layer(taps, alpha)
 
 
 @dataclass
 class ChannelDraw:
-    """How :class:`AirGNN` draws realizations when none are given.
+    """How a layer draws its channel realizations when none are given.
 
-    ``per_sample``: one draw per sample (evaluation) instead of one per minibatch (the
-    paper's training: AirGSO batch size 1, Alg. 4).
+    Args:
+        channel: the :class:`airgnn_mesh.channel.ChannelConfig` to draw from.
+        generator: a ``torch.Generator`` on the input's device (the draws' only randomness).
+        per_sample: one draw per sample (evaluation) instead of one per minibatch (the
+            paper's training: AirGSO batch size 1, Alg. 4).
+
+    Example:
+        >>> draw = ChannelDraw(ch.ChannelConfig(beta=1.0, snr_db=20.0), torch.Generator().manual_seed(0))
     """
 
     channel: ch.ChannelConfig
@@ -199,11 +391,24 @@ class ChannelDraw:
 class AirGNN(nn.Module):
     """L AirGF layers and a per-node readout shared by all nodes (eq. 7; decentralized).
 
-    No layer gathers the graph at one node: every operation is a shift over the edges
+    ``x_l = sigma(sum_k A_lk z_l^(k))`` layer by layer (:class:`AirGF`), from ``x_0 = input_scale x``,
+    then every node applies the readout ``y_i = rho(x_{L,i} W + b) * output_scale``. No layer
+    gathers the graph at one node: every operation is a shift over the edges
     (``channel.apply``) or local to a node (``airgnn_mesh.local``).
 
-    Shapes: input (B, N, F0) raw node values -> output (B, N, C) (C = readout or F_L).
-    ``tap_gain``: every layer's preconditioning constant c (see :class:`AirGF`; 1 = none).
+    Args:
+        cfg: the :class:`ModelConfig`.
+        input_scale, output_scale: local constants every node multiplies its input / output by.
+        tap_gain: every layer's preconditioning constant c (see :class:`AirGF`; 1 = none).
+    Args of ``forward(x, graph, draw=None, realizations=None, tx_mask=None)``: see :meth:`forward`.
+    Shapes:
+        input (B, N, F0) raw node values -> output (B, N, C) (C = readout or F_L); (N, F0) -> (N, C).
+
+    Example:
+        >>> g = Graph.from_edge_index([[0, 1, 1, 2], [1, 0, 2, 1]], num_nodes=3).normalized()
+        >>> model = AirGNN(ModelConfig(in_features=2, hidden=(8, 8), n_shifts=3, readout=4))
+        >>> model(torch.randn(5, 3, 2), g).shape
+        torch.Size([5, 3, 4])
     """
 
     def __init__(
@@ -228,28 +433,15 @@ class AirGNN(nn.Module):
 
     @property
     def dtype(self) -> torch.dtype:
-        return self.cfg.torch_dtype
+        """The parameters' dtype: ``cfg.dtype`` at construction, then whatever ``.to()`` made it."""
+        return self.layers[0].taps.dtype
 
     def draw_realizations(self, draw: ChannelDraw, graph: Graph, batch: int, device: Any) -> list[list[ch.Realization]]:
         """Fresh realizations for every (layer, shift): a list of L lists of K."""
-        out = []
-        for f_in in self.cfg.feature_sizes():
-            out.append(
-                [
-                    ch.draw_realization_torch(
-                        draw.generator,
-                        graph,
-                        draw.channel,
-                        batch,
-                        f_in,
-                        draw.per_sample,
-                        device=device,
-                        dtype=self.dtype,
-                    )
-                    for _ in range(self.cfg.n_shifts)
-                ]
-            )
-        return out
+        return [
+            draw_shift_realizations(draw, graph, batch, f_in, self.cfg.n_shifts, device, self.dtype)
+            for f_in in self.cfg.feature_sizes()
+        ]
 
     def forward(
         self,
@@ -262,24 +454,48 @@ class AirGNN(nn.Module):
         """Run the AirGNN over a drawn channel (``draw``) or explicit ``realizations[l][k]``.
 
         With neither, the channel is ideal (``S x``, no noise).
+
+        Args:
+            x: raw node values, (B, N, F0) or one sample (N, F0); cast to :attr:`dtype`.
+            graph: :class:`Graph` (the shift operator S, ``||S||_2 <= 1``).
+            draw: a :class:`ChannelDraw` (fresh realizations for every layer and shift).
+            realizations: explicit realizations, L lists of K (e.g. :func:`keyed_realizations`).
+            tx_mask: (N,) 0/1, 0 for a node silenced in every round; or one per layer (a list of
+                L masks, each (N,) or a list of K).
+        Returns:
+            (B, N, C), or (N, C) for an (N, F0) input.
         """
-        if x.dim() != 3 or x.shape[1] != graph.n_nodes or x.shape[2] != self.cfg.in_features:
+        single = _unbatched(x)
+        xb = x[None] if single else x
+        if xb.shape[1] != graph.n_nodes or xb.shape[2] != self.cfg.in_features:
             raise ValueError(
-                f"input must have shape (B, {graph.n_nodes}, {self.cfg.in_features}), got {tuple(x.shape)}"
+                f"input must have shape (B, {graph.n_nodes}, {self.cfg.in_features}) or "
+                f"({graph.n_nodes}, {self.cfg.in_features}), got {tuple(x.shape)}"
             )
+        check_shift_operator(graph)
         if realizations is None:
             if draw is None or draw.channel.is_ideal:
-                realizations = ideal_realizations(self.cfg, graph, x.shape[0], x.device, self.dtype)
+                realizations = ideal_realizations(self.cfg, graph, xb.shape[0], xb.device, self.dtype)
             else:
-                realizations = self.draw_realizations(draw, graph, x.shape[0], x.device)
+                realizations = self.draw_realizations(draw, graph, xb.shape[0], xb.device)
         if len(realizations) != len(self.layers):
             raise ValueError(f"need realizations for {len(self.layers)} layers, got {len(realizations)}")
-        h = x.to(self.dtype) * self.input_scale
         masks = list(tx_mask) if isinstance(tx_mask, (list, tuple)) else [tx_mask] * len(self.layers)
         if len(masks) != len(self.layers):
             raise ValueError(f"need tx masks for {len(self.layers)} layers, got {len(masks)}")
-        for layer, reals, mask in zip(self.layers, realizations, masks):
-            h = layer(h, graph, reals, mask)  # (B, N, F_l)
+        shifts = [
+            layer.shift_functions(graph, reals, mask) for layer, reals, mask in zip(self.layers, realizations, masks)
+        ]
+        out = self.forward_shifts(xb, shifts)  # (B, N, C)
+        return out[0] if single else out
+
+    def forward_shifts(self, x: torch.Tensor, shifts: Sequence[Sequence[Any]]) -> torch.Tensor:
+        """The model with explicit shift functions: ``shifts[l][k]`` maps (B, N, F_l) to
+        ``z^(k+1)`` of layer l (eq. 4); the rest is :meth:`forward`'s computation.
+        (B, N, F0) -> (B, N, C). :class:`airgnn_mesh.export.IdealAirGNN` passes an ideal shift."""
+        h = x.to(self.dtype) * self.input_scale
+        for layer, layer_shifts in zip(self.layers, shifts):
+            h = layer.combine(shift_taps(h, layer_shifts))  # (B, N, F_l)
         return local.finish_output(h, self)  # (B, N, C)
 
     # ---- export to the numpy form the nodes run -----------------------------------------
@@ -308,8 +524,7 @@ def ideal_realizations(
     cfg: ModelConfig, graph: Graph, batch: int, device: Any, dtype: torch.dtype
 ) -> list[list[ch.Realization]]:
     """The identity channel for every (layer, shift): gain 1 on every edge, no noise."""
-    ones = torch.ones((1, graph.n_edges, 1), device=device, dtype=dtype)
-    real = ch.Realization(ones, None, None)
+    real = ideal_realization(graph, device, dtype)
     return [[real] * cfg.n_shifts for _ in cfg.hidden]
 
 

@@ -6,6 +6,12 @@ connected to node i). The canonical order sorts edges by (receiver, sender); the
 draws follow it (see ``airgnn_mesh.channel``), so every process that holds the same graph
 draws the same realization. A graph may be a disjoint union of per-sample graphs
 (``node_group``), which is how time-varying topologies are batched.
+
+A graph comes from an edge list (:meth:`Graph.from_edges`), a PyG-style ``edge_index``
+(:meth:`Graph.from_edge_index`, row 0 the source j, row 1 the target i) or a dense shift
+operator (:meth:`Graph.from_dense`). No graph holds a self-loop: over the air a node cannot
+receive its own transmission (it is half-duplex), so the AirGSO sums the neighbours only and a
+node's own value enters each filter as the k = 0 tap.
 """
 
 from __future__ import annotations
@@ -70,7 +76,7 @@ class Graph:
         if s.size and (s.min() < 0 or r.min() < 0 or s.max() >= n_nodes or r.max() >= n_nodes):
             raise ValueError(f"edge endpoint out of range [0, {n_nodes})")
         if np.any(s == r):
-            raise ValueError(f"self-loop on node {int(s[s == r][0])}: the air carries no link to oneself")
+            raise ValueError(self_loop_message(int(s[s == r][0])))
         if not np.all(np.isfinite(w)):
             raise ValueError("edge weights must be finite")
         order = np.lexsort((s, r))
@@ -79,7 +85,7 @@ class Graph:
             dup = (s[1:] == s[:-1]) & (r[1:] == r[:-1])
             if np.any(dup):
                 i = int(np.argmax(dup))
-                raise ValueError(f"duplicate edge {int(s[i])}->{int(r[i])}")
+                raise ValueError(f"duplicate edge {int(s[i])}->{int(r[i])} (merge parallel edges into one weight)")
         pos = None
         if positions is not None:
             pos = np.asarray(positions, dtype=np.float64)
@@ -96,14 +102,50 @@ class Graph:
 
     @classmethod
     def from_dense(cls, matrix: Any, positions: Any = None) -> Graph:
-        """From a dense shift operator S (N, N): edge j->i for every ``S[i, j] != 0``, i != j."""
+        """From a dense shift operator S (N, N): edge j -> i for every ``S[i, j] != 0``.
+
+        Refuses a nonzero diagonal (a self-loop, see the module doc).
+
+        Example:
+            >>> Graph.from_dense([[0.0, 0.5], [0.5, 0.0]]).to_edge_index()[0].tolist()
+            [[1, 0], [0, 1]]
+        """
         m = np.asarray(matrix, dtype=np.float64)
         if m.ndim != 2 or m.shape[0] != m.shape[1]:
             raise ValueError(f"shift operator must be square, got shape {m.shape}")
-        off = m.copy()
-        np.fill_diagonal(off, 0.0)
-        r, s = np.nonzero(off)
-        return cls.from_edges(m.shape[0], s, r, off[r, s], positions)
+        diag = np.flatnonzero(np.diag(m))
+        if diag.size:
+            raise ValueError(self_loop_message(int(diag[0]), f"S[{int(diag[0])}, {int(diag[0])}] != 0"))
+        r, s = np.nonzero(m)
+        return cls.from_edges(m.shape[0], s, r, m[r, s], positions)
+
+    @classmethod
+    def from_edge_index(cls, edge_index: Any, num_nodes: int, edge_weight: Any = None, positions: Any = None) -> Graph:
+        """From a PyG-style ``edge_index`` (2, E): row 0 the source j, row 1 the target i (j -> i).
+
+        ``edge_weight[e]`` is ``[S]_{i, j}`` of edge e (default 1: then normalize, see
+        :meth:`normalized`). numpy arrays or torch tensors (any device; copied to numpy).
+
+        Args:
+            edge_index: (2, E) integers, each in [0, num_nodes).
+            num_nodes: N.
+            edge_weight: optional (E,) finite floats.
+            positions: optional (N, 2) node positions (for path loss).
+        Returns:
+            the graph in canonical order (edges sorted by (target, source)).
+
+        Example:
+            >>> g = Graph.from_edge_index([[0, 1, 1, 2], [1, 0, 2, 1]], num_nodes=3).normalized()
+            >>> g.n_edges, round(g.lambda_max(), 12)
+            (4, 1.0)
+        """
+        ei = _numpy_of(edge_index)
+        if ei.ndim != 2 or ei.shape[0] != 2:
+            raise ValueError(f"edge_index must have shape (2, E), got {ei.shape}")
+        if ei.size and ei.dtype.kind not in "iu":
+            raise ValueError(f"edge_index must hold integers, got dtype {ei.dtype}")
+        weight = None if edge_weight is None else _numpy_of(edge_weight)
+        return cls.from_edges(num_nodes, ei[0], ei[1], weight, _numpy_of(positions))
 
     @classmethod
     def disjoint_union(cls, graphs: Sequence[Graph]) -> Graph:
@@ -137,6 +179,12 @@ class Graph:
         m = np.zeros((self.n_nodes, self.n_nodes))
         m[self.receivers, self.senders] = self.weights
         return m
+
+    def to_edge_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """The edges as PyG's ``(edge_index, edge_weight)``: (2, E) int64 (row 0 source j, row 1
+        target i) and (E,) float64 ``[S]_{i, j}``, in canonical order (sorted by target).
+        ``torch.from_numpy`` turns either into a tensor."""
+        return np.stack([self.senders, self.receivers]), self.weights.copy()
 
     def adjacency(self) -> np.ndarray:
         """0/1 adjacency, shape (N, N)."""
@@ -232,6 +280,37 @@ class Graph:
             return float(np.max(np.abs(vals)))
         return float(np.max(np.abs(np.linalg.eigvals(m))))
 
+    def spectral_norm_bounds(self, n_iter: int = 30) -> tuple[float, float]:
+        """Bounds ``(lower, upper)`` on the spectral norm ``||S||_2`` (largest singular value),
+        from the edge list only (O(n_iter |E|), no dense matrix).
+
+        ``lower``: the largest ``||S v||`` over ``n_iter`` power-iteration steps on ``S^T S`` from a
+        fixed start ``v`` (``||v|| = 1``): a lower bound at every step, converging to ``||S||_2``.
+        ``upper``: ``min(sqrt(||S||_1 ||S||_inf), ||S||_F)``. Cached per ``n_iter``.
+        """
+        return self.derived(("spectral_norm_bounds", int(n_iter)), lambda: self._spectral_norm_bounds(int(n_iter)))
+
+    def _spectral_norm_bounds(self, n_iter: int) -> tuple[float, float]:
+        if self.n_edges == 0:
+            return 0.0, 0.0
+        n, s, r, w = self.n_nodes, self.senders, self.receivers, self.weights
+        row_sums = np.bincount(r, weights=np.abs(w), minlength=n)
+        col_sums = np.bincount(s, weights=np.abs(w), minlength=n)
+        upper = min(float(np.sqrt(row_sums.max() * col_sums.max())), float(np.sqrt(np.sum(w * w))))
+        v = np.random.default_rng(0).uniform(0.5, 1.5, n)  # a local generator: no global state
+        v /= np.linalg.norm(v)
+        lower = 0.0
+        for _ in range(n_iter):
+            u = np.bincount(r, weights=w * v[s], minlength=n)  # S v
+            norm_u = float(np.linalg.norm(u))
+            lower = max(lower, norm_u)
+            v = np.bincount(s, weights=w * u[r], minlength=n)  # S^T S v
+            norm_v = float(np.linalg.norm(v))
+            if norm_v == 0.0:
+                break
+            v /= norm_v
+        return min(lower, upper), upper
+
     def normalized(self) -> Graph:
         """S / lambda_max(S) (paper Sec. VII-A: S = A / lambda_max(A))."""
         lam = self.lambda_max()
@@ -271,6 +350,24 @@ class Graph:
             raise ValueError(f"graph arrays lack {exc.args[0]!r}") from None
         except TypeError as exc:  # e.g. n_nodes not a scalar
             raise ValueError(f"graph arrays are malformed: {exc}") from None
+
+
+def self_loop_message(node: int, what: str | None = None) -> str:
+    """The one-line reason a self-loop is refused (see the module doc)."""
+    return (
+        f"self-loop on node {node}{f' ({what})' if what else ''}: a node cannot receive its own over-the-air "
+        "transmission (half-duplex; the AirGSO sums neighbours only, and a node's own value enters each filter "
+        "as the k = 0 tap): remove self-loops (PyG: torch_geometric.utils.remove_self_loops)"
+    )
+
+
+def _numpy_of(values: Any) -> Any:
+    """A numpy view of a torch tensor (any device) or an array-like; None stays None (no torch import)."""
+    if values is None:
+        return None
+    if hasattr(values, "detach") and hasattr(values, "cpu"):
+        values = values.detach().cpu().numpy()
+    return np.asarray(values)
 
 
 # --------------------------------------------------------------------------------------------

@@ -61,7 +61,7 @@ def test_bad_task_mode_preset():
 
 def _save(tmp_path, small_graph):
     cfg = config.resolve("source-localization", "ideal", "quick", 0)
-    model = AirGNN(ModelConfig(hidden=(4,), n_shifts=2))
+    model = AirGNN(ModelConfig(hidden=(4,), n_shifts=2, readout=10))
     path = ck.save_checkpoint(tmp_path / "model.npz", cfg.to_dict(), small_graph, model.export_weights(version=3))
     return path, model
 
@@ -95,7 +95,7 @@ def test_corrupt_checkpoints_are_rejected(tmp_path, small_graph):
 
 
 def test_inconsistent_weights_are_rejected(small_graph):
-    model = AirGNN(ModelConfig(hidden=(4, 3), n_shifts=2))
+    model = AirGNN(ModelConfig(hidden=(4, 3), n_shifts=2, readout=10))
     arrays, header = ck.weights_to_arrays(model.export_weights())
     arrays["layer1/taps"] = np.zeros((3, 5, 3))  # F_in 5 does not follow layer 0's 4
     with pytest.raises(ck.CheckpointError, match="layer 1"):

@@ -49,6 +49,7 @@ def test_ideal_airgf_equals_polynomial_filter_bank(small_graph):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore::airgnn_mesh.filters.ShiftOperatorWarning")  # unit weights on purpose
 def test_explicit_realization_forward_equals_hand_computation(four_node_graph):
     """One AirGF, K = 2, one feature, on 4 nodes with given gains and noise."""
     g = four_node_graph
@@ -73,6 +74,7 @@ def test_explicit_realization_forward_equals_hand_computation(four_node_graph):
     np.testing.assert_allclose(out.detach().numpy()[0, :, 0], want, atol=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore::airgnn_mesh.filters.ShiftOperatorWarning")  # unit weights on purpose
 def test_node_outputs_depend_only_on_their_L_times_K_hop_neighbourhood():
     """Path of 12 nodes, L = 2, K = 1: node 0's output ignores inputs 3 or more hops away."""
     n = 12
@@ -137,7 +139,7 @@ def test_drawn_channel_per_sample_vs_per_batch(small_graph):
 
 
 def test_float32_default_float64_on_request_and_repr(small_graph):
-    m32 = _model(ModelConfig())
+    m32 = _model(ModelConfig(readout=10))
     m64 = _model(ModelConfig(dtype="float64"))
     assert m32.layers[0].taps.dtype == torch.float32 and m64.layers[0].taps.dtype == torch.float64
     assert repr(m32.layers[0]) == "AirGF(1, 32, K=5, relu)"
