@@ -293,18 +293,23 @@ class Graph:
     def _spectral_norm_bounds(self, n_iter: int) -> tuple[float, float]:
         if self.n_edges == 0:
             return 0.0, 0.0
-        n, s, r, w = self.n_nodes, self.senders, self.receivers, self.weights
-        row_sums = np.bincount(r, weights=np.abs(w), minlength=n)
-        col_sums = np.bincount(s, weights=np.abs(w), minlength=n)
+        from scipy.sparse import csr_matrix
+
+        n, w = self.n_nodes, self.weights
+        row_sums = np.bincount(self.receivers, weights=np.abs(w), minlength=n)
+        col_sums = np.bincount(self.senders, weights=np.abs(w), minlength=n)
         upper = min(float(np.sqrt(row_sums.max() * col_sums.max())), float(np.sqrt(np.sum(w * w))))
+        crow = np.r_[0, np.cumsum(np.bincount(self.receivers, minlength=n))]
+        s_op = csr_matrix((w, self.senders, crow), shape=(n, n))  # canonical order is CSR order
+        s_t = s_op.T.tocsr()
         v = np.random.default_rng(0).uniform(0.5, 1.5, n)  # a local generator: no global state
         v /= np.linalg.norm(v)
         lower = 0.0
         for _ in range(n_iter):
-            u = np.bincount(r, weights=w * v[s], minlength=n)  # S v
+            u = s_op @ v
             norm_u = float(np.linalg.norm(u))
             lower = max(lower, norm_u)
-            v = np.bincount(s, weights=w * u[r], minlength=n)  # S^T S v
+            v = s_t @ u  # S^T S v
             norm_v = float(np.linalg.norm(v))
             if norm_v == 0.0:
                 break

@@ -8,6 +8,7 @@ import dataclasses
 import doctest
 import importlib
 import json
+import re
 import subprocess
 import sys
 import warnings
@@ -227,6 +228,15 @@ def test_public_names_have_documented_equations_args_and_examples():
     assert "Example" in api.load_run.__doc__
     for name in api.__all__:
         assert getattr(api, name).__doc__ if callable(getattr(api, name)) else True, name
+
+
+def test_api_doc_code_blocks_run():
+    """docs/api.md's ```python blocks run as written (```py blocks need a trained run and are not run)."""
+    text = (REPO / "docs" / "api.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) >= 2
+    for block in blocks:
+        exec(compile(block, "docs/api.md", "exec"), {})
 
 
 def test_example_layer_in_own_loop_runs_and_learns():
