@@ -74,7 +74,18 @@ DENSE_MAX_NODES = 256  # apply() on numpy with one draw block: dense (N, N) prod
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ChannelConfig:
-    """What one AirGSO channel use does to a signal (see the module docstring)."""
+    """What one AirGSO channel use does to a signal (eq. 2-5, 8-14; the module docstring):
+    ``y_i = sum_{j -> i} w_ij g_ij x_j + noise_std_i z_i``.
+
+    Every field is documented where it is declared: the fading (``"ideal"``, ``"rayleigh"``
+    with scale ``beta``, ``"gaussian"`` with ``mu``, ``delta``), the noise (``snr_db``, inf:
+    none), truncated channel inversion (``csi``, ``gamma``, ``power``), path loss and how draws
+    are shared (``fading_block``, ``reciprocal``). :data:`IDEAL` is the identity channel.
+
+    Example:
+        >>> ChannelConfig(beta=2.0, snr_db=20.0, csi=True).describe()
+        'rayleigh(beta=2) csi(gamma=0.5) snr=20dB'
+    """
 
     fading: str = "rayleigh"  # "ideal" | "rayleigh" | "gaussian"
     beta: float = 1.0  # Rayleigh scale (paper's beta); E[h^2] = 2 beta^2
@@ -358,6 +369,13 @@ def draw_realization_torch(
     """Draw one shift's realization with torch (same distribution as :func:`draw_realization`).
 
     Used by training (speed, GPU). ``generator`` is a ``torch.Generator`` on ``device``.
+
+    Args:
+        graph: :class:`airgnn_mesh.graph.Graph`; cfg: the channel.
+        batch: B samples; n_features: F values per frame; per_sample: D = B if True else 1.
+        dtype: the tensors' dtype (default float32).
+    Returns:
+        a :class:`Realization` of torch tensors: gains (D, E, Fg), noise (B, N, F) or None.
     """
     import torch
 

@@ -391,10 +391,11 @@ class ChannelDraw:
 class AirGNN(nn.Module):
     """L AirGF layers and a per-node readout shared by all nodes (eq. 7; decentralized).
 
-    ``x_l = sigma(sum_k A_lk z_l^(k))`` layer by layer (:class:`AirGF`), from ``x_0 = input_scale x``,
-    then every node applies the readout ``y_i = rho(x_{L,i} W + b) * output_scale``. No layer
-    gathers the graph at one node: every operation is a shift over the edges
-    (``channel.apply``) or local to a node (``airgnn_mesh.local``).
+    ``x_l = sigma(sum_k sum_g alpha_{l,k}^{fg} z_{l,g}^(k) + b_l)``, with ``z_l^(k)`` the k-th
+    over-the-air shift of ``x_{l-1}`` (eq. 4, 7; :class:`AirGF`), from ``x_0 = input_scale * x``;
+    then every node applies the readout ``y_i = rho(x_{L,i} W + b) * output_scale`` (rho the
+    output nonlinearity). No layer gathers the graph at one node: every operation is a shift
+    over the edges (``channel.apply``) or local to a node (``airgnn_mesh.local``).
 
     Args:
         cfg: the :class:`ModelConfig`.

@@ -208,7 +208,10 @@ def test_readout_default_is_none_and_the_tasks_say_theirs(small_graph):
 
 
 # ---- docs ---------------------------------------------------------------------------------
-@pytest.mark.parametrize("module", ["airgnn_mesh.nn", "airgnn_mesh.filters", "airgnn_mesh.graph", "airgnn_mesh.export"])
+@pytest.mark.parametrize(
+    "module",
+    ["airgnn_mesh.nn", "airgnn_mesh.filters", "airgnn_mesh.graph", "airgnn_mesh.export", "airgnn_mesh.channel"],
+)
 def test_docstring_examples_run(module):
     import airgnn_mesh.nn as api
 
