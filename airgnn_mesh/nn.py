@@ -55,6 +55,7 @@ from .filters import (
     ideal_realizations,
     keyed_realizations,
     model_from_weights,
+    realization_to_torch,
 )
 from .graph import Graph
 
@@ -81,6 +82,7 @@ __all__ = [
     "load_run",
     "mean_effective_gain",
     "model_from_weights",
+    "realization_to_torch",
     "round_rng",
 ]
 

@@ -98,3 +98,20 @@ def test_onnx_file_computes_the_model(small_graph, tmp_path, method):
             got = ReferenceEvaluator(str(path)).run(None, {"x": x})[0]
         want = model(torch.as_tensor(x), small_graph).detach().numpy()
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_the_training_forward_does_not_export_hence_the_ideal_module(small_graph):
+    """Why IdealAirGNN exists (docs/api.md, README): torch.export fails on the training path's
+    sparse CSR product. Should a torch release trace it, this fails and the docs need a word."""
+    model = _model("float32")
+
+    class WithGraph(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.model(x, small_graph)
+
+    with pytest.raises(Exception, match="(?i)device|sparse|csr"):
+        torch.export.export(WithGraph(), (torch.zeros(2, 12, 2),))
