@@ -1,6 +1,6 @@
 """Run configuration: dataclass sections, TOML presets that hold only overrides, ``--set``.
 
-A run's config has the sections ``model`` (:class:`airgnn_mesh.filters.ModelConfig`),
+A run's config has the sections ``model`` (:class:`ModelConfig`),
 ``channel`` (:class:`airgnn_mesh.channel.ChannelConfig`), ``train`` (:class:`TrainConfig`) and
 ``data`` (the task's data config), plus ``task``, ``mode`` and ``seed``. Presets
 (``airgnn_mesh/presets/<task>-<preset>.toml``) override defaults; ``--set section.key=value``
@@ -18,6 +18,7 @@ from importlib import resources
 from typing import Any
 
 from .channel import IDEAL, ChannelConfig
+from .local import NONLINEARITIES
 from .tasks.flocking import FlockingConfig
 from .tasks.source_localization import SourceLocalizationConfig
 
@@ -43,6 +44,48 @@ LR_SCHEDULES = ("constant", "cosine")
 
 class ConfigError(ValueError):
     """A bad config key or value; the message names it."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of an AirGNN (the ``model`` section; torch-free: the torch layers are in
+    :mod:`airgnn_mesh.filters`, which re-exports this class)."""
+
+    in_features: int = 1  # F0: values per node per sample (1 for source localization)
+    hidden: tuple[int, ...] = (32, 32)  # F per layer (L = len(hidden)); paper: two layers of 32
+    n_shifts: int = 5  # K: shifts per filter (taps k = 0..K); paper: order 5
+    nonlinearity: str = "relu"  # paper: ReLU (source localization), tanh (flocking)
+    readout: int | None = 10  # C: per-node readout outputs (classes); None = last layer is output
+    output_nonlinearity: str = "identity"  # after the readout
+    dtype: str = "float32"  # "float32" | "float64"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.in_features < 1 or not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"model sizes must be >= 1, got in_features={self.in_features}, hidden={self.hidden}")
+        if self.n_shifts < 0:
+            raise ValueError(f"model.n_shifts must be >= 0, got {self.n_shifts}")
+        if self.nonlinearity not in NONLINEARITIES:
+            raise ValueError(f"model.nonlinearity must be one of {NONLINEARITIES}, got {self.nonlinearity!r}")
+        if self.output_nonlinearity not in NONLINEARITIES:
+            raise ValueError(
+                f"model.output_nonlinearity must be one of {NONLINEARITIES}, got {self.output_nonlinearity!r}"
+            )
+        if self.readout is not None and self.readout < 1:
+            raise ValueError(f"model.readout must be >= 1 or None, got {self.readout}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"model.dtype must be 'float32' or 'float64', got {self.dtype!r}")
+
+    @property
+    def torch_dtype(self) -> Any:
+        """``torch.float32`` or ``torch.float64`` (imports torch: only the torch side asks)."""
+        import torch
+
+        return torch.float64 if self.dtype == "float64" else torch.float32
+
+    def feature_sizes(self) -> list[int]:
+        """F_in of each layer: the frame size a node transmits in that layer's rounds."""
+        return [self.in_features, *self.hidden[:-1]]
 
 
 @dataclass(frozen=True)
@@ -87,8 +130,6 @@ class TrainConfig:
 
 
 def _section_types() -> dict[str, type]:
-    from .filters import ModelConfig
-
     return {"model": ModelConfig, "channel": ChannelConfig, "train": TrainConfig}
 
 

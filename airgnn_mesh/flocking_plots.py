@@ -116,6 +116,7 @@ def write_flocking_figures(
     import torch
 
     from .filters import model_from_weights
+    from .flocking_control import model_controller
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -130,7 +131,7 @@ def write_flocking_figures(
         pos0, vel0 = fl.split_initial_states(dcfg, cfg.seed, "test")
         model = model_from_weights(cfg.model, ck.weights)
         gen = torch.Generator().manual_seed(draw_seed)
-        t = fl.rollout(fl.model_controller(model, dcfg, test_ch, gen), pos0[:n_traj], vel0[:n_traj], dcfg)
+        t = fl.rollout(model_controller(model, dcfg, test_ch, gen), pos0[:n_traj], vel0[:n_traj], dcfg)
         trajs[label] = t
         curves[label] = t.velocity_variance_curve().mean(0)
     expert = fl.rollout(fl.expert_controller(dcfg), pos0[:n_traj], vel0[:n_traj], dcfg)

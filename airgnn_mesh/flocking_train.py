@@ -45,6 +45,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .config import RunConfig, channels_for_mode
 from .device import resolve_device
 from .filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
+from .flocking_control import model_controller
 from .graph import Graph
 from .tasks import flocking as fl
 
@@ -193,7 +194,7 @@ def rollout_metrics(
     pos0, vel0 = fl.split_initial_states(dcfg, run_cfg.seed, "test")
     pos0, vel0 = pos0[:n_traj], vel0[:n_traj]
     gen = torch.Generator().manual_seed(int(draw_seed))
-    traj = fl.rollout(fl.model_controller(model, dcfg, channel, gen), pos0, vel0, dcfg)
+    traj = fl.rollout(model_controller(model, dcfg, channel, gen), pos0, vel0, dcfg)
     expert = fl.rollout(fl.expert_controller(dcfg), pos0, vel0, dcfg)
     out = []
     for t in (traj, expert):
@@ -314,7 +315,7 @@ def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict
         p0, v0 = fl.initial_states(
             np.random.default_rng([seed, 1, fl.SPLIT_IDS["dagger"], rnd]), dcfg, dcfg.dagger_trajectories
         )
-        traj = fl.rollout(fl.model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
+        traj = fl.rollout(model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
         n = dcfg.n_robots
         train = StateSet.concat(
             train, states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), dcfg)

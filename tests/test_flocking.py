@@ -14,6 +14,7 @@ from airgnn_mesh import flocking_train as ft
 from airgnn_mesh.channel import ChannelConfig
 from airgnn_mesh.config import ConfigError, resolve
 from airgnn_mesh.filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights
+from airgnn_mesh.flocking_control import model_controller
 from airgnn_mesh.tasks import flocking as fl
 
 SMALL = fl.FlockingConfig(
@@ -183,13 +184,11 @@ def _trained_like_model(dtype="float32"):
 def test_rollout_deterministic_given_seed():
     model = _trained_like_model()
     pos0, vel0 = fl.initial_states(np.random.default_rng(5), SMALL, 2)
-    ideal = [fl.rollout(fl.model_controller(model, SMALL), pos0, vel0, SMALL, n_steps=8) for _ in range(2)]
+    ideal = [fl.rollout(model_controller(model, SMALL), pos0, vel0, SMALL, n_steps=8) for _ in range(2)]
     np.testing.assert_array_equal(ideal[0].pos, ideal[1].pos)
     ch = ChannelConfig(beta=1.5, snr_db=10.0)
     runs = [
-        fl.rollout(
-            fl.model_controller(model, SMALL, ch, torch.Generator().manual_seed(s)), pos0, vel0, SMALL, n_steps=8
-        )
+        fl.rollout(model_controller(model, SMALL, ch, torch.Generator().manual_seed(s)), pos0, vel0, SMALL, n_steps=8)
         for s in (9, 9, 10)
     ]
     np.testing.assert_array_equal(runs[0].vel, runs[1].vel)
@@ -203,7 +202,7 @@ def test_keyed_rollout_matches_explicit_realizations():
     model = _trained_like_model("float64")
     ch = ChannelConfig(beta=1.0, snr_db=20.0)
     pos0, vel0 = fl.initial_states(np.random.default_rng(6), SMALL, 1)
-    traj = fl.rollout(fl.model_controller(model, SMALL, ch, keyed_seed=11), pos0, vel0, SMALL, n_steps=3)
+    traj = fl.rollout(model_controller(model, SMALL, ch, keyed_seed=11), pos0, vel0, SMALL, n_steps=3)
     world = fl.World(SMALL)
     s = fl.FlockState(pos0[0], vel0[0])
     for t in range(3):

@@ -19,7 +19,7 @@ emulator state machines, frames encoded/decoded, no Zenoh) and over the Zenoh pr
 
 The centralized comparison (:func:`centralized_rollout`) is the float64 torch model of the
 same weights on the same keyed draws ``channel.round_rng(seed, inference, layer, shift)``
-(``flocking.model_controller(..., keyed_seed=seed)``, its step t shifted to the mesh's
+(``flocking_control.model_controller(..., keyed_seed=seed)``, its step t shifted to the mesh's
 inference id), so the two trajectories must agree to float rounding.
 """
 
@@ -176,9 +176,10 @@ def centralized_rollout(
     Returns (trajectories (M = 1), raw model outputs (T, N, 2) m/s^2).
     """
     from ..filters import model_from_weights
+    from ..flocking_control import model_controller
 
     model = model_from_weights(model_config_of(weights, "float64"), weights)
-    inner = fl.model_controller(model, cfg, None if channel.is_ideal else channel, keyed_seed=int(seed))
+    inner = model_controller(model, cfg, None if channel.is_ideal else channel, keyed_seed=int(seed))
     raw: list[np.ndarray] = []
 
     def control(p: np.ndarray, v: np.ndarray, t: int) -> np.ndarray:

@@ -39,7 +39,9 @@ Metrics (exact definitions)
 * minimum distance: ``min_{t, i != j} |r_i(t) - r_j(t)|`` over a trajectory (m); results
   report the minimum over the test trajectories and the mean of the per-trajectory minima.
 
-The world API the mesh's world simulator needs is :class:`World`: ``features(state)``,
+numpy only: the controller that runs an AirGNN on these features is
+:func:`airgnn_mesh.flocking_control.model_controller`. The world API the mesh's world
+simulator needs is :class:`World`: ``features(state)``,
 ``graph(state)``, ``step(state, accel)``, ``expert(state)``, ``initial_states(rng, m)``.
 """
 
@@ -47,7 +49,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -353,43 +354,6 @@ def expert_controller(cfg: FlockingConfig) -> Controller:
 def batch_graph(pos: np.ndarray, cfg: FlockingConfig) -> Graph:
     """Disjoint union of the M communication graphs of ``pos`` (M, N, 2) (one group per swarm)."""
     return Graph.disjoint_union([comm_graph(p, cfg) for p in pos])
-
-
-def model_controller(
-    model: Any, cfg: FlockingConfig, channel: Any = None, generator: Any = None, keyed_seed: int | None = None
-) -> Controller:
-    """A controller running an AirGNN on the local features over ``channel``, drawn per step.
-
-    Every step the M swarms' graphs are joined (:func:`batch_graph`) and the model runs once on
-    input (1, M*N, 6). Draws: from ``generator`` (a ``torch.Generator``; fresh per step, per
-    link, per shift, independent across swarms), or -- with ``keyed_seed`` and M = 1 -- the
-    mesh's keyed draws ``round_rng(keyed_seed, t, layer, shift)`` (``filters.keyed_realizations``)
-    so a decentralized rollout can be compared draw for draw. ``channel=None``: ideal.
-    The model maps raw features to accelerations in m/s^2 (its output_scale).
-    """
-    import torch
-
-    from ..filters import ChannelDraw, keyed_realizations
-
-    def control(pos: np.ndarray, vel: np.ndarray, t: int) -> np.ndarray:
-        m, n, _ = pos.shape
-        graph = batch_graph(pos, cfg)
-        x = torch.as_tensor(local_features(pos, vel, cfg.comm_radius_m).reshape(1, m * n, 6), dtype=model.dtype)
-        with torch.no_grad():
-            if channel is None or channel.is_ideal:
-                out = model(x, graph)
-            elif keyed_seed is not None:
-                if m != 1:
-                    raise ValueError(f"keyed draws need one swarm per rollout, got {m}")
-                reals = keyed_realizations(model.cfg, graph, channel, keyed_seed, t, 1)
-                out = model(x, graph, realizations=reals)
-            else:
-                if generator is None:
-                    raise ValueError("a noisy channel needs a torch.Generator (or keyed_seed)")
-                out = model(x, graph, draw=ChannelDraw(channel, generator, per_sample=True))
-        return out.reshape(m, n, -1).double().numpy()
-
-    return control
 
 
 SPLIT_IDS = {"train": 0, "val": 1, "test": 2, "dagger": 3}  # the data splits' keys in the seed
