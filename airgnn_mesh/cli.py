@@ -39,8 +39,20 @@ class Parser(argparse.ArgumentParser):
 
 
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default="source-localization", help="source-localization | flocking")
-    p.add_argument("--preset", default="quick", help="quick | paper (TOML overrides in airgnn_mesh/presets)")
+    p.add_argument("--task", default=None, help="source-localization (default) | flocking | own-data (see --data)")
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="FILE.npz",
+        help="train on your own graph and node data (task own-data; format: docs/own-data.md)",
+    )
+    p.add_argument("--preset", default=None, help="quick (default) | paper (TOML overrides in airgnn_mesh/presets)")
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE.toml",
+        help="a full or partial config in the preset format; flags and --set override it",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -49,13 +61,36 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override a config value, e.g. --set channel.beta=1.5 (repeatable)",
     )
-    p.add_argument("--seed", type=int, default=0, help="run seed: graph, data, init, channel draws (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="run seed: graph, data, init, channel draws (default 0)")
     p.add_argument(
         "--threads",
         type=int,
         default=None,
         help="torch CPU threads (default: torch's choice); use 1 when several jobs share the cores",
     )
+
+
+def _config_sources(args: argparse.Namespace) -> tuple[dict, str, str, int, dict]:
+    """(config file, task, preset, seed, section overrides) from --config, --task, --data,
+    --preset, --seed and --set: a flag beats the file, --set beats both."""
+    file = config.load_config_file(args.config) if args.config else {}
+    task = args.task or file.get("task") or ("own-data" if args.data else "source-localization")
+    if args.data is not None and task != "own-data":
+        raise UsageError(f"--data trains on your own data (task own-data), not task {task}")
+    preset = args.preset or file.get("preset") or "quick"
+    seed = args.seed if args.seed is not None else file.get("seed", 0)
+    overrides = config.merge_overrides(file, config.parse_set(args.overrides))
+    if args.data is not None:
+        overrides.setdefault("data", {})["path"] = args.data
+    return file, task, preset, seed, overrides
+
+
+def _run_config(args: argparse.Namespace) -> config.RunConfig:
+    file, task, preset, seed, overrides = _config_sources(args)
+    mode = args.mode or file.get("mode")
+    if mode is None:
+        raise UsageError("the following arguments are required: --mode (or mode = ... in --config)")
+    return config.resolve(task, mode, preset, seed, overrides)
 
 
 def _set_threads(n: int | None) -> None:
@@ -76,11 +111,13 @@ def _print_json(obj: Any) -> None:
 
 # ---- train ------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
+    from .runs import check_out_dir
     from .train import train_run
 
-    cfg = config.resolve(args.task, args.mode, args.preset, args.seed, config.parse_set(args.overrides))
+    cfg = _run_config(args)
     _set_threads(args.threads)
     out = Path(args.out)
+    check_out_dir(out, args.force)
     if args.publish_to is None:
         metrics = train_run(cfg, out, progress=not args.quiet)
     else:
@@ -97,16 +134,14 @@ def _train_publishing(cfg, out: Path, args: argparse.Namespace) -> dict:
     """Train, publishing each new best model to the running mesh of ``--publish-to``."""
     from .train import train_run
 
-    if cfg.task != "source-localization":
-        raise UsageError(f"--publish-to supports the source-localization task only, got --task {cfg.task}")
     log = sys.stderr if args.json else sys.stdout
     with MeshPublisher(args.publish_to, timeout_s=args.publish_timeout) as pub:
 
         def on_best(weights, graph, info) -> None:
             version = pub.publish(weights, graph)
+            why = "the phase's last model" if info["value"] is None else f"{info['metric']} {info['value']:.4g}"
             print(
-                f"published weights version {version} to mesh '{pub.mesh}' (epoch {info['epoch']}, "
-                f"validation accuracy {info['val_accuracy']:.4f})",
+                f"published weights version {version} to mesh '{pub.mesh}' (epoch {info['epoch']}, {why})",
                 file=log,
                 flush=True,
             )
@@ -117,13 +152,24 @@ def _train_publishing(cfg, out: Path, args: argparse.Namespace) -> dict:
 
 
 # ---- evaluate ---------------------------------------------------------------------------------
+def _evaluate_overrides(args: argparse.Namespace) -> dict:
+    """--config's sections (and a flocking run's mode) under --set."""
+    file = config.load_config_file(args.config) if args.config else {}
+    bad = sorted(set(file) & {"task", "seed", "preset"})
+    if bad:
+        raise UsageError(f"evaluate --config {args.config}: '{bad[0]}' is the run's own, evaluate cannot change it")
+    overrides: dict[str, Any] = config.merge_overrides(file, config.parse_set(args.overrides))
+    if "mode" in file:
+        overrides["mode"] = file["mode"]
+    return overrides
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .runs import write_json
     from .train import evaluate_run
 
-    result = evaluate_run(args.run, config.parse_set(args.overrides), args.test_channel, args.seed)
+    result = evaluate_run(args.run, _evaluate_overrides(args), args.test_channel, args.seed)
     if args.out:
-        from .train import write_json
-
         write_json(Path(args.out), result)
     if args.json:
         _print_json({k: v for k, v in result.items() if k != "config"})
@@ -132,47 +178,38 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-# ---- evaluate-dead: accuracy with dead senders ------------------------------------------------
-def cmd_evaluate_dead(args: argparse.Namespace) -> int:
-    from .dead_senders import evaluate_dead_senders, format_dead_senders
+# ---- evaluate-dead-nodes: accuracy with dead nodes --------------------------------------------
+def cmd_evaluate_dead_nodes(args: argparse.Namespace) -> int:
+    from .report import format_dead_nodes
+    from .runs import write_json
+    from .train import evaluate_dead_nodes
 
     _set_threads(args.threads)
-    result = evaluate_dead_senders(args.run, args.fractions, args.sets, args.seed)
+    result = evaluate_dead_nodes(args.run, args.fractions, args.sets, args.seed)
     if args.out:
-        from .train import write_json
-
         write_json(Path(args.out), result)
-    _print_json(result) if args.json else print(format_dead_senders(result))
+    _print_json(result) if args.json else print(format_dead_nodes(result))
     return 0
 
 
 # ---- compare: the four methods over seeds -----------------------------------------------------
 def cmd_compare(args: argparse.Namespace) -> int:
-
     if args.seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
-    overrides = config.parse_set(args.overrides)
+    _, task, preset, seed, overrides = _config_sources(args)
     _set_threads(args.threads)
-    table = compare_modes(
-        args.task,
-        args.preset,
-        list(range(args.seed, args.seed + args.seeds)),
-        overrides,
-        Path(args.out),
-        progress=not args.quiet,
-    )
+    if args.figures and task != "flocking":
+        raise UsageError("--figures applies to --task flocking")
+    root = Path(args.out)
+    table = compare_modes(task, preset, list(range(seed, seed + args.seeds)), overrides, root, progress=not args.quiet)
     if args.figures:
-        if args.task != "flocking":
-            raise UsageError("--figures applies to --task flocking")
-
-        root, s0 = Path(args.out), args.seed
         figures = write_flocking_figures(
             root,
             {
-                "ideal (ideal channel)": (root / "ideal" / f"seed-{s0}", {}),
-                "gnn-air": (root / "ideal" / f"seed-{s0}", {"mode": "gnn-air"}),
-                "airgnn-nocsi": (root / "airgnn-nocsi" / f"seed-{s0}", {}),
-                "airgnn-csi": (root / "airgnn-csi" / f"seed-{s0}", {}),
+                "ideal (ideal channel)": (root / "ideal" / f"seed-{seed}", {}),
+                "gnn-air": (root / "ideal" / f"seed-{seed}", {"mode": "gnn-air"}),
+                "airgnn-nocsi": (root / "airgnn-nocsi" / f"seed-{seed}", {}),
+                "airgnn-csi": (root / "airgnn-csi" / f"seed-{seed}", {}),
             },
             gif_label="airgnn-nocsi",
         )
@@ -181,6 +218,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
         _print_json(table)
     else:
         print(format_table(table))
+    return 0
+
+
+# ---- plot: the curves of one or several runs --------------------------------------------------
+def cmd_plot(args: argparse.Namespace) -> int:
+    from .run_plots import plot_runs
+
+    out = plot_runs([Path(r) for r in args.run], Path(args.out), title=args.title)
+    print(f"wrote {out}")
     return 0
 
 
@@ -203,8 +249,9 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("train", help="train one (task, mode, seed) run into a directory")
     _add_config_flags(p)
-    p.add_argument("--mode", required=True, help="ideal | gnn-air | airgnn-nocsi | airgnn-csi")
-    p.add_argument("--out", required=True, help="run directory (model.npz, metrics.json)")
+    p.add_argument("--mode", default=None, help="ideal | gnn-air | airgnn-nocsi | airgnn-csi (or mode in --config)")
+    p.add_argument("--out", required=True, help="run directory (model.npz, metrics.json, history.csv)")
+    p.add_argument("--force", action="store_true", help="write into an --out that exists and is not empty")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument(
@@ -235,13 +282,20 @@ def build_parser() -> Parser:
         choices=("mode", "ideal", "nocsi", "csi"),
         help="mode (default: the mode's test channel) | ideal | nocsi | csi",
     )
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE.toml",
+        help="[channel] / [train] overrides (and a flocking run's mode) in the preset format; --set overrides it",
+    )
     p.add_argument("--seed", type=int, default=None, help="seed of the evaluation's channel draws")
     p.add_argument("--out", default=None, help="also write the result JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(
-        "evaluate-dead", help="test accuracy of a run with a fraction of its nodes dead (silenced in every round)"
+        "evaluate-dead-nodes",
+        help="test accuracy of a run with a fraction of its nodes dead (silent in every round, no output)",
     )
     p.add_argument("--run", required=True, help="source-localization run directory written by 'train'")
     p.add_argument(
@@ -256,7 +310,7 @@ def build_parser() -> Parser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--out", default=None, help="also write the result JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=cmd_evaluate_dead)
+    p.set_defaults(func=cmd_evaluate_dead_nodes)
 
     p = sub.add_parser("compare", help="train and test the four methods over seeds; print the results table")
     _add_config_flags(p)
@@ -268,6 +322,12 @@ def build_parser() -> Parser:
         "--figures", action="store_true", help="flocking: also the swarm GIF and variance curves of the first seed"
     )
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("plot", help="loss and validation-metric curves of one or several runs to a PNG")
+    p.add_argument("--run", action="append", required=True, metavar="DIR", help="run directory (repeatable)")
+    p.add_argument("--out", required=True, metavar="FILE.png", help="the PNG to write")
+    p.add_argument("--title", default=None, help="figure title (default: none)")
+    p.set_defaults(func=cmd_plot)
 
     bench = sub.add_parser("bench", help="benchmarks (figures and ratios measured in one run)")
     bsub = bench.add_subparsers(dest="bench", metavar="WHAT", parser_class=Parser)
@@ -287,6 +347,9 @@ def build_parser() -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["evaluate-dead"]:  # the command's former name, kept as a hidden alias
+        argv[0] = "evaluate-dead-nodes"
     try:
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 import typing
 from dataclasses import dataclass
@@ -30,14 +31,6 @@ else:  # pragma: no cover
 MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
 DATA_CONFIGS = {"source-localization": SourceLocalizationConfig, "flocking": FlockingConfig}  # task -> its data section
 TASKS = tuple(DATA_CONFIGS)
-# what a task's trainer does not implement, as the train.* values it accepts: other values are refused
-# (said, not silently ignored). Flocking's behaviour cloning + DAgger keeps a constant learning rate, and
-# sender dropout is implemented for source localization only (docs/node-loss.md).
-TASK_TRAIN_LIMITS: dict[str, dict[str, tuple]] = {
-    "source-localization": {},
-    "flocking": {"lr_schedule": ("constant",), "sender_dropout": (0.0,)},
-}
-assert set(TASK_TRAIN_LIMITS) == set(TASKS), "a task without its train limits"
 PRESETS = ("quick", "paper")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -106,10 +99,11 @@ class TrainConfig:
     # divide tap k by E[g]^k of the training channel (filters.AirGF tap_gain): the same model
     # class, better-conditioned optimization; exported taps are plain (no effect on the mesh)
     precondition: bool = True
-    # probability that a node is dead (sends nothing) in one training minibatch: each node
-    # independently, silenced in every shift of every layer (docs/node-loss.md); 0 = off, and
-    # a 0 training is the one made before the option existed (no extra random draws)
-    sender_dropout: float = 0.0
+    # probability that a node is dead (sends nothing, outputs nothing) in one training minibatch:
+    # each node independently, silenced in every shift of every layer and left out of the loss
+    # (docs/dead-nodes.md); 0 = off, and a 0 training is the one made before the option existed
+    # (no extra random draws)
+    dead_node_probability: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "eval_batch_size", "val_every"):
@@ -124,9 +118,28 @@ class TrainConfig:
                 raise ConfigError(f"train.{name} must be 'batch' or 'sample', got {getattr(self, name)!r}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError(f"train.device must be 'cpu' or 'cuda', got {self.device!r}")
-        p = self.sender_dropout
+        p = self.dead_node_probability
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p < 1.0:
-            raise ConfigError(f"train.sender_dropout must be a probability in [0, 1), got {p!r}")
+            raise ConfigError(f"train.dead_node_probability must be a probability in [0, 1), got {p!r}")
+
+
+# config keys renamed since runs were first saved: (section, old name) -> new name. The old name
+# is read as the new one everywhere (a saved checkpoint or metrics.json, --set, a TOML file), so
+# old runs load and old commands still work; a config that gives both names is refused.
+RENAMED_KEYS = {("train", "sender_dropout"): "dead_node_probability"}
+
+
+def renamed(section: str, values: Any) -> Any:
+    """``values`` (one section's keys) with the old names of :data:`RENAMED_KEYS` replaced by the new."""
+    if not isinstance(values, dict):
+        return values
+    out = dict(values)
+    for (sec, old), new in RENAMED_KEYS.items():
+        if sec == section and old in out:
+            if new in out:
+                raise ConfigError(f"{section}.{old} is the old name of {section}.{new}: give one of them")
+            out[new] = out.pop(old)
+    return out
 
 
 def _section_types() -> dict[str, type]:
@@ -167,6 +180,7 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> RunConfig:
+        """A saved config (checkpoint, metrics.json); old key names (:data:`RENAMED_KEYS`) are read as the new."""
         try:
             types = _section_types()
             task = d["task"]
@@ -194,7 +208,7 @@ class RunConfig:
                 continue
             if section not in d:
                 raise ConfigError(f"unknown config section {section!r} (have model, channel, train, data)")
-            d[section].update(kv)
+            d[section].update(renamed(section, kv))
         return RunConfig.from_dict(d)
 
 
@@ -214,6 +228,7 @@ def _build(cls: type, values: dict, section: str) -> Any:
         raise ConfigError(f"config section {section!r} must be a table, got {type(values).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
+    values = renamed(section, values)
     unknown = set(values) - names
     if unknown:
         raise ConfigError(f"unknown key {section}.{sorted(unknown)[0]} (known: {', '.join(sorted(names))})")
@@ -297,6 +312,48 @@ def load_preset(task: str, preset: str) -> dict[str, dict[str, Any]]:
     return tomllib.loads(text)
 
 
+SECTIONS = ("model", "channel", "train", "data")
+RUN_KEYS = {"task": str, "mode": str, "seed": int, "preset": str}  # a config file's top-level keys
+
+
+def load_config_file(path: str | os.PathLike) -> dict[str, Any]:
+    """A full or partial config in the preset format (``--config FILE.toml``).
+
+    Tables ``[model]``, ``[channel]``, ``[train]``, ``[data]`` hold overrides, as in a preset;
+    top-level ``task``, ``mode``, ``seed`` and ``preset`` may stand in for the command's flags.
+    A saved run's config (``metrics.json``'s "config", as TOML) is a full config. Returns the
+    parsed document; ConfigError naming the file and the bad key or value otherwise.
+    """
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"--config {path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"--config {path}: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--config {path}: not valid TOML ({exc})") from None
+    for key, value in doc.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise ConfigError(f"--config {path}: [{key}] must be a table, got {value!r}")
+        elif key in RUN_KEYS:
+            doc[key] = _coerce(value, RUN_KEYS[key], key)
+        else:
+            raise ConfigError(f"--config {path}: unknown key {key!r} (have {', '.join([*RUN_KEYS, *SECTIONS])})")
+    return doc
+
+
+def merge_overrides(*sources: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Section overrides of several sources, later ones winning key by key (file, then --set)."""
+    out: dict[str, dict[str, Any]] = {}
+    for src in sources:
+        for section, kv in src.items():
+            if section in SECTIONS:
+                out.setdefault(section, {}).update(renamed(section, kv))
+    return out
+
+
 def resolve(
     task: str, mode: str, preset: str = "quick", seed: int = 0, overrides: dict[str, dict[str, Any]] | None = None
 ) -> RunConfig:
@@ -312,7 +369,7 @@ def resolve(
                 raise ConfigError(f"unknown config section {section!r} (have model, channel, train, data)")
             if not isinstance(kv, dict):
                 raise ConfigError(f"config section {section!r} must be a table")
-            sections[section].update(kv)
+            sections[section].update(renamed(section, kv))
     types = _section_types()
     run = RunConfig(
         task=task,
@@ -324,20 +381,7 @@ def resolve(
         train=_build(TrainConfig, sections["train"], "train"),
         data=_build(data_config_type(task), sections["data"], "data"),
     )
-    check_task_train_limits(run)
     return run
-
-
-def check_task_train_limits(run: RunConfig) -> None:
-    """Refuse a ``train.*`` value that the task's trainer does not implement (:data:`TASK_TRAIN_LIMITS`)."""
-    for name, accepted in TASK_TRAIN_LIMITS[run.task].items():
-        value = getattr(run.train, name)
-        if value not in accepted:
-            others = [t for t in TASKS if name not in TASK_TRAIN_LIMITS[t]]
-            raise ConfigError(
-                f"{run.task} trains with train.{name} in {accepted} only, got {value!r}"
-                + (f" (supported for {', '.join(others)} only)" if others else "")
-            )
 
 
 def channels_for_mode(cfg: RunConfig) -> tuple[ChannelConfig, ChannelConfig]:

@@ -109,7 +109,7 @@ def write_flocking_figures(
 ) -> dict[str, Any]:
     """Roll out each ``runs[label] = (run_dir, overrides)`` and the expert; write PNG and GIF.
 
-    ``overrides`` as for :func:`airgnn_mesh.flocking_train.evaluate_flocking` (e.g.
+    ``overrides`` as for :func:`airgnn_mesh.training.flocking.evaluate_flocking` (e.g.
     ``{"mode": "gnn-air", "channel": {"beta": 1.5}}``). All runs must share the data config
     and seed (same test states). Returns the paths and each label's mean velocity variance.
     """

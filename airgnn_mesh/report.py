@@ -112,12 +112,11 @@ def compare_modes(
     Runs already trained with the same config are reused. Flocking also reports the expert
     (global information) on the same test states.
     """
-    from .train import evaluate_run, source_localization_config, train_run
+    from .train import evaluate_run, recorded_config, train_run
 
     if task not in COMPARE_METRICS:
         raise ConfigError(f"compare: task must be one of {sorted(COMPARE_METRICS)}, got {task!r}")
     metrics_of = COMPARE_METRICS[task]
-    recorded = source_localization_config if task == "source-localization" else (lambda c: c)
     per_mode: dict[str, list[dict]] = {m: [] for m in TABLE_MODES}
     expert: list[dict] = []
     channel_label = None
@@ -130,7 +129,7 @@ def compare_modes(
         for mode in ("ideal", "airgnn-nocsi", "airgnn-csi"):
             cfg = config.resolve(task, mode, preset, seed, overrides)
             run_dir = out_dir / mode / f"seed-{seed}"
-            metrics = _run_is_current(run_dir, recorded(cfg).to_dict())
+            metrics = _run_is_current(run_dir, recorded_config(cfg).to_dict())
             if metrics is None:
                 metrics = train_run(cfg, run_dir, progress=progress)
             per_mode[mode].append(entry(seed, metrics, run_dir, metrics["train_seconds"]))
@@ -188,4 +187,24 @@ def format_table(table: dict) -> str:
     for row in table["rows"]:
         cells = [f"{row[t.name + '_mean']:.{t.digits}f} ± {row[t.name + '_std']:.{t.digits}f}" for t in metrics_of]
         lines.append(f"| {row['label']} | {row['test_channel']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_dead_nodes(result: dict) -> str:
+    """``evaluate-dead-nodes``: fraction, dead nodes, accuracy mean ± std over the sets, retained share."""
+    lines = [
+        f"{result['run']}: {result['mode']} seed {result['seed']} "
+        f"(dead_node_probability {result['dead_node_probability']:g}), "
+        f"{result['n_nodes']} nodes, channel {result['test_channel']['label']}, "
+        f"dead sets seed {result['dead_set_seed']}",
+        "per-node test accuracy of the surviving nodes",
+        "| dead fraction | dead nodes | sets | accuracy | retained | prediction entropy |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in result["rows"]:
+        lines.append(
+            f"| {row['fraction']:g} | {row['n_dead']} | {len(row['accuracies'])} | "
+            f"{row['accuracy_mean']:.4f} ± {row['accuracy_std']:.4f} | {row['retained']:.3f} | "
+            f"{row['prediction_entropy_mean']:.3f} |"
+        )
     return "\n".join(lines)

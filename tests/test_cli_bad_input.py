@@ -107,12 +107,12 @@ CASES = [
     ("evaluate-bad-channel", C("evaluate", "--run", "{good}", "--test-channel", "warp"), "warp"),
     # compare
     # evaluate-dead
-    ("evaluate-dead-flag", C("evaluate-dead", "--run", "{good}", "--bogus"), "--bogus"),
-    ("evaluate-dead-missing", C("evaluate-dead", "--run", "{missing}"), "no checkpoint"),
-    ("evaluate-dead-corrupt", C("evaluate-dead", "--run", "{corrupt}"), "not a readable checkpoint"),
-    ("evaluate-dead-tampered", C("evaluate-dead", "--run", "{tampered}"), "model.npz"),
-    ("evaluate-dead-fraction", C("evaluate-dead", "--run", "{good}", "--fractions", "0", "1.5"), "1.5"),
-    ("evaluate-dead-sets", C("evaluate-dead", "--run", "{good}", "--sets", "0"), "got 0"),
+    ("evaluate-dead-nodes-flag", C("evaluate-dead-nodes", "--run", "{good}", "--bogus"), "--bogus"),
+    ("evaluate-dead-nodes-missing", C("evaluate-dead-nodes", "--run", "{missing}"), "no checkpoint"),
+    ("evaluate-dead-nodes-corrupt", C("evaluate-dead-nodes", "--run", "{corrupt}"), "not a readable checkpoint"),
+    ("evaluate-dead-nodes-tampered", C("evaluate-dead-nodes", "--run", "{tampered}"), "model.npz"),
+    ("evaluate-dead-nodes-fraction", C("evaluate-dead-nodes", "--run", "{good}", "--fractions", "0", "1.5"), "1.5"),
+    ("evaluate-dead-nodes-sets", C("evaluate-dead-nodes", "--run", "{good}", "--sets", "0"), "got 0"),
     ("compare-flag", C("compare", "--bogus"), "--bogus"),
     ("compare-value", C("compare", "--seeds", "0"), "--seeds"),
     ("train-threads", C("train", "--mode", "ideal", "--out", "{under_file}", "--threads", "0"), "--threads"),
@@ -226,7 +226,7 @@ def test_matrix_covers_every_command():
     for cmd in (
         "train",
         "evaluate",
-        "evaluate-dead",
+        "evaluate-dead-nodes",
         "compare",
         "bench-train",
         "bench-mesh",

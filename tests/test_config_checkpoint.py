@@ -281,8 +281,9 @@ def test_run_config_from_dict_only_config_errors(edits):
         pass
 
 
-@pytest.mark.parametrize("key, value", [("lr_schedule", "cosine"), ("sender_dropout", "0.1")])
-def test_flocking_refuses_train_values_its_trainer_does_not_implement(key, value):
-    with pytest.raises(ConfigError, match=rf"flocking trains with train\.{key} in .* only, got .*{value}"):
-        resolve("flocking", "airgnn-nocsi", "quick", 0, {"train": {key: value}})
-    resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {key: value}})  # implemented there
+@pytest.mark.parametrize("task", ["flocking", "source-localization"])
+def test_every_task_accepts_every_training_option(task):
+    cfg = resolve(
+        task, "airgnn-nocsi", "quick", 0, {"train": {"lr_schedule": "cosine", "dead_node_probability": "0.1"}}
+    )
+    assert cfg.train.lr_schedule == "cosine" and cfg.train.dead_node_probability == 0.1

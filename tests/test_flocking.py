@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from airgnn_mesh import flocking_train as ft
 from airgnn_mesh.channel import ChannelConfig
 from airgnn_mesh.config import ConfigError, resolve
 from airgnn_mesh.filters import AirGNN, ChannelDraw, ModelConfig, model_from_weights
 from airgnn_mesh.flocking_control import model_controller
 from airgnn_mesh.tasks import flocking as fl
+from airgnn_mesh.train import train_run
+from airgnn_mesh.training import flocking as ft
 
 SMALL = fl.FlockingConfig(
     n_robots=10, n_steps=20, n_train=6, n_val=2, n_test=3, eval_trajectories=2, init_spacing_m=0.7
@@ -217,7 +218,7 @@ def test_keyed_rollout_matches_explicit_realizations():
 # ---- training ---------------------------------------------------------------------------------
 def test_training_smoke_loss_decreases(tmp_path):
     cfg = small_run("airgnn-nocsi", train={"epochs": 4})
-    m = ft.train_flocking(cfg, tmp_path, progress=False)
+    m = train_run(cfg, tmp_path, progress=False)
     losses = [h["train_loss"] for h in m["history"]]
     assert losses[-1] < losses[0]
     saved = json.loads((tmp_path / "metrics.json").read_text())
@@ -242,14 +243,14 @@ def test_training_smoke_loss_decreases(tmp_path):
 
 def test_dagger_adds_learner_states(tmp_path):
     cfg = small_run("ideal", train={"epochs": 1}, data={"dagger_rounds": 1, "dagger_trajectories": 2})
-    m = ft.train_flocking(cfg, tmp_path, progress=False)
+    m = train_run(cfg, tmp_path, progress=False)
     assert m["n_train_samples"] == (6 + 2) * 20 and m["epochs"] == 2
 
 
 @pytest.mark.slow
 def test_quick_preset_ideal_close_to_expert(tmp_path):
     torch.set_num_threads(1)
-    m = ft.train_flocking(resolve("flocking", "ideal", "quick", 0), tmp_path, progress=False)
+    m = train_run(resolve("flocking", "ideal", "quick", 0), tmp_path, progress=False)
     assert m["train_seconds"] < 300
     initial = m["velocity_variance_curve_expert"][0]
     assert m["velocity_variance"] < 0.15 * initial
@@ -273,9 +274,9 @@ def test_plots_write_png_and_gif(tmp_path):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_flocking_trains_on_cuda_and_its_checkpoint_runs_on_the_cpu(tmp_path):
     cfg = small_run("airgnn-nocsi", train={"device": "cuda"}, data={"dagger_rounds": 1, "dagger_trajectories": 2})
-    m = ft.train_flocking(cfg, tmp_path, progress=False)
+    m = train_run(cfg, tmp_path, progress=False)
     assert math.isfinite(m["velocity_variance"]) and m["config"]["train"]["device"] == "cuda"
-    cpu = ft.train_flocking(
+    cpu = train_run(
         small_run("airgnn-nocsi", data={"dagger_rounds": 1, "dagger_trajectories": 2}), tmp_path / "cpu", progress=False
     )
     # other draws on the GPU, the same task: both controllers shrink the velocity variance alike

@@ -160,7 +160,7 @@ def _compute_eval(root: Path, d: Path, spec: dict) -> dict:
     run_dir = unit_dir(root, spec["train"]) / "run"
     overrides = {"channel": dict(spec.get("channel") or {})}
     if spec["task"] == "flocking":
-        from ..flocking_train import evaluate_flocking
+        from ..training.flocking import evaluate_flocking
 
         r = evaluate_flocking(run_dir, overrides, test_channel=spec["test_channel"])
         return {"value": float(r["velocity_variance"])}

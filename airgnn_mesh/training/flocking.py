@@ -1,6 +1,6 @@
-"""Imitation learning of a decentralized flocking controller with an AirGNN (paper Sec. VII-B).
+"""Imitation learning of a decentralized flocking controller (paper Sec. VII-B) as a task of the loop.
 
-Setup (data, model, loop), top to bottom:
+Setup, top to bottom:
 
 * Data: expert trajectories (:func:`airgnn_mesh.tasks.flocking.expert_accel`) from random
   initial states; one *sample* is one state of one trajectory (its 6 local features per robot,
@@ -9,18 +9,23 @@ Setup (data, model, loop), top to bottom:
 * A minibatch of B samples (paper: B = 20) is one forward over the disjoint union of their B
   graphs (input (1, B*N, 6)); the channel is drawn once for the union (``train.train_draws =
   "batch"``), which is independent per link of every time step's graph, and the noise's rms is
-  per sample (``channel.apply`` with ``node_group``).
+  per sample (``channel.apply`` with ``node_group``). Dead nodes (``train.dead_node_probability``)
+  are drawn per robot of every sample of the union (a mask of B*N).
 * Model: one AirGF layer, F = 32, K = 5, tanh, and a per-node linear readout to the 2
-  accelerations (``[model]`` of the presets). Loss: mean squared error between the output and
-  the expert's acceleration, both divided by ``a_max``.
+  accelerations (``[model]`` of the presets), initialized from ``torch.Generator().manual_seed(
+  seed)``. Loss: mean squared error between the output and the expert's acceleration, both
+  divided by ``a_max`` (over the live robots with dead nodes). Validation: that loss on the
+  validation states over the training channel (fixed draws), the lowest kept; its metric is the
+  rms acceleration error ``a_max sqrt(loss)`` in m/s^2.
 * Features are scaled per pair (sum v_ij, sum r/|r|^4, sum r/|r|^2) by 1 / rms over the
   training states. Every AirGSO is linear and its noise std is proportional to rms(x) per
   feature, so this scale is folded exactly into the layer-0 taps at export: the saved model
   takes raw features and outputs m/s^2 (``output_scale = a_max``).
-* Optional DAgger (Ross et al. 2011): ``data.dagger_rounds`` rounds, each rolling out the
+* Optional DAgger (Ross et al. 2011): ``data.dagger_rounds`` phases, each rolling out the
   current learner over the training channel from ``data.dagger_trajectories`` fresh training
   initial states, labelling the visited states with the expert and training
-  ``data.dagger_epochs`` more epochs on the aggregate.
+  ``data.dagger_epochs`` more epochs on the aggregate (continuing from the best
+  behaviour-cloning model and keeping the last: the validation set holds expert states only).
 * Test: the exported model is rolled out from the first ``data.eval_trajectories`` test
   initial states under the mode's test channel, drawn per time step; the expert is rolled out
   from the same states.
@@ -28,26 +33,26 @@ Setup (data, model, loop), top to bottom:
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
-import sys
-import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .channel import IDEAL
-from .checkpoint import load_checkpoint, save_checkpoint
-from .config import RunConfig, channels_for_mode
-from .device import resolve_device
-from .filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
-from .flocking_control import model_controller
-from .graph import Graph
-from .tasks import flocking as fl
+from ..checkpoint import load_checkpoint
+from ..config import RunConfig, channels_for_mode
+from ..dead_nodes import surviving_mse
+from ..filters import AirGNN, ChannelDraw, model_from_weights, precondition_gain
+from ..flocking_control import model_controller
+from ..graph import Graph
+from ..local import ModelWeights
+from ..runs import json_safe
+from ..tasks import flocking as fl
+from .retest import retest_channel
+from .task import LoopRecord, Phase, Task, Validation
 
 FEATURE_NAMES = ("sum_vx", "sum_vy", "sum_r4x", "sum_r4y", "sum_r2x", "sum_r2y")
 
@@ -156,9 +161,16 @@ def export_controller(model: AirGNN, scale: np.ndarray, accel_max: float, meta: 
 
 
 def batch_loss(
-    model: AirGNN, data: StateSet, idx: np.ndarray, scale_t: torch.Tensor, accel_max: float, draw: ChannelDraw | None
+    model: AirGNN,
+    data: StateSet,
+    idx: np.ndarray,
+    scale_t: torch.Tensor,
+    accel_max: float,
+    draw: ChannelDraw | None,
+    alive: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """MSE of one minibatch of states ``idx`` over the union of their graphs."""
+    """MSE of one minibatch of states ``idx`` over the union of their graphs (live robots only
+    with ``alive`` (B*N,), silenced in every round)."""
     graph = data.union_graph(idx)
     n = data.x.shape[1]
     dev = scale_t.device  # the model's device
@@ -166,8 +178,8 @@ def batch_loss(
     y = (
         torch.as_tensor(data.y[idx].reshape(1, len(idx) * n, 2), dtype=model.dtype, device=dev) / accel_max
     )  # (1, B*N, 2)
-    out = model(x, graph, draw=draw)  # (1, B*N, 2)
-    return ((out - y) ** 2).mean()
+    out = model(x, graph, draw=draw, tx_mask=alive)  # (1, B*N, 2)
+    return surviving_mse(out, y, alive)
 
 
 def mean_loss(
@@ -205,177 +217,147 @@ def rollout_metrics(
 
 
 # --------------------------------------------------------------------------------------------
-# Training
+# The task
 # --------------------------------------------------------------------------------------------
-def _bar(progress: bool, total: int, desc: str):
-    if not progress:
-        return None
-    try:
-        from tqdm import tqdm
+class FlockingTask(Task):
+    """Module docstring. The checkpoint's graph is the communication graph of test trajectory 0
+    at t = 0 (the flocking graph is time-varying: the mesh rebuilds it every step)."""
 
-        return tqdm(total=total, desc=desc, file=sys.stderr, leave=False)
-    except ImportError:  # pragma: no cover
-        return None
+    name = "flocking"
+    metric_name = "val_accel_rmse_mps2"
+    validates_last_epoch = False  # validation every train.val_every epochs only
 
+    def __init__(self, cfg: RunConfig, device: torch.device) -> None:
+        dcfg, mcfg = cfg.data, cfg.model
+        if mcfg.in_features != 6 or mcfg.readout != 2:
+            raise ValueError(
+                f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}"
+            )
+        self.cfg, self.device = cfg, device
+        self.train_channel, self.test_channel = channels_for_mode(cfg)
+        self.seed = int(cfg.seed)
+        self.train = expert_states(dcfg, self.seed, "train")
+        self.val = expert_states(dcfg, self.seed, "val")
+        self.scale = feature_scale(self.train.x) if dcfg.normalize_features else np.ones(6)
+        self.accel_max = float(dcfg.accel_max)
+        pos0, _ = fl.split_initial_states(dcfg, self.seed, "test", 1)
+        self.graph = fl.comm_graph(pos0[0], dcfg)
 
-def train_flocking(cfg: RunConfig, out_dir: Path, progress: bool = True) -> dict:
-    """Train one flocking controller (``cfg.mode``), test it, write model.npz and metrics.json.
+    def build_model(self) -> tuple[AirGNN, torch.Generator]:
+        # initialized on the CPU (the same numbers on every device), trained on train.device. The
+        # rollouts (DAgger, test) run the exported model on the CPU: each time step is one forward
+        # pass over 50 robots between numpy dynamics steps, where a GPU only adds transfers.
+        self.gen = torch.Generator().manual_seed(self.seed)
+        model = AirGNN(self.cfg.model, tap_gain=precondition_gain(self.train_channel, self.cfg.train.precondition))
+        init_model(model, self.gen)
+        model = model.to(self.device)
+        self.scale_t = torch.as_tensor(self.scale, dtype=model.dtype, device=self.device)
+        # on the CPU one generator serves the training draws and the DAgger rollouts (as always);
+        # on a GPU the training draws need a generator there, seeded alike
+        cpu = self.device.type == "cpu"
+        return model, self.gen if cpu else torch.Generator(device=self.device).manual_seed(self.seed)
 
-    Returns the metrics dict (also written to ``out_dir/metrics.json``).
-    """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    dcfg, tcfg, mcfg = cfg.data, cfg.train, cfg.model
-    if mcfg.in_features != 6 or mcfg.readout != 2:
-        raise ValueError(
-            f"flocking needs model.in_features=6 and model.readout=2, got {mcfg.in_features}, {mcfg.readout}"
-        )
-    train_ch, test_ch = channels_for_mode(cfg)
-    seed = int(cfg.seed)
-    device = resolve_device(tcfg.device)  # before any work: a missing GPU is said at once
+    def phases(self) -> list[Phase]:
+        dcfg = self.cfg.data
+        out = [Phase(self.cfg.train.epochs, len(self.train))]
+        added = dcfg.dagger_trajectories * dcfg.n_steps  # states per DAgger round
+        for rnd in range(dcfg.dagger_rounds):
+            n = len(self.train) + (rnd + 1) * added
+            out.append(Phase(dcfg.dagger_epochs, n, select=False, before=partial(self._aggregate, rnd)))
+        return out
 
-    # ---- data
-    train = expert_states(dcfg, seed, "train")
-    val = expert_states(dcfg, seed, "val")
-    scale = feature_scale(train.x) if dcfg.normalize_features else np.ones(6)
-    amax = float(dcfg.accel_max)
-
-    # ---- model: initialized on the CPU (the same numbers on every device), trained on train.device.
-    # The rollouts (DAgger, test) run the exported model on the CPU: each time step is one forward
-    # pass over 50 robots between numpy dynamics steps, where a GPU only adds transfers.
-    gen = torch.Generator().manual_seed(seed)
-    model = AirGNN(mcfg, tap_gain=precondition_gain(train_ch, tcfg.precondition))
-    init_model(model, gen)
-    model = model.to(device)
-    # on the CPU one generator serves the training draws and the DAgger rollouts (as always);
-    # on a GPU the training draws need a generator there, seeded alike
-    gen_train = gen if device.type == "cpu" else torch.Generator(device=device).manual_seed(seed)
-    scale_t = torch.as_tensor(scale, dtype=model.dtype, device=device)
-    opt = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=(0.9, 0.999), weight_decay=tcfg.weight_decay)
-    per_sample = tcfg.train_draws == "sample"
-    train_draw = None if train_ch.is_ideal else ChannelDraw(train_ch, gen_train, per_sample)
-
-    def val_draw() -> ChannelDraw | None:  # the same draws at every validation
-        return (
-            None
-            if train_ch.is_ideal
-            else ChannelDraw(train_ch, torch.Generator(device=device).manual_seed(seed + 7919), True)
-        )
-
-    history: list[dict] = []
-    best = {"val_loss": math.inf, "state": None, "epoch": 0}
-    rng = np.random.default_rng([seed, 2])
-    epoch = 0
-
-    def run_epochs(n_epochs: int, data: StateSet) -> None:
-        nonlocal epoch
-        steps = math.ceil(len(data) / tcfg.batch_size)
-        for _ in range(n_epochs):
-            epoch += 1
-            bar = _bar(progress and tcfg.progress, steps, f"flocking {cfg.mode} epoch {epoch}")
-            order = rng.permutation(len(data))
-            losses = []
-            model.train()
-            for b0 in range(0, len(data), tcfg.batch_size):
-                loss = batch_loss(model, data, order[b0 : b0 + tcfg.batch_size], scale_t, amax, train_draw)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                losses.append(float(loss.detach()))
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
-            if bar is not None:
-                bar.close()
-            row = {"epoch": epoch, "train_loss": float(np.mean(losses)), "n_samples": len(data)}
-            if epoch % tcfg.val_every == 0 and best.get("select", True):
-                model.eval()
-                row["val_loss"] = mean_loss(
-                    model, val, scale_t, amax, val_draw(), tcfg.eval_batch_size // dcfg.n_robots + 1
-                )
-                if row["val_loss"] < best["val_loss"]:
-                    best.update(
-                        val_loss=row["val_loss"],
-                        epoch=epoch,
-                        state={k: v.detach().clone() for k, v in model.state_dict().items()},
-                    )
-            history.append(row)
-
-    run_epochs(tcfg.epochs, train)
-    if dcfg.dagger_rounds and best["state"] is not None:
-        # DAgger continues from the best behaviour-cloning model and keeps its last model: the
-        # validation set holds expert states only, so it cannot judge the learner's own states.
-        model.load_state_dict(best["state"])
-        best["state"] = None
-    for rnd in range(dcfg.dagger_rounds):
-        meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
-        w = export_controller(model, scale, amax, meta)
-        learner = model_from_weights(mcfg, w)
-        p0, v0 = fl.initial_states(
-            np.random.default_rng([seed, 1, fl.SPLIT_IDS["dagger"], rnd]), dcfg, dcfg.dagger_trajectories
-        )
-        traj = fl.rollout(model_controller(learner, dcfg, train_ch, gen), p0, v0, dcfg)
+    def _aggregate(self, rnd: int, model: AirGNN) -> None:
+        """DAgger round ``rnd``: the learner's states from fresh initial states, labelled by the expert."""
+        dcfg = self.cfg.data
+        learner = model_from_weights(self.cfg.model, self.export(model))
+        rng = np.random.default_rng([self.seed, 1, fl.SPLIT_IDS["dagger"], rnd])
+        p0, v0 = fl.initial_states(rng, dcfg, dcfg.dagger_trajectories)
+        traj = fl.rollout(model_controller(learner, dcfg, self.train_channel, self.gen), p0, v0, dcfg)
         n = dcfg.n_robots
-        train = StateSet.concat(
-            train, states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), dcfg)
-        )
-        best["select"] = False
-        run_epochs(dcfg.dagger_epochs, train)
-        best["epoch"] = epoch
-    if best["state"] is not None:
-        model.load_state_dict(best["state"])
-    train_seconds = time.perf_counter() - t_start
+        new = states_from(traj.pos[:, :-1].reshape(-1, n, 2), traj.vel[:, :-1].reshape(-1, n, 2), dcfg)
+        self.train = StateSet.concat(self.train, new)
 
-    # ---- export, test, save
-    meta = {"task": "flocking", "mode": cfg.mode, "seed": seed}
-    weights = export_controller(model, scale, amax, meta)
-    learned, expert = rollout_metrics(weights, cfg, test_ch, dcfg.eval_trajectories, seed * 1000 + 3)
-    pos0, _ = fl.split_initial_states(dcfg, seed, "test", 1)
-    graph0 = fl.comm_graph(pos0[0], dcfg)
-    extra = {
-        "task": "flocking",
-        "graph": "communication graph of test trajectory 0 at t = 0 (S = A / lambda_max); the flocking graph is "
-        "time-varying: rebuild it every step with airgnn_mesh.tasks.flocking.comm_graph(pos, cfg.data)",
-        "inputs": list(FEATURE_NAMES),
-        "outputs": ["accel_x_mps2", "accel_y_mps2"],
-        "feature_scale": [float(s) for s in scale],
-        "feature_scale_folded_into_layer0": True,
-    }
-    save_checkpoint(out_dir / "model.npz", cfg.to_dict(), graph0, weights, extra)
-    metrics = {
-        "task": "flocking",
-        "mode": cfg.mode,
-        "seed": seed,
-        "config": cfg.to_dict(),
-        "train_channel": train_ch.describe(),
-        "test_channel": test_ch.describe(),
-        "train_seconds": train_seconds,
-        "epochs": epoch,
-        "best_epoch": best["epoch"],
-        "n_train_samples": len(train),
-        "best_val_loss": best["val_loss"],
-        "history": history,
-        "velocity_variance": learned["velocity_variance"],
-        "velocity_variance_std": learned["velocity_variance_std"],
-        "velocity_variance_final": learned["velocity_variance_final"],
-        "min_distance": learned["min_distance"],
-        "min_distance_mean": learned["min_distance_mean"],
-        "velocity_variance_expert": expert["velocity_variance"],
-        "velocity_variance_final_expert": expert["velocity_variance_final"],
-        "min_distance_expert": expert["min_distance"],
-        "velocity_variance_curve": learned["velocity_variance_curve"],
-        "velocity_variance_curve_expert": expert["velocity_variance_curve"],
-        "eval_trajectories": dcfg.eval_trajectories,
-        "metric": "velocity variance = mean over t = 0..T and test trajectories of (1/N) sum_i |v_i - vbar|^2 "
-        "(m^2/s^2)",
-    }
-    (out_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2))
-    return metrics
+    def n_train(self) -> int:
+        return len(self.train)
+
+    def batch_nodes(self, idx: np.ndarray) -> int:
+        return len(idx) * self.cfg.data.n_robots
+
+    def batch_loss(self, model: AirGNN, idx: np.ndarray, draw: ChannelDraw, alive: Any) -> torch.Tensor:
+        return batch_loss(model, self.train, idx, self.scale_t, self.accel_max, draw, alive)
+
+    def validate(self, model: AirGNN) -> Validation:
+        model.eval()
+        draw = None  # the same draws at every validation
+        if not self.train_channel.is_ideal:
+            gen = torch.Generator(device=self.device).manual_seed(self.seed + 7919)
+            draw = ChannelDraw(self.train_channel, gen, True)
+        batch = self.cfg.train.eval_batch_size // self.cfg.data.n_robots + 1
+        loss = mean_loss(model, self.val, self.scale_t, self.accel_max, draw, batch)
+        return Validation(loss, self.accel_max * math.sqrt(loss), -loss)
+
+    def export(self, model: AirGNN) -> ModelWeights:
+        return export_controller(model, self.scale, self.accel_max, self.meta())
+
+    def finish(self, model: AirGNN, weights: ModelWeights, record: LoopRecord) -> tuple[dict, dict]:
+        cfg, dcfg = self.cfg, self.cfg.data
+        learned, expert = rollout_metrics(weights, cfg, self.test_channel, dcfg.eval_trajectories, self.seed * 1000 + 3)
+        extra = {
+            "task": "flocking",
+            "graph": "communication graph of test trajectory 0 at t = 0 (S = A / lambda_max); the flocking graph is "
+            "time-varying: rebuild it every step with airgnn_mesh.tasks.flocking.comm_graph(pos, cfg.data)",
+            "inputs": list(FEATURE_NAMES),
+            "outputs": ["accel_x_mps2", "accel_y_mps2"],
+            "feature_scale": [float(s) for s in self.scale],
+            "feature_scale_folded_into_layer0": True,
+        }
+        history = []
+        for row in record.epochs:
+            entry = {"epoch": row.epoch, "train_loss": row.train_loss, "n_samples": row.n_samples}
+            if row.validation is not None:
+                entry["val_loss"] = row.validation.loss
+            history.append(entry)
+        metrics = {
+            "task": "flocking",
+            "mode": cfg.mode,
+            "seed": self.seed,
+            "config": cfg.to_dict(),
+            "train_channel": self.train_channel.describe(),
+            "test_channel": self.test_channel.describe(),
+            "train_seconds": record.t_loop_end - record.t_start,
+            "epochs": len(record.epochs),
+            "best_epoch": record.best_epoch,
+            "n_train_samples": len(self.train),
+            "best_val_loss": math.inf if record.best is None else record.best.loss,
+            "history": history,
+            **{k: learned[k] for k in ROLLOUT_KEYS},
+            "velocity_variance_expert": expert["velocity_variance"],
+            "velocity_variance_final_expert": expert["velocity_variance_final"],
+            "min_distance_expert": expert["min_distance"],
+            "velocity_variance_curve": learned["velocity_variance_curve"],
+            "velocity_variance_curve_expert": expert["velocity_variance_curve"],
+            "eval_trajectories": dcfg.eval_trajectories,
+            "metric": "velocity variance = mean over t = 0..T and test trajectories of (1/N) sum_i |v_i - vbar|^2 "
+            "(m^2/s^2)",
+        }
+        return metrics, extra
+
+    @classmethod
+    def evaluate(cls, run_dir: Path, overrides: dict[str, Any], test_channel: str, seed: int | None) -> dict:
+        return evaluate_flocking(run_dir, overrides, test_channel, seed)
+
+
+ROLLOUT_KEYS = (
+    "velocity_variance",
+    "velocity_variance_std",
+    "velocity_variance_final",
+    "min_distance",
+    "min_distance_mean",
+)
 
 
 def evaluate_flocking(
-    run_dir: Path, overrides: dict | None = None, test_channel: str = "mode", seed: int | None = None
+    run_dir: Path | str, overrides: dict | None = None, test_channel: str = "mode", seed: int | None = None
 ) -> dict:
     """Re-test a trained flocking run under another config, e.g. ``{"channel": {"beta": 1.5}}``
     or ``{"mode": "gnn-air"}`` (an ideal-trained model over the channel).
@@ -388,17 +370,9 @@ def evaluate_flocking(
     The test states are the run's. Returns the metrics (velocity variance, min distance,
     curves) and the channel used.
     """
-
     ck = load_checkpoint(run_dir)
     cfg = RunConfig.from_dict(ck.config).with_overrides(overrides or {})
-    if test_channel == "mode":
-        test_ch = channels_for_mode(cfg)[1]
-    elif test_channel == "ideal":
-        test_ch = IDEAL
-    elif test_channel in ("nocsi", "csi"):
-        test_ch = dataclasses.replace(cfg.channel, csi=test_channel == "csi")
-    else:
-        raise ValueError(f"test_channel must be 'mode', 'ideal', 'nocsi' or 'csi', got {test_channel!r}")
+    test_ch = retest_channel(cfg, test_channel)
     draw_seed = (cfg.seed if seed is None else int(seed)) * 1000 + 3
     learned, expert = rollout_metrics(ck.weights, cfg, test_ch, cfg.data.eval_trajectories, draw_seed)
     out = {
@@ -412,14 +386,4 @@ def evaluate_flocking(
     }
     out.update(learned)
     out.update({f"{k}_expert" if not k.endswith("_curve") else k + "_expert": v for k, v in expert.items()})
-    return _json_safe(out)
-
-
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    return v
+    return json_safe(out)

@@ -1,16 +1,16 @@
-"""Dead senders on a real mesh: ``mesh up``, ``kill -9`` node agents, ``mesh infer``, per fraction.
+"""Dead nodes on a real mesh: ``mesh up``, ``kill -9`` node agents, ``mesh infer``, per fraction.
 
-    python deploy/dead_senders_mesh.py --run runs/plain-s0 [--fractions 0 0.05 0.1 0.2] [--set 0]
+    python deploy/dead_nodes_mesh.py --run runs/plain-s0 [--fractions 0 0.05 0.1 0.2] [--set 0]
         [--seed 0] [--samples M] [--mesh NAME] [--out FILE.json]
 
 Brings up one local mesh of every node of the run (``airgnn-mesh mesh up``), then for each
 fraction in increasing order kills (SIGKILL) the node agents of dead set ``--set`` of
-``airgnn_mesh.dead_senders.dead_set`` (the sets of one index are nested, so each fraction
+``airgnn_mesh.dead_nodes.dead_set`` (the sets of one index are nested, so each fraction
 only kills more agents), waits until ``mesh up`` reports them exited and runs ``airgnn-mesh
 mesh infer --nodes <survivors> --json``. Each row gives the mesh's accuracy over the
 surviving nodes, the centralized model's on the mesh's own keyed channel draws with the
 senders the mesh reported missing silenced, their largest output difference, whether the
-missing senders are exactly the killed ones, and ``airgnn-mesh evaluate-dead``'s accuracy of
+missing senders are exactly the killed ones, and ``airgnn-mesh evaluate-dead-nodes``'s accuracy of
 the same dead set on the run's test draws (other channel draws: close, not equal). The mesh
 is stopped (SIGTERM, then SIGKILL of its process group) whatever happens.
 """
@@ -28,9 +28,10 @@ import sys
 from pathlib import Path
 
 from airgnn_mesh.checkpoint import load_checkpoint
-from airgnn_mesh.dead_senders import DEFAULT_FRACTIONS, dead_set, evaluate_dead_senders
+from airgnn_mesh.dead_nodes import dead_set
 from airgnn_mesh.mesh.proc_output import output_lines, wait_line
 from airgnn_mesh.mesh.runinfo import read_state
+from airgnn_mesh.training.evaluate import DEFAULT_FRACTIONS, evaluate_dead_nodes
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
 
@@ -40,9 +41,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--run", required=True, help="source-localization run directory")
     p.add_argument("--fractions", type=float, nargs="+", default=list(DEFAULT_FRACTIONS), help="dead fractions")
     p.add_argument("--set", dest="index", type=int, default=0, help="index of the dead set (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the dead sets (default 0, as evaluate-dead)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the dead sets (default 0, as evaluate-dead-nodes)")
     p.add_argument("--samples", type=int, default=None, help="test samples per inference run (default: all)")
-    p.add_argument("--mesh", default="dead-senders", help="mesh name (default dead-senders)")
+    p.add_argument("--mesh", default="dead-nodes", help="mesh name (default dead-nodes)")
     p.add_argument("--ready-timeout", type=float, default=180.0, help="seconds for the mesh to come up")
     p.add_argument("--out", default=None, help="also write the rows as JSON here")
     return p.parse_args(argv)
@@ -97,7 +98,7 @@ def stop(up: subprocess.Popen) -> None:
 def measure(args: argparse.Namespace) -> list[dict]:
     n = load_checkpoint(args.run).graph.n_nodes
     fractions = sorted(args.fractions)
-    central = evaluate_dead_senders(args.run, fractions, n_sets=args.index + 1, seed=args.seed)
+    central = evaluate_dead_nodes(args.run, fractions, n_sets=args.index + 1, seed=args.seed)
     up = subprocess.Popen(
         [*CLI, "mesh", "up", "--run", args.run, "--mesh", args.mesh, "--ready-timeout", str(args.ready_timeout)],
         stdout=subprocess.PIPE,
@@ -139,7 +140,8 @@ def measure(args: argparse.Namespace) -> list[dict]:
             print(
                 f"dead {fraction:g} ({len(dead)} nodes): mesh {r['accuracy_mesh']:.4f}  centralized (mesh draws) "
                 f"{r['accuracy_centralized_mesh_draws']:.4f}  max |diff| {r['max_abs_diff']:.3g}  missing == dead "
-                f"{r['missing_is_dead_set']}  evaluate-dead (test draws) {r['accuracy_centralized_test_draws']:.4f}",
+                f"{r['missing_is_dead_set']}  evaluate-dead-nodes (test draws) "
+                f"{r['accuracy_centralized_test_draws']:.4f}",
                 flush=True,
             )
     finally:

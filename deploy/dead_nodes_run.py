@@ -1,6 +1,6 @@
 """Measured run: kill -9 of a fraction of the node agents during `mesh infer` on a local mesh.
 
-    python deploy/node_loss_run.py [--run runs/demo-quick] [--samples 400] [--kill 10] [--at 100] [--out FILE]
+    python deploy/dead_nodes_run.py [--run runs/demo-quick] [--samples 400] [--kill 10] [--at 100] [--out FILE]
 
 Starts ``airgnn-mesh mesh up --run RUN`` (training the demo model first if RUN has none, as
 ``make demo`` does), takes ``mesh status --json``, then runs the test set one sample per
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             after = observer.snapshot(args.timeout)
         keep = ("alive_nodes", "not_alive", "weights_versions", "served_weights_version", "rounds_per_s")
         result = {
-            "command": "python deploy/node_loss_run.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "command": "python deploy/dead_nodes_run.py " + " ".join(argv if argv is not None else sys.argv[1:]),
             "mesh_up": ready,
             "status_before": {k: before[k] for k in keep},
             "killed": victims,

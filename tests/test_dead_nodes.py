@@ -1,4 +1,4 @@
-"""Sender dropout (train.sender_dropout) and the dead-sender evaluation, on tiny instances."""
+"""Dead nodes: training with them (train.dead_node_probability) and the evaluation with them, on tiny instances."""
 
 from __future__ import annotations
 
@@ -14,15 +14,14 @@ import torch.nn.functional as F
 
 from airgnn_mesh import channel as ch
 from airgnn_mesh import config
-from airgnn_mesh import train as train_module
 from airgnn_mesh.checkpoint import load_checkpoint, weights_to_arrays
 from airgnn_mesh.cli import main
-from airgnn_mesh.dead_senders import dead_set, evaluate_dead_senders, surviving_accuracy
+from airgnn_mesh.dead_nodes import dead_set, draw_alive_mask, surviving_accuracy, surviving_cross_entropy
 from airgnn_mesh.filters import keyed_realizations, model_from_weights
 from airgnn_mesh.mesh.inprocess import InProcessMesh
 from airgnn_mesh.mesh.reference import CentralizedReference
-from airgnn_mesh.sender_dropout import draw_alive_mask, surviving_cross_entropy
-from airgnn_mesh.train import make_generator, train_run
+from airgnn_mesh.train import evaluate_dead_nodes, make_generator, train_run
+from airgnn_mesh.training import loop as loop_module
 
 TINY = {
     "data": {"n_nodes": 20, "n_communities": 2, "n_train": 150, "n_val": 50, "n_test": 60, "tau_max": 10},
@@ -46,17 +45,17 @@ def npz_arrays(run_dir: Path) -> dict:
 
 
 def without_timings(metrics: dict) -> dict:
-    return {k: v for k, v in metrics.items() if "seconds" not in k}
+    return {k: v for k, v in metrics.items() if "seconds" not in k and k != "timestamp"}
 
 
 def test_default_zero_is_the_training_without_the_key(tmp_path, monkeypatch):
     def no_draws(*args, **kwargs):
-        raise AssertionError("a training with sender_dropout = 0 drew a dead-sender mask")
+        raise AssertionError("a training with dead_node_probability = 0 drew a dead-node mask")
 
-    monkeypatch.setattr(train_module, "draw_alive_mask", no_draws)
-    assert tiny_cfg().train.sender_dropout == 0.0
+    monkeypatch.setattr(loop_module, "draw_alive_mask", no_draws)
+    assert tiny_cfg().train.dead_node_probability == 0.0
     without_key = train_run(tiny_cfg(), tmp_path / "without", progress=False)
-    explicit_zero = train_run(tiny_cfg(sender_dropout="0"), tmp_path / "zero", progress=False)
+    explicit_zero = train_run(tiny_cfg(dead_node_probability="0"), tmp_path / "zero", progress=False)
     assert without_timings(without_key) == without_timings(explicit_zero)
     a, b = npz_arrays(tmp_path / "without"), npz_arrays(tmp_path / "zero")
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
@@ -79,7 +78,7 @@ def test_mask_is_drawn_per_minibatch_and_silences_every_shift_of_every_layer(tmp
     calls: list = []
     record_calls(monkeypatch, "apply", calls)
     p = 0.3
-    train_run(tiny_cfg(sender_dropout=p), tmp_path, progress=False)
+    train_run(tiny_cfg(dead_node_probability=p), tmp_path, progress=False)
     train_masks = [args[3] if len(args) > 3 else kwargs.get("tx_mask") for grad, args, kwargs, _ in calls if grad]
     eval_masks = [args[3] if len(args) > 3 else kwargs.get("tx_mask") for grad, args, kwargs, _ in calls if not grad]
     assert len(train_masks) == STEPS * ROUNDS_PER_FORWARD
@@ -100,7 +99,7 @@ def test_channel_draws_are_the_same_with_and_without_dropout(tmp_path, monkeypat
     for p in (0.0, 0.3):
         calls: list = []
         record_calls(monkeypatch, "draw_realization_torch", calls)
-        train_run(tiny_cfg(sender_dropout=p), tmp_path / str(p), progress=False)
+        train_run(tiny_cfg(dead_node_probability=p), tmp_path / str(p), progress=False)
         monkeypatch.undo()
         draws[p] = [out for grad, _, _, out in calls if grad]
     assert len(draws[0.0]) == len(draws[0.3]) == STEPS * ROUNDS_PER_FORWARD
@@ -138,23 +137,54 @@ def test_surviving_cross_entropy():
 
 
 @pytest.mark.parametrize("value", ["-0.1", "1", "1.5", "inf", "nan", "abc", "true"])
-def test_bad_sender_dropout_is_rejected_naming_the_value(value):
-    with pytest.raises(config.ConfigError, match="sender_dropout") as exc:
-        config.resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {"sender_dropout": value}})
+def test_bad_dead_node_probability_is_rejected_naming_the_value(value):
+    with pytest.raises(config.ConfigError, match="dead_node_probability") as exc:
+        config.resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {"dead_node_probability": value}})
     shown = str(exc.value)
     assert value in shown or repr(float(value)) in shown
 
 
-def test_bad_sender_dropout_on_the_command_line_is_one_line(capsys, tmp_path):
-    code = main(["train", "--mode", "airgnn-nocsi", "--out", str(tmp_path), "--set", "train.sender_dropout=1.2"])
+def test_bad_dead_node_probability_on_the_command_line_is_one_line(capsys, tmp_path):
+    code = main(["train", "--mode", "airgnn-nocsi", "--out", str(tmp_path), "--set", "train.dead_node_probability=1.2"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "sender_dropout" in err[0] and "1.2" in err[0]
+    assert code == 2 and len(err) == 1 and "dead_node_probability" in err[0] and "1.2" in err[0]
 
 
-def test_flocking_refuses_sender_dropout():
-    with pytest.raises(config.ConfigError, match="source-localization only"):
-        config.resolve("flocking", "airgnn-nocsi", "quick", 0, {"train": {"sender_dropout": 0.1}})
-    assert config.resolve("flocking", "airgnn-nocsi", "quick", 0).train.sender_dropout == 0.0
+def test_the_old_name_sender_dropout_is_read_as_dead_node_probability(tmp_path):
+    """--set/TOML/saved configs: the old key is an alias; giving both names is refused."""
+    old = config.resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {"sender_dropout": "0.2"}})
+    new = config.resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {"dead_node_probability": "0.2"}})
+    assert old == new and old.train.dead_node_probability == 0.2
+    with pytest.raises(config.ConfigError, match="old name of train.dead_node_probability"):
+        config.resolve("source-localization", "ideal", "quick", 0,
+                       {"train": {"sender_dropout": "0.1", "dead_node_probability": "0.1"}})  # fmt: skip
+    # a checkpoint written before the rename (its config holds sender_dropout) loads
+    train_run(tiny_cfg(dead_node_probability=0.2), tmp_path, progress=False)
+    d = config.RunConfig.from_dict(load_checkpoint(tmp_path).config).to_dict()
+    d["train"]["sender_dropout"] = d["train"].pop("dead_node_probability")
+    assert config.RunConfig.from_dict(d).train.dead_node_probability == 0.2
+
+
+def test_flocking_trains_with_dead_nodes_and_a_cosine_schedule(tmp_path, monkeypatch):
+    """Both tasks take every training option: a dead-node mask of B*N robots per minibatch."""
+    masks: list = []
+    original = loop_module.draw_alive_mask
+
+    def recording(generator, n_nodes, p, dtype):
+        masks.append(n_nodes)
+        return original(generator, n_nodes, p, dtype)
+
+    monkeypatch.setattr(loop_module, "draw_alive_mask", recording)
+    small = {"n_robots": 6, "n_steps": 5, "n_train": 2, "n_val": 1, "n_test": 1, "eval_trajectories": 1}
+    ov = {"data": small, "model": {"hidden": [4], "n_shifts": 2}, "train": {"epochs": 2, "batch_size": 4}}
+    plain = train_run(config.resolve("flocking", "airgnn-nocsi", "quick", 0, ov), tmp_path / "a", progress=False)
+    assert masks == []
+    ov["train"] |= {"dead_node_probability": 0.3, "lr_schedule": "cosine"}
+    m = train_run(config.resolve("flocking", "airgnn-nocsi", "quick", 0, ov), tmp_path / "b", progress=False)
+    assert masks == [4 * 6, 4 * 6, 2 * 6] * 2  # 10 training states in minibatches of 4, 2 epochs
+    assert m["config"]["train"]["dead_node_probability"] == 0.3 and m["history"] != plain["history"]
+    lrs = np.genfromtxt(tmp_path / "b" / "history.csv", delimiter=",", names=True)["lr"]
+    assert lrs[0] < 5e-4 and lrs[1] < lrs[0]  # cosine: decays from the base lr over the run
 
 
 def test_dead_sets_are_seeded_nested_and_sized():
@@ -176,23 +206,23 @@ def test_surviving_accuracy_counts_only_the_surviving_nodes():
 
 
 def test_dead_evaluation_at_fraction_zero_is_the_healthy_test_accuracy(tmp_path, capsys):
-    metrics = train_run(tiny_cfg(sender_dropout=0.2), tmp_path, progress=False)
-    result = evaluate_dead_senders(tmp_path, fractions=(0.0, 0.1), n_sets=3, seed=1)
+    metrics = train_run(tiny_cfg(dead_node_probability=0.2), tmp_path, progress=False)
+    result = evaluate_dead_nodes(tmp_path, fractions=(0.0, 0.1), n_sets=3, seed=1)
     healthy, dead = result["rows"]
     assert healthy["accuracy_mean"] == pytest.approx(metrics["test_accuracy"], abs=1e-12)
     assert healthy["dead_sets"] == [[]] and healthy["accuracy_std"] == 0.0 and healthy["retained"] == 1.0
     assert dead["n_dead"] == 2 and dead["dead_sets"] == [dead_set(20, 0.1, 1, r) for r in range(3)]
     assert len(dead["accuracies"]) == 3 and dead["accuracy_mean"] == pytest.approx(np.mean(dead["accuracies"]))
-    assert main(["evaluate-dead", "--run", str(tmp_path), "--fractions", "0", "0.1", "--sets", "3", "--seed", "1",
+    assert main(["evaluate-dead-nodes", "--run", str(tmp_path), "--fractions", "0", "0.1", "--sets", "3", "--seed", "1",
                  "--json"]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out)["rows"] == result["rows"]
-    assert main(["evaluate-dead", "--run", str(tmp_path), "--sets", "0"]) == 2
+    assert main(["evaluate-dead-nodes", "--run", str(tmp_path), "--sets", "0"]) == 2
     assert "got 0" in capsys.readouterr().err
 
 
 def test_a_dropout_checkpoint_has_the_plain_format_and_runs_on_the_mesh_path(tmp_path):
     train_run(tiny_cfg(), tmp_path / "plain", progress=False)
-    train_run(tiny_cfg(sender_dropout=0.3), tmp_path / "dropout", progress=False)
+    train_run(tiny_cfg(dead_node_probability=0.3), tmp_path / "dropout", progress=False)
     plain, dropout = npz_arrays(tmp_path / "plain"), npz_arrays(tmp_path / "dropout")
     assert plain.keys() == dropout.keys()
     assert all(plain[k].shape == dropout[k].shape and plain[k].dtype == dropout[k].dtype for k in plain)
@@ -213,11 +243,11 @@ def test_a_dropout_checkpoint_has_the_plain_format_and_runs_on_the_mesh_path(tmp
 
 @pytest.mark.mesh
 def test_killed_agents_on_a_zenoh_mesh_equal_the_centralized_model(tmp_path):
-    """deploy/dead_senders_mesh.py on a 12-node trained run: kill -9 one agent, mesh infer."""
+    """deploy/dead_nodes_mesh.py on a 12-node trained run: kill -9 one agent, mesh infer."""
     run = tmp_path / "run"
-    train_run(tiny_cfg(n_nodes=12, sender_dropout=0.2), run, progress=False)
+    train_run(tiny_cfg(n_nodes=12, dead_node_probability=0.2), run, progress=False)
     out = tmp_path / "rows.json"
-    script = Path(__file__).resolve().parents[1] / "deploy" / "dead_senders_mesh.py"
+    script = Path(__file__).resolve().parents[1] / "deploy" / "dead_nodes_mesh.py"
     done = subprocess.run(
         [sys.executable, str(script), "--run", str(run), "--fractions", "0", "0.1", "--samples", "20"]
         + ["--mesh", "dead-test", "--ready-timeout", "60", "--out", str(out)],
