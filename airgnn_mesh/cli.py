@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -344,9 +345,26 @@ def build_parser() -> Parser:
     return parser
 
 
+def _one_line_warnings() -> None:
+    """Warnings about the user's input (a data file's disconnected graph) as one line
+    ``airgnn-mesh: warning: ...`` on stderr; other warnings as Python shows them."""
+    from .tasks.own_data import DataFileWarning
+
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+        if issubclass(category, DataFileWarning):
+            print(f"{PROG}: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
+    _one_line_warnings()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["evaluate-dead"]:  # the command's former name, kept as a hidden alias
         argv[0] = "evaluate-dead-nodes"

@@ -21,6 +21,7 @@ from typing import Any
 from .channel import IDEAL, ChannelConfig
 from .local import NONLINEARITIES
 from .tasks.flocking import FlockingConfig
+from .tasks.own_data import OwnDataConfig
 from .tasks.source_localization import SourceLocalizationConfig
 
 if sys.version_info >= (3, 11):
@@ -29,7 +30,11 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MODES = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
-DATA_CONFIGS = {"source-localization": SourceLocalizationConfig, "flocking": FlockingConfig}  # task -> its data section
+DATA_CONFIGS = {
+    "source-localization": SourceLocalizationConfig,
+    "flocking": FlockingConfig,
+    "own-data": OwnDataConfig,  # a graph and node data from a file (tasks/own_data.py)
+}  # task -> its data section
 TASKS = tuple(DATA_CONFIGS)
 PRESETS = ("quick", "paper")
 LR_SCHEDULES = ("constant", "cosine")

@@ -34,7 +34,12 @@ def format_run(metrics: dict, out_dir: Path) -> str:
     if "draws" in metrics:
         d = metrics["draws"]
         lines[-1] += f"  (draws: train per {d['train']}, eval per {d['eval']}, fading per {d['fading_block']})"
-    if "test_accuracy" in metrics:
+    if "test_metric_name" in metrics:  # own data
+        lines.append(
+            f"  test {metrics['test_metric_name']}: {metrics['test_metric']:.4f} ({metrics['kind']}; "
+            f"best validation at epoch {metrics['best_epoch']})"
+        )
+    elif "test_accuracy" in metrics:
         lines.append(
             f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
             f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
@@ -57,6 +62,11 @@ def format_run(metrics: dict, out_dir: Path) -> str:
 
 
 def format_evaluation(result: dict) -> str:
+    if "test_metric_name" in result:  # own data
+        return (
+            f"{result['run']}: mode={result['mode']} seed={result['seed']} over {_label(result['test_channel'])}\n"
+            f"  test {result['test_metric_name']}: {result['test_metric']:.4f}"
+        )
     if "test_accuracy" not in result:
         return json.dumps({k: v for k, v in result.items() if k != "config"}, indent=2, default=str)
     return (
@@ -99,6 +109,8 @@ COMPARE_METRICS = {
         TableMetric("velocity_variance", "velocity_variance", "velocity variance (m^2/s^2, lower is better)", 4),
         TableMetric("min_distance", "min_distance", "min distance (m)", 3),
     ),
+    # own data: the file's kind decides the metric (accuracy for classes, rmse for real targets)
+    "own-data": (TableMetric("test_metric", "test_metric", "test accuracy (classes) or rmse (targets)", 4),),
 }
 
 
@@ -176,7 +188,9 @@ def format_table(table: dict) -> str:
     """Markdown table of the task's metrics, mean ± std over seeds."""
     metrics_of = COMPARE_METRICS[table["task"]]
     n = len(table["seeds"])
-    title = "Source localization" if table["task"] == "source-localization" else "Flocking"
+    title = {"source-localization": "Source localization", "flocking": "Flocking", "own-data": "Own data"}[
+        table["task"]
+    ]
     lines = [
         f"{title} ({table['preset']} preset), channel: {table['channel']}; "
         f"mean ± std over {n} seed{'s' if n > 1 else ''} ({', '.join(map(str, table['seeds']))})",

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from ..config import TASKS, ConfigError
 from .flocking import FlockingTask
+from .own_data import OwnDataTask
 from .source_localization import SourceLocalizationTask
 from .task import Task
 
-TASK_CLASSES: dict[str, type[Task]] = {t.name: t for t in (SourceLocalizationTask, FlockingTask)}
+TASK_CLASSES: dict[str, type[Task]] = {t.name: t for t in (SourceLocalizationTask, FlockingTask, OwnDataTask)}
 assert set(TASK_CLASSES) == set(TASKS), "a task without its training"
 
 
