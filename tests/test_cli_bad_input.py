@@ -114,6 +114,19 @@ CASES = [
     ("evaluate-dead-nodes-fraction", C("evaluate-dead-nodes", "--run", "{good}", "--fractions", "0", "1.5"), "1.5"),
     ("evaluate-dead-nodes-sets", C("evaluate-dead-nodes", "--run", "{good}", "--sets", "0"), "got 0"),
     ("compare-flag", C("compare", "--bogus"), "--bogus"),
+    ("compare-config-missing", C("compare", "--config", "{missing}/c.toml"), "no such file"),
+    # train: --config, --force
+    (
+        "train-config-missing",
+        C("train", "--mode", "ideal", "--out", "{missing}", "--config", "{missing}/c.toml"),
+        "no such file",
+    ),
+    ("train-out-not-empty", C("train", "--mode", "ideal", "--out", "{good}", *TINY), "add --force"),
+    ("evaluate-config-missing", C("evaluate", "--run", "{good}", "--config", "{missing}/c.toml"), "no such file"),
+    # plot
+    ("plot-flag", C("plot", "--run", "{good}", "--out", "p.png", "--bogus"), "--bogus"),
+    ("plot-missing", C("plot", "--run", "{missing}", "--out", "{missing}/p.png"), "has no history.csv"),
+    ("plot-not-png", C("plot", "--run", "{good}", "--out", "{missing}/p.pdf"), "writes a PNG"),
     ("compare-value", C("compare", "--seeds", "0"), "--seeds"),
     ("train-threads", C("train", "--mode", "ideal", "--out", "{under_file}", "--threads", "0"), "--threads"),
     ("chaos-flag", C("chaos", "--bogus"), "--bogus"),
@@ -228,6 +241,7 @@ def test_matrix_covers_every_command():
         "evaluate",
         "evaluate-dead-nodes",
         "compare",
+        "plot",
         "bench-train",
         "bench-mesh",
         "mesh-up",
