@@ -115,7 +115,8 @@ def test_torch_is_not_imported_by_the_light_modules():
 
     code = (
         "import sys, airgnn_mesh, airgnn_mesh.channel, airgnn_mesh.local, airgnn_mesh.checkpoint, "
-        "airgnn_mesh.graph; print('torch' in sys.modules)"
+        "airgnn_mesh.graph, airgnn_mesh.config, airgnn_mesh.runs, airgnn_mesh.tasks.own_data, "
+        "airgnn_mesh.tasks.flocking; print('torch' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
