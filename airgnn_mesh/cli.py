@@ -243,11 +243,7 @@ def cmd_bench_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> Parser:
-    parser = Parser(prog=PROG, description="Graph neural networks over the air: train, evaluate, run as a Zenoh mesh.")
-    parser.add_argument("--version", action="version", version=f"{PROG} " + __import__("airgnn_mesh").__version__)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-
+def _add_train_parser(sub: Any) -> None:
     p = sub.add_parser("train", help="train one (task, mode, seed) run into a directory")
     _add_config_flags(p)
     p.add_argument("--mode", default=None, help="ideal | gnn-air | airgnn-nocsi | airgnn-csi (or mode in --config)")
@@ -266,6 +262,14 @@ def build_parser() -> Parser:
         "--publish-timeout", type=float, default=10.0, help="seconds any one wait of --publish-to may take (default 10)"
     )
     p.set_defaults(func=cmd_train)
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog=PROG, description="Graph neural networks over the air: train, evaluate, run as a Zenoh mesh.")
+    parser.add_argument("--version", action="version", version=f"{PROG} " + __import__("airgnn_mesh").__version__)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+
+    _add_train_parser(sub)
 
     p = sub.add_parser("evaluate", help="re-evaluate a trained run, e.g. under another channel")
     p.add_argument("--run", required=True, help="run directory written by 'train'")

@@ -107,3 +107,32 @@ def test_publish_to_without_a_running_mesh_is_one_line(tmp_path, capsys):
     args = ["train", "--mode", "ideal", *TINY, "--out", str(tmp_path / "o"), "--publish-to", str(run), "--quiet"]
     assert main(args) == 2
     assert "no running mesh" in capsys.readouterr().err
+
+
+@pytest.mark.mesh
+def test_a_flocking_training_publishes_its_bests_and_dagger_models(tmp_path, capsys):
+    """Every task publishes: flocking's validation bests, then each DAgger round's kept model."""
+    small = ["--set", "data.n_robots=6", "--set", "data.n_steps=5", "--set", "data.n_train=2", "--set",
+             "data.n_val=1", "--set", "data.n_test=1", "--set", "data.eval_trajectories=1", "--set",
+             "model.hidden=[4]", "--set", "model.n_shifts=1", "--set", "model.dtype=float64"]  # fmt: skip
+    run = tmp_path / "run"
+    assert main(["train", "--task", "flocking", "--mode", "ideal", *small, "--set", "train.epochs=1",
+                 "--out", str(run), "--quiet"]) == 0  # fmt: skip
+    capsys.readouterr()
+    zm = ZenohMesh(run, 6, mesh="pubfl")
+    try:
+        write_state(run, {"endpoint": zm.procs.spec.endpoint, "mesh": "pubfl", "nodes": 6})
+        flags = ["--task", "flocking", "--mode", "airgnn-nocsi", *small, "--set", "train.epochs=3"]
+        flags += ["--set", "data.dagger_rounds=1", "--set", "data.dagger_trajectories=1", "--quiet", "--json"]
+        assert main(["train", *flags, "--out", str(tmp_path / "new"), "--publish-to", str(run)]) == 0
+        captured = capsys.readouterr()
+        versions = json.loads(captured.out)["published_versions"]
+        assert len(versions) >= 2 and versions == list(range(2, 2 + len(versions)))
+        assert "val_accel_rmse_mps2" in captured.err and "the phase's last model" in captured.err
+        served = fetch_weights(zm.session, "pubfl", 5.0)
+        final = load_checkpoint(tmp_path / "new").weights  # after DAgger: the last model, published last
+        assert served[0].version == versions[-1]
+        for a, b in zip(served[1].layers, final.layers):
+            np.testing.assert_array_equal(a.taps, b.taps)
+    finally:
+        assert_no_process_left(zm.close())
