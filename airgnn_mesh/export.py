@@ -88,7 +88,7 @@ def export_program(
     """``torch.export`` of the model on ``graph`` over the ideal channel (:class:`IdealAirGNN`).
 
     Args:
-        model: a trained :class:`AirGNN` (e.g. from :func:`airgnn_mesh.train.load_run`).
+        model: a trained :class:`AirGNN` (e.g. from :func:`airgnn_mesh.nn.load_run`).
         graph: the graph it runs on (a run's checkpoint holds it: ``load_run(d)[1].graph``).
         method: the shift, "index_add" or "dense".
         dynamic_batch: export the batch size B as a symbolic dimension (any B >= 1 at run time).

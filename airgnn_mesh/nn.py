@@ -101,6 +101,6 @@ def load_run(run_dir: Path | str, dtype: str | None = None) -> tuple[Any, Any, A
         y = model(x, ckpt.graph)                               # ideal channel
         program = export_program(model, ckpt.graph)            # torch.export
     """
-    from .train import load_run as load
+    from .runs import load_run as load
 
     return load(run_dir, dtype)

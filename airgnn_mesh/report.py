@@ -34,7 +34,12 @@ def format_run(metrics: dict, out_dir: Path) -> str:
     if "draws" in metrics:
         d = metrics["draws"]
         lines[-1] += f"  (draws: train per {d['train']}, eval per {d['eval']}, fading per {d['fading_block']})"
-    if "test_accuracy" in metrics:
+    if "test_metric_name" in metrics:  # own data
+        lines.append(
+            f"  test {metrics['test_metric_name']}: {metrics['test_metric']:.4f} ({metrics['kind']}; "
+            f"best validation at epoch {metrics['best_epoch']})"
+        )
+    elif "test_accuracy" in metrics:
         lines.append(
             f"  test accuracy: per node {metrics['test_accuracy']:.4f}, majority vote "
             f"{metrics['test_accuracy_majority']:.4f}  (best val {metrics['val_accuracy_best']:.4f} "
@@ -57,6 +62,11 @@ def format_run(metrics: dict, out_dir: Path) -> str:
 
 
 def format_evaluation(result: dict) -> str:
+    if "test_metric_name" in result:  # own data
+        return (
+            f"{result['run']}: mode={result['mode']} seed={result['seed']} over {_label(result['test_channel'])}\n"
+            f"  test {result['test_metric_name']}: {result['test_metric']:.4f}"
+        )
     if "test_accuracy" not in result:
         return json.dumps({k: v for k, v in result.items() if k != "config"}, indent=2, default=str)
     return (
@@ -99,6 +109,8 @@ COMPARE_METRICS = {
         TableMetric("velocity_variance", "velocity_variance", "velocity variance (m^2/s^2, lower is better)", 4),
         TableMetric("min_distance", "min_distance", "min distance (m)", 3),
     ),
+    # own data: the file's kind decides the metric (accuracy for classes, rmse for real targets)
+    "own-data": (TableMetric("test_metric", "test_metric", "test accuracy (classes) or rmse (targets)", 4),),
 }
 
 
@@ -112,12 +124,11 @@ def compare_modes(
     Runs already trained with the same config are reused. Flocking also reports the expert
     (global information) on the same test states.
     """
-    from .train import evaluate_run, source_localization_config, train_run
+    from .train import evaluate_run, recorded_config, train_run
 
     if task not in COMPARE_METRICS:
         raise ConfigError(f"compare: task must be one of {sorted(COMPARE_METRICS)}, got {task!r}")
     metrics_of = COMPARE_METRICS[task]
-    recorded = source_localization_config if task == "source-localization" else (lambda c: c)
     per_mode: dict[str, list[dict]] = {m: [] for m in TABLE_MODES}
     expert: list[dict] = []
     channel_label = None
@@ -130,7 +141,7 @@ def compare_modes(
         for mode in ("ideal", "airgnn-nocsi", "airgnn-csi"):
             cfg = config.resolve(task, mode, preset, seed, overrides)
             run_dir = out_dir / mode / f"seed-{seed}"
-            metrics = _run_is_current(run_dir, recorded(cfg).to_dict())
+            metrics = _run_is_current(run_dir, recorded_config(cfg).to_dict())
             if metrics is None:
                 metrics = train_run(cfg, run_dir, progress=progress)
             per_mode[mode].append(entry(seed, metrics, run_dir, metrics["train_seconds"]))
@@ -177,7 +188,9 @@ def format_table(table: dict) -> str:
     """Markdown table of the task's metrics, mean ± std over seeds."""
     metrics_of = COMPARE_METRICS[table["task"]]
     n = len(table["seeds"])
-    title = "Source localization" if table["task"] == "source-localization" else "Flocking"
+    title = {"source-localization": "Source localization", "flocking": "Flocking", "own-data": "Own data"}[
+        table["task"]
+    ]
     lines = [
         f"{title} ({table['preset']} preset), channel: {table['channel']}; "
         f"mean ± std over {n} seed{'s' if n > 1 else ''} ({', '.join(map(str, table['seeds']))})",
@@ -188,4 +201,24 @@ def format_table(table: dict) -> str:
     for row in table["rows"]:
         cells = [f"{row[t.name + '_mean']:.{t.digits}f} ± {row[t.name + '_std']:.{t.digits}f}" for t in metrics_of]
         lines.append(f"| {row['label']} | {row['test_channel']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_dead_nodes(result: dict) -> str:
+    """``evaluate-dead-nodes``: fraction, dead nodes, accuracy mean ± std over the sets, retained share."""
+    lines = [
+        f"{result['run']}: {result['mode']} seed {result['seed']} "
+        f"(dead_node_probability {result['dead_node_probability']:g}), "
+        f"{result['n_nodes']} nodes, channel {result['test_channel']['label']}, "
+        f"dead sets seed {result['dead_set_seed']}",
+        "per-node test accuracy of the surviving nodes",
+        "| dead fraction | dead nodes | sets | accuracy | retained | prediction entropy |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in result["rows"]:
+        lines.append(
+            f"| {row['fraction']:g} | {row['n_dead']} | {len(row['accuracies'])} | "
+            f"{row['accuracy_mean']:.4f} ± {row['accuracy_std']:.4f} | {row['retained']:.3f} | "
+            f"{row['prediction_entropy_mean']:.3f} |"
+        )
     return "\n".join(lines)

@@ -115,7 +115,8 @@ def test_torch_is_not_imported_by_the_light_modules():
 
     code = (
         "import sys, airgnn_mesh, airgnn_mesh.channel, airgnn_mesh.local, airgnn_mesh.checkpoint, "
-        "airgnn_mesh.graph; print('torch' in sys.modules)"
+        "airgnn_mesh.graph, airgnn_mesh.config, airgnn_mesh.runs, airgnn_mesh.tasks.own_data, "
+        "airgnn_mesh.tasks.flocking; print('torch' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -281,8 +282,9 @@ def test_run_config_from_dict_only_config_errors(edits):
         pass
 
 
-@pytest.mark.parametrize("key, value", [("lr_schedule", "cosine"), ("sender_dropout", "0.1")])
-def test_flocking_refuses_train_values_its_trainer_does_not_implement(key, value):
-    with pytest.raises(ConfigError, match=rf"flocking trains with train\.{key} in .* only, got .*{value}"):
-        resolve("flocking", "airgnn-nocsi", "quick", 0, {"train": {key: value}})
-    resolve("source-localization", "airgnn-nocsi", "quick", 0, {"train": {key: value}})  # implemented there
+@pytest.mark.parametrize("task", ["flocking", "source-localization"])
+def test_every_task_accepts_every_training_option(task):
+    cfg = resolve(
+        task, "airgnn-nocsi", "quick", 0, {"train": {"lr_schedule": "cosine", "dead_node_probability": "0.1"}}
+    )
+    assert cfg.train.lr_schedule == "cosine" and cfg.train.dead_node_probability == 0.1
