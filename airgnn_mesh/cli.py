@@ -21,7 +21,7 @@ from .checkpoint import CheckpointError
 from .config import ConfigError
 from .experiments import cli as experiments_cli
 from .flocking_plots import write_flocking_figures
-from .mesh.publish_to import MeshPublisher
+from .mesh.apps.publish_to import MeshPublisher
 from .report import compare_modes, format_evaluation, format_run, format_table
 
 PROG = "airgnn-mesh"

@@ -21,18 +21,18 @@ from rich.live import Live
 
 from .checkpoint import CHECKPOINT_NAME, load_checkpoint
 from .config import resolve
-from .mesh import secure
-from .mesh.bench import format_bench, run_bench
-from .mesh.driver import MeshNodeError, MeshTimeoutError, ZenohDriver
-from .mesh.evaluate import format_report, run_test_set, test_set
-from .mesh.flocking_loop import format_flocking_report, run_flocking_demo
-from .mesh.launch import launch, open_client, stop_on_signals
-from .mesh.procs import ROLES, MeshSpec, endpoint_port
-from .mesh.runinfo import channel_seed, free_port, read_state, run_test_channel, state_path, write_state
-from .mesh.serve_weights import serve
-from .mesh.status import MeshObserver, status_table
-from .weights import publish_weights
-from .zenoh_config import lease_ms_arg
+from .mesh.apps.bench import format_bench, run_bench
+from .mesh.apps.evaluate import format_report, run_test_set, test_set
+from .mesh.apps.flocking_loop import format_flocking_report, run_flocking_demo
+from .mesh.deploy import secure
+from .mesh.deploy.launch import launch, open_client, stop_on_signals
+from .mesh.deploy.procs import ROLES, MeshSpec, endpoint_port
+from .mesh.transport.driver import MeshNodeError, MeshTimeoutError, ZenohDriver
+from .mesh.transport.runinfo import channel_seed, free_port, read_state, run_test_channel, state_path, write_state
+from .mesh.transport.serve_weights import serve
+from .mesh.transport.status import MeshObserver, status_table
+from .mesh.transport.weights_service import publish_weights
+from .mesh.transport.zenoh_config import lease_ms_arg
 
 PROG = "airgnn-mesh"
 

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import sys
 
-from airgnn_mesh import zenoh_config
 from airgnn_mesh.checkpoint import load_checkpoint
-from airgnn_mesh.mesh import runinfo
-from airgnn_mesh.mesh.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
-from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
+from airgnn_mesh.mesh.core.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
+from airgnn_mesh.mesh.transport import runinfo, zenoh_config
+from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ import msgpack
 import zenoh
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.emulation import EmulatorCore
+from airgnn_mesh.mesh.core.emulation import EmulatorCore
 
 MAX_BURST = 100_000  # events handled before the deadlines are looked at again
 

@@ -24,12 +24,12 @@ import sys
 from pathlib import Path
 
 from airgnn_mesh.checkpoint import CHECKPOINT_NAME, load_checkpoint
-from airgnn_mesh.mesh.driver import ZenohDriver
-from airgnn_mesh.mesh.evaluate import run_test_set, test_set
-from airgnn_mesh.mesh.launch import open_client
-from airgnn_mesh.mesh.proc_output import output_lines, wait_line
-from airgnn_mesh.mesh.runinfo import channel_seed, read_state, run_test_channel
-from airgnn_mesh.mesh.status import MeshObserver
+from airgnn_mesh.mesh.apps.evaluate import run_test_set, test_set
+from airgnn_mesh.mesh.deploy.launch import open_client
+from airgnn_mesh.mesh.deploy.proc_output import output_lines, wait_line
+from airgnn_mesh.mesh.transport.driver import ZenohDriver
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, read_state, run_test_channel
+from airgnn_mesh.mesh.transport.status import MeshObserver
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
 

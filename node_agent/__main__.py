@@ -7,8 +7,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from airgnn_mesh import zenoh_config
-from airgnn_mesh.mesh.entry import process_parser, stop_on_signals
+from airgnn_mesh.mesh.transport import zenoh_config
+from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
 
 
 def parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""The node agent's Zenoh loop around :func:`airgnn_mesh.mesh.node_protocol.step`.
+"""The node agent's Zenoh loop around :func:`airgnn_mesh.mesh.core.node_protocol.step`.
 
 Declares (``<m>`` = mesh): subscribers ``in/<i>``, ``rx/<i>``, ``weights``; publishers
 ``tx/<i>``, ``out/<i>`` (congestion control BLOCK, express); queryable ``stats/node/<i>``;
@@ -25,8 +25,8 @@ import msgpack
 import zenoh
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh import node_protocol as proto
-from airgnn_mesh.weights import decode_weights, fetch_weights
+from airgnn_mesh.mesh.core import node_protocol as proto
+from airgnn_mesh.mesh.transport.weights_service import decode_weights, fetch_weights
 
 TICK = proto.Tick()
 PARENT_CHECK_S = 0.1  # how often the parent is looked at (a syscall: not on every frame)

@@ -1,7 +1,7 @@
 """An in-memory fake of the part of ``zenoh.Session`` the node agent, the emulator and the driver use.
 
 :class:`FakeSession` stands in for the session the real process loops (``node_agent.agent.run_node``,
-``channel_emulator.service.run_emulator``) and :class:`~airgnn_mesh.mesh.driver.ZenohDriver` are
+``channel_emulator.service.run_emulator``) and :class:`~airgnn_mesh.mesh.transport.driver.ZenohDriver` are
 given, so their frame handling and counters run without a router. :class:`Loop` runs a process loop
 in a thread over one, :func:`wait` takes from a queue with a timeout that fails the test.
 """

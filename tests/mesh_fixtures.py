@@ -99,8 +99,8 @@ class ZenohMesh:
     """A running local mesh (processes + a driver session) for tests; always stopped."""
 
     def __init__(self, run_dir: Path, n_nodes: int, mesh: str, **spec_kw) -> None:
-        from airgnn_mesh.mesh.launch import launch
-        from airgnn_mesh.mesh.procs import MeshSpec
+        from airgnn_mesh.mesh.deploy.launch import launch
+        from airgnn_mesh.mesh.deploy.procs import MeshSpec
 
         spec = MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw)
         self._running = contextlib.ExitStack()
@@ -115,8 +115,8 @@ class ZenohMesh:
 
 
 def output_lines(proc):
-    """A queue of ``proc``'s stdout lines (None at EOF): airgnn_mesh.mesh.proc_output."""
-    from airgnn_mesh.mesh.proc_output import output_lines as lines_of
+    """A queue of ``proc``'s stdout lines (None at EOF): airgnn_mesh.mesh.deploy.proc_output."""
+    from airgnn_mesh.mesh.deploy.proc_output import output_lines as lines_of
 
     return lines_of(proc)
 
@@ -124,7 +124,7 @@ def output_lines(proc):
 def wait_line(q, needle: str, timeout_s: float, what: str = "") -> str:
     """The first line from ``q`` containing ``needle``; AssertionError (with ``what`` and the
     lines that came instead) after ``timeout_s`` or at EOF."""
-    from airgnn_mesh.mesh.proc_output import wait_line as first_line
+    from airgnn_mesh.mesh.deploy.proc_output import wait_line as first_line
 
     try:
         return first_line(q, needle, timeout_s)

@@ -2,7 +2,7 @@
 
 Run as a fresh process inside the router's network namespace (``ip netns exec NS python
 tests/netns_driver.py ...``): it opens its own Zenoh session there (never a forked copy of the
-test's). Each inference is one call of :func:`airgnn_mesh.mesh.evaluate.run_test_set` (the
+test's). Each inference is one call of :func:`airgnn_mesh.mesh.apps.evaluate.run_test_set` (the
 judgement of ``mesh infer``: per round, against the centralized model with the senders the
 emulator reported missing silenced) on one batch of test samples, so every report is one
 inference. Lines on stdout, each one JSON object with ``t`` (``time.monotonic()``, the same
@@ -33,11 +33,11 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.checkpoint import load_checkpoint
-from airgnn_mesh.mesh.driver import ZenohDriver
-from airgnn_mesh.mesh.evaluate import run_test_set, test_set
-from airgnn_mesh.mesh.judge import RoundLog
-from airgnn_mesh.mesh.launch import open_client, stop_on_signals
-from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.apps.evaluate import run_test_set, test_set
+from airgnn_mesh.mesh.core.judge import RoundLog
+from airgnn_mesh.mesh.deploy.launch import open_client, stop_on_signals
+from airgnn_mesh.mesh.transport.driver import ZenohDriver
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,7 +7,7 @@ import math
 import psutil
 from mesh_fixtures import make_run_dir
 
-from airgnn_mesh.mesh.bench import floor_round_ms, raw_round_ms
+from airgnn_mesh.mesh.apps.bench import floor_round_ms, raw_round_ms
 
 
 def _children() -> set:

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from airgnn_mesh import channel as ch
 from airgnn_mesh import wire
 from airgnn_mesh.graph import Graph
-from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
+from airgnn_mesh.mesh.core.emulation import EmulatorCore, Topology
 from channel_emulator.service import run_emulator
 
 pytestmark = ignore_runtime_warnings

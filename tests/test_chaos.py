@@ -19,11 +19,11 @@ from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 from airgnn_mesh import wire
 from airgnn_mesh.chaos.inject import FaultSpec, FaultyPublisher
-from airgnn_mesh.mesh import node_protocol as proto
-from airgnn_mesh.mesh.driver import InferenceResult
-from airgnn_mesh.mesh.emulation import EmulatorCore, Topology
-from airgnn_mesh.mesh.judge import TOLERANCE, judge
-from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.core import node_protocol as proto
+from airgnn_mesh.mesh.core.emulation import EmulatorCore, Topology
+from airgnn_mesh.mesh.core.judge import TOLERANCE, judge
+from airgnn_mesh.mesh.transport.driver import InferenceResult
 
 
 # ---- the tx fault injector -----------------------------------------------------------------

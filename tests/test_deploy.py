@@ -24,9 +24,9 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
-from airgnn_mesh.mesh.runinfo import free_port  # noqa: E402
-from airgnn_mesh.mesh.secure import make_pki  # noqa: E402
-from airgnn_mesh.zenoh_wait import wait_matching  # noqa: E402
+from airgnn_mesh.mesh.deploy.secure import make_pki  # noqa: E402
+from airgnn_mesh.mesh.transport.runinfo import free_port  # noqa: E402
+from airgnn_mesh.mesh.transport.waiting import wait_matching  # noqa: E402
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 CONFIGS = sorted(DEPLOY.glob("*.json5"))
@@ -49,7 +49,7 @@ def test_deploy_has_its_documented_configs():
 def test_routers_get_a_deeper_tx_queue_unless_their_file_sets_one(tmp_path):
     import argparse
 
-    from airgnn_mesh import zenoh_config
+    from airgnn_mesh.mesh.transport import zenoh_config
 
     key = "transport/link/tx/queue/size/data"
     parser = argparse.ArgumentParser()
@@ -82,7 +82,7 @@ def test_config_parses(path):
             assert set(pol["rules"]) <= rule_ids and set(pol["subjects"]) <= subject_ids
 
 
-# ---- certificates: airgnn_mesh.mesh.secure.make_pki (a CA, one cert per CN, SAN localhost + 127.0.0.1)
+# ---- certificates: airgnn_mesh.mesh.deploy.secure.make_pki (a CA, one cert per CN, SAN localhost + 127.0.0.1)
 
 
 def _router_conf(pki: dict, port: int):
@@ -179,7 +179,7 @@ def test_intruder_with_another_nodes_cert_cannot_inject(acl_router):
 
 
 def test_secure_dir_of_mesh_up_parses_and_its_acl_is_an_allow_list(tmp_path):
-    from airgnn_mesh.mesh import secure
+    from airgnn_mesh.mesh.deploy import secure
 
     ep = "tls/127.0.0.1:7448"
     paths = secure.make_secure_dir(tmp_path / "s", 5, "m", ep, ep)

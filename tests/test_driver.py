@@ -6,7 +6,7 @@ import numpy as np
 from fake_zenoh import FakeSession
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.driver import ZenohDriver
+from airgnn_mesh.mesh.transport.driver import ZenohDriver
 
 
 def _driver(n_nodes: int = 3) -> tuple[ZenohDriver, FakeSession]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left
 
-from airgnn_mesh.mesh.flocking_loop import (
+from airgnn_mesh.mesh.apps.flocking_loop import (
     InProcessTransport,
     ZenohTransport,
     centralized_rollout,

@@ -168,8 +168,9 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
 def test_node_agent_and_emulator_never_import_torch():
     code = (
         "import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
-        "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy') "
-        "or m.startswith('airgnn_mesh.chaos')]; assert not bad, bad"
+        "airgnn_mesh.mesh.transport.serve_weights; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy') or m.startswith('airgnn_mesh.chaos')]; "
+        "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
@@ -213,7 +214,7 @@ def test_spawner_byte_compiles_what_children_import():
     from pathlib import Path
 
     from airgnn_mesh import wire
-    from airgnn_mesh.mesh.procs import ensure_bytecode
+    from airgnn_mesh.mesh.deploy.procs import ensure_bytecode
 
     cached = Path(importlib.util.cache_from_source(wire.__file__))
     if cached.exists():
@@ -235,7 +236,7 @@ def test_emulator_rejects_a_negative_draw_ahead_threshold(capsys):
 
 
 def test_start_pacer_waits_for_nodes_and_stops_pacing_when_they_stall():
-    from airgnn_mesh.mesh.pacing import StartPacer
+    from airgnn_mesh.mesh.deploy.pacing import StartPacer
 
     class FakeDriver:
         def __init__(self, up_until: int):
@@ -266,8 +267,8 @@ def test_wait_matching_wakes_on_the_first_subscriber_and_times_out_without_one()
 
     import zenoh
 
-    from airgnn_mesh.zenoh_config import build_config
-    from airgnn_mesh.zenoh_wait import wait_matching
+    from airgnn_mesh.mesh.transport.waiting import wait_matching
+    from airgnn_mesh.mesh.transport.zenoh_config import build_config
 
     with zenoh.open(build_config("peer", listen=["tcp/127.0.0.1:0"])) as s:  # loopback only
         pub = s.declare_publisher("airgnn-test/matching/x")

@@ -13,8 +13,8 @@ import pytest
 from mesh_fixtures import CHANNELS, ZenohMesh, assert_no_process_left, channel_dict, inputs, make_run_dir
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.inprocess import InProcessMesh
-from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.core.inprocess import InProcessMesh
 
 SEED = 7
 

@@ -13,11 +13,11 @@ import pytest
 from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.driver import MeshTimeoutError
-from airgnn_mesh.mesh.evaluate import run_test_set
-from airgnn_mesh.mesh.evaluate import test_set as load_test_set
-from airgnn_mesh.mesh.reference import CentralizedReference
-from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.apps.evaluate import run_test_set
+from airgnn_mesh.mesh.apps.evaluate import test_set as load_test_set
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.transport.driver import MeshTimeoutError
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
 
 pytestmark = [pytest.mark.mesh, pytest.mark.faults]
 DEAD = 3
@@ -183,7 +183,7 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
 
 
 def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
-    from airgnn_mesh.weights import fetch_weights, publish_weights, weights_frame
+    from airgnn_mesh.mesh.transport.weights_service import fetch_weights, publish_weights, weights_frame
 
     zm = zmesh_factory("weights")
     w1 = zm.ckpt.weights

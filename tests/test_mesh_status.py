@@ -9,7 +9,7 @@ import time
 import pytest
 from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
 
-from airgnn_mesh.mesh.status import MeshObserver, _ids, status_table
+from airgnn_mesh.mesh.transport.status import MeshObserver, _ids, status_table
 
 pytestmark = pytest.mark.mesh
 

@@ -56,7 +56,7 @@ import pytest
 from mesh_fixtures import make_run_dir, output_lines, reap, stop_host_parts, wait_line
 
 from airgnn_mesh.cli import main
-from airgnn_mesh.mesh.procs import MeshSpec
+from airgnn_mesh.mesh.deploy.procs import MeshSpec
 
 pytestmark = pytest.mark.mesh
 HERE = Path(__file__).resolve().parent

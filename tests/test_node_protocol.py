@@ -15,8 +15,8 @@ from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local, wire
 from airgnn_mesh.graph import Graph
-from airgnn_mesh.mesh import node_protocol as proto
-from airgnn_mesh.mesh.emulation import EmulatorCore, RoundDraws, Topology
+from airgnn_mesh.mesh.core import node_protocol as proto
+from airgnn_mesh.mesh.core.emulation import EmulatorCore, RoundDraws, Topology
 
 
 @pytest.fixture()

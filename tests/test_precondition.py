@@ -19,8 +19,8 @@ from airgnn_mesh import config
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.filters import AirGNN, ModelConfig, model_from_weights, tap_divisors
 from airgnn_mesh.graph import Graph, sbm_adjacency
-from airgnn_mesh.mesh.inprocess import InProcessMesh
-from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.core.inprocess import InProcessMesh
 from airgnn_mesh.train import train_run
 
 TINY = {

@@ -13,12 +13,12 @@ from mesh_fixtures import ZenohMesh, assert_no_process_left, tiny_graph, tiny_we
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.cli import main
 from airgnn_mesh.config import resolve
-from airgnn_mesh.mesh.evaluate import run_test_set
-from airgnn_mesh.mesh.evaluate import test_set as load_test_set
-from airgnn_mesh.mesh.publish_to import graph_mismatch, shape_mismatch
-from airgnn_mesh.mesh.runinfo import channel_seed, run_test_channel, write_state
+from airgnn_mesh.mesh.apps.evaluate import run_test_set
+from airgnn_mesh.mesh.apps.evaluate import test_set as load_test_set
+from airgnn_mesh.mesh.apps.publish_to import graph_mismatch, shape_mismatch
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel, write_state
+from airgnn_mesh.mesh.transport.weights_service import fetch_weights
 from airgnn_mesh.train import train_run
-from airgnn_mesh.weights import fetch_weights
 
 TINY = [
     "--set", "data.n_nodes=12", "--set", "data.n_communities=2", "--set", "data.n_train=96",

@@ -1,7 +1,7 @@
 """The mesh's own processes over mutual TLS with access control at the router.
 
 One 12-node mesh started by ``MeshProcesses`` with ``secure_dir`` (a CA, one certificate per
-identity and one Zenoh config per process from ``airgnn_mesh.mesh.secure``) serves every
+identity and one Zenoh config per process from ``airgnn_mesh.mesh.deploy.secure``) serves every
 test of this module. Checked:
 
 * every process got its own config and a ``tls/`` endpoint; the driver's certificate runs
@@ -38,10 +38,10 @@ from mesh_fixtures import assert_no_process_left, inputs, make_run_dir, reap  # 
 from airgnn_mesh import wire  # noqa: E402
 from airgnn_mesh.checkpoint import load_checkpoint  # noqa: E402
 from airgnn_mesh.mesh import secure  # noqa: E402
-from airgnn_mesh.mesh.driver import ZenohDriver  # noqa: E402
-from airgnn_mesh.mesh.procs import MeshProcesses, MeshSpec  # noqa: E402
-from airgnn_mesh.mesh.reference import CentralizedReference  # noqa: E402
-from airgnn_mesh.mesh.runinfo import channel_seed, free_port, run_test_channel  # noqa: E402
+from airgnn_mesh.mesh.apps.reference import CentralizedReference  # noqa: E402
+from airgnn_mesh.mesh.deploy.procs import MeshProcesses, MeshSpec  # noqa: E402
+from airgnn_mesh.mesh.transport.driver import ZenohDriver  # noqa: E402
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, free_port, run_test_channel  # noqa: E402
 
 pytestmark = pytest.mark.mesh
 M = "secure"
@@ -136,7 +136,7 @@ def test_no_certificate_foreign_ca_or_plain_tcp_cannot_connect(smesh):
 
 def _evil_frames(ckpt, inference: int, batch: int) -> dict[str, bytes]:
     """Well-formed frames for inference ``inference`` on keys node 1 does not own."""
-    from airgnn_mesh.weights import weights_frame
+    from airgnn_mesh.mesh.transport.weights_service import weights_frame
 
     w = ckpt.weights
     f_in = w.layers[0].taps.shape[1] if w.layers[0].taps.ndim == 3 else 1
@@ -244,7 +244,7 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert state["weights_zenoh_config"] == str(run / "mesh" / "secure" / "weights.json5")
         assert main(["weights", "publish", "--run", str(run)]) == 0  # speaks as the weights service
         assert "published weights version 2" in capsys.readouterr().out
-        from airgnn_mesh.weights import current_version
+        from airgnn_mesh.mesh.transport.weights_service import current_version
 
         with zenoh.open(_conf(state["zenoh_config"])) as session:  # the service adopted it (the ACL let it through)
             deadline = time.monotonic() + 20

@@ -19,8 +19,8 @@ from airgnn_mesh.checkpoint import load_checkpoint, weights_to_arrays
 from airgnn_mesh.cli import main
 from airgnn_mesh.dead_senders import dead_set, evaluate_dead_senders, surviving_accuracy
 from airgnn_mesh.filters import keyed_realizations, model_from_weights
-from airgnn_mesh.mesh.inprocess import InProcessMesh
-from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.core.inprocess import InProcessMesh
 from airgnn_mesh.sender_dropout import draw_alive_mask, surviving_cross_entropy
 from airgnn_mesh.train import make_generator, train_run
 

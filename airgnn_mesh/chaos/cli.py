@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ..checkpoint import load_checkpoint
-from ..mesh.bench import _bench_run_dir
+from ..mesh.apps.bench import _bench_run_dir
 from .scenarios import SCENARIOS, ChaosMesh, run_scenarios
 
 

@@ -1,8 +1,8 @@
 """Scripted fault scenarios on a local mesh, every inference checked (``airgnn-mesh chaos``).
 
-:class:`ChaosMesh` spawns a mesh (:class:`airgnn_mesh.mesh.procs.MeshProcesses`), opens a
+:class:`ChaosMesh` spawns a mesh (:class:`airgnn_mesh.mesh.deploy.procs.MeshProcesses`), opens a
 driver session, follows the emulator's round reports and runs inferences one at a time,
-each in a worker thread watched by a hard bound, classified by :func:`airgnn_mesh.mesh.judge.judge`:
+each in a worker thread watched by a hard bound, classified by :func:`airgnn_mesh.mesh.core.judge.judge`:
 
 * ``correct``: every answering node equals the centralized model with the reported missing
   senders silenced per round, on the pinned weights version;
@@ -34,13 +34,13 @@ import numpy as np
 
 from .. import wire
 from ..checkpoint import digest, load_checkpoint
-from ..mesh.driver import MeshNodeError, MeshTimeoutError
-from ..mesh.judge import RoundLog, Verdict, judge
-from ..mesh.launch import launch
-from ..mesh.procs import MeshSpec
-from ..mesh.reference import CentralizedReference
-from ..mesh.runinfo import channel_seed, run_test_channel
-from ..weights import current_version, publish_weights, weights_frame
+from ..mesh.apps.reference import CentralizedReference
+from ..mesh.core.judge import RoundLog, Verdict, judge
+from ..mesh.deploy.launch import launch
+from ..mesh.deploy.procs import MeshSpec
+from ..mesh.transport.driver import MeshNodeError, MeshTimeoutError
+from ..mesh.transport.runinfo import channel_seed, run_test_channel
+from ..mesh.transport.weights_service import current_version, publish_weights, weights_frame
 from .hostile import HostileActor
 
 HANG_MARGIN_S = 10.0

@@ -1,11 +1,14 @@
-"""The mesh runtime (DESIGN.md "The mesh runtime"): protocol state machines, transports, driver.
+"""The mesh runtime, by layer (each imports only the layers below it; pyproject's contracts):
 
-* ``node_protocol``: a node's round protocol as a pure ``step(state, event, now)`` (numpy only).
-* ``emulation``: the channel emulator's round collection and channel application (numpy only).
-* ``inprocess``: both state machines wired together without a network (fast tests).
-* ``procs`` / ``driver``: spawning and supervising the Zenoh processes; feeding inputs.
-* ``reference``: the centralized model on the same keyed draws (torch; driver side only).
-* ``bench``: ``airgnn-mesh bench mesh``.
+* ``core``: the protocols as state machines without I/O -- a node's round protocol, the
+  channel emulator's rounds, both in one process, the judge of an inference (numpy only).
+* ``transport``: the mesh over Zenoh -- the processes' entry points and configs, the driver,
+  the weights codec, client and service, the observer of ``mesh status`` (no torch).
+* ``deploy``: running a mesh on a host -- spawning, pacing and supervising its processes,
+  the run's state file, certificates and access control (no torch).
+* ``apps``: what runs on the mesh -- test sets judged against the centralized reference,
+  closed-loop flocking, the demos, ``bench mesh``, ``train --publish-to`` (torch allowed).
 
-Importing this package imports nothing heavy; the node agent imports only ``node_protocol``.
+Importing this package imports nothing heavy; the node agent imports only ``core`` and
+``transport`` modules.
 """

@@ -5,7 +5,7 @@ to the running mesh of ``RUN`` (a ``mesh up --run RUN`` directory: its ``mesh/st
 endpoint, mesh name and, on a secure mesh, the weights service's identity, which alone may put
 weights) as the next weights version. The weights service adopts it, the node agents switch
 between inferences, and an inference keeps the version it was pinned to
-(:meth:`airgnn_mesh.mesh.driver.ZenohDriver.pin_weights`).
+(:meth:`airgnn_mesh.mesh.transport.driver.ZenohDriver.pin_weights`).
 
 Nothing is sent for a model the mesh cannot run: before the first publication the training's
 graph must equal the graph the mesh was started with (``RUN``'s checkpoint) and every layer's
@@ -20,12 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from ..checkpoint import load_checkpoint
-from ..graph import Graph
-from ..local import ModelWeights
-from ..weights import fetch_weights, publish_weights
-from .launch import open_client
-from .runinfo import read_state
+from ...checkpoint import load_checkpoint
+from ...graph import Graph
+from ...local import ModelWeights
+from ..deploy.launch import open_client
+from ..transport.runinfo import read_state
+from ..transport.weights_service import fetch_weights, publish_weights
 
 
 def weights_shape(w: ModelWeights) -> dict:

@@ -283,7 +283,9 @@ def write_configs(
         )
         p = out / f"{name}.json5"
         p.write_text(
-            f"// {name} of mesh '{mesh}' (written by airgnn_mesh.mesh.secure)\n" + json.dumps(conf, indent=1) + "\n"
+            f"// {name} of mesh '{mesh}' (written by airgnn_mesh.mesh.deploy.secure)\n"
+            + json.dumps(conf, indent=1)
+            + "\n"
         )
         written[name] = p
     return written

@@ -1,4 +1,4 @@
-"""``python -m airgnn_mesh.mesh.serve_weights --mesh M --run DIR --connect ...``: the weights
+"""``python -m airgnn_mesh.mesh.transport.serve_weights --mesh M --run DIR --connect ...``: the weights
 service process (``airgnn-mesh weights serve``). numpy + zenoh only."""
 
 from __future__ import annotations
@@ -6,10 +6,10 @@ from __future__ import annotations
 import sys
 import threading
 
-from .. import zenoh_config
-from ..checkpoint import load_checkpoint
-from ..weights import WeightsService, weights_frame
+from ...checkpoint import load_checkpoint
+from . import zenoh_config
 from .entry import process_parser, stop_on_signals
+from .weights_service import WeightsService, weights_frame
 
 
 def serve(

@@ -16,9 +16,9 @@ import socket
 from pathlib import Path
 from types import SimpleNamespace
 
-from .. import channel as ch
-from ..checkpoint import Checkpoint
-from ..config import channel_from_dict, channels_for_mode
+from ... import channel as ch
+from ...checkpoint import Checkpoint
+from ...config import channel_from_dict, channels_for_mode
 
 
 def run_test_channel(ckpt: Checkpoint) -> ch.ChannelConfig:

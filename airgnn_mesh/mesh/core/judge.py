@@ -1,12 +1,12 @@
 """What a correct inference is under faults, and the check of every inference against it.
 
-Used by ``mesh infer`` and ``demo`` (:func:`airgnn_mesh.mesh.evaluate.run_test_set`) and by the
+Used by ``mesh infer`` and ``demo`` (:func:`airgnn_mesh.mesh.apps.evaluate.run_test_set`) and by the
 fault scenarios of ``airgnn-mesh chaos``: one judgement for both.
 
 Semantics (DESIGN.md "Round protocol", docs/mesh.md): a sender that is dead or late past a
 round's deadline contributes nothing to that round; the emulator says who, per round, in a
 :class:`airgnn_mesh.wire.RoundFrame` on ``rounds``. So the output of every node that answers
-must equal the centralized model (:class:`airgnn_mesh.mesh.reference.CentralizedReference`,
+must equal the centralized model (:class:`airgnn_mesh.mesh.apps.reference.CentralizedReference`,
 the same keyed draws) with exactly those senders silenced in exactly those rounds, run with
 the weights version the inference was pinned to -- and no round may mix weights versions.
 """
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import wire
+from ... import wire
 
 TOLERANCE = 1e-9  # float64 mesh vs float64 centralized model (measured ~1e-15 when healthy)
 
@@ -67,7 +67,7 @@ class Verdict:
 
 
 def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pinned: int) -> Verdict:
-    """Classify one inference's :class:`airgnn_mesh.mesh.driver.InferenceResult`.
+    """Classify one inference's :class:`airgnn_mesh.mesh.transport.driver.InferenceResult`.
 
     ``references``: weights version -> CentralizedReference; ``pinned``: the version the
     inference was submitted with. ``rounds``: (layer, shift) -> RoundFrame of the inference.

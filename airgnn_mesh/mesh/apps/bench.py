@@ -3,7 +3,7 @@
 Measured in one run, medians (docs/benchmarks.md):
 
 * ``raw_round_ms[N]``: one synchronized round of N client processes through one relay
-  (:mod:`airgnn_mesh.mesh.raw_round`), frames the size of the mesh's single-sample tx frame.
+  (:mod:`airgnn_mesh.mesh.apps.raw_round`), frames the size of the mesh's single-sample tx frame.
 * ``latency_ms[N]``: single-sample inference on an N-node mesh; ``latency_to_raw_ratio[N]`` =
   latency / (L x K raw rounds). Raw rounds and mesh inferences alternate in ``pairs`` blocks
   (the mesh stays up, idle, while a raw block runs); each block gives a ratio of figures
@@ -14,7 +14,7 @@ Measured in one run, medians (docs/benchmarks.md):
   samples per frame, for ``fading_block`` frame (and ``samples_per_s_by_fading_block``),
   the centralized figure being the float64 torch model in one process on the same keyed draws.
 * ``floor_to_raw_ratio[N]``: the real emulator with N nodes that cost nothing
-  (:func:`airgnn_mesh.mesh.raw_round.node`; frames as large as the raw round's) against the
+  (:func:`airgnn_mesh.mesh.apps.raw_round.node`; frames as large as the raw round's) against the
   raw round of the same block, median over blocks (``floor_to_raw_ratio_blocks``); the part
   of ``latency_to_raw_ratio`` no node implementation can remove. ``floor_round_ms[N]`` =
   that ratio x ``raw_round_ms[N]``.
@@ -37,16 +37,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import channel as ch
-from .. import wire
-from ..checkpoint import load_checkpoint, save_checkpoint
-from ..config import resolve
-from ..graph import Graph, sbm_adjacency
-from .emulation import Topology, apply_round
-from .launch import launch
-from .procs import MeshProcesses, MeshSpec, wait_listening
+from ... import channel as ch
+from ... import wire
+from ...checkpoint import load_checkpoint, save_checkpoint
+from ...config import resolve
+from ...graph import Graph, sbm_adjacency
+from ..core.emulation import Topology, apply_round
+from ..deploy.launch import launch
+from ..deploy.procs import MeshProcesses, MeshSpec, wait_listening
+from ..transport.runinfo import channel_seed, free_port, run_test_channel
 from .reference import CentralizedReference
-from .runinfo import channel_seed, free_port, run_test_channel
 
 
 def _sbm_graph(n: int, seed: int = 0, mean_degree: float | None = None):
@@ -65,7 +65,7 @@ def _bench_run_dir(root: Path, n: int) -> Path:
     """A checkpoint with the quick preset's architecture (untrained) on an n-node SBM graph."""
     import torch
 
-    from ..filters import AirGNN
+    from ...filters import AirGNN
 
     run = resolve(
         "source-localization",
@@ -84,7 +84,7 @@ def raw_round_ms(n: int, rounds: int, size: int) -> float:
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    mod = [sys.executable, "-m", "airgnn_mesh.mesh.raw_round"]
+    mod = [sys.executable, "-m", "airgnn_mesh.mesh.apps.raw_round"]
     relay = subprocess.Popen(
         mod + ["relay", "--endpoint", ep, "--n", str(n), "--rounds", str(rounds)],
         stdout=subprocess.PIPE,
@@ -121,13 +121,13 @@ def _reap(procs: list) -> None:
 
 def floor_round_ms(run_dir: Path, n: int, rounds: int, features: list[int], shifts: int, decode: bool = False) -> float:
     """The round period of the real ``channel_emulator`` with N nodes that cost nothing
-    (:func:`airgnn_mesh.mesh.raw_round.node`): what the emulator alone adds to a raw round.
+    (:func:`airgnn_mesh.mesh.apps.raw_round.node`): what the emulator alone adds to a raw round.
     ``decode``: the nodes also decode each rx and encode the next tx from it (no protocol)."""
 
     mod = [
         sys.executable,
         "-m",
-        "airgnn_mesh.mesh.raw_round",
+        "airgnn_mesh.mesh.apps.raw_round",
         "node",
         "--n",
         str(n),

@@ -20,9 +20,9 @@ import msgpack
 import numpy as np
 import zenoh
 
-from .. import wire
-from ..weights import fetch_weights
-from ..zenoh_wait import wait_matching
+from ... import wire
+from .waiting import wait_matching
+from .weights_service import fetch_weights
 
 
 def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:

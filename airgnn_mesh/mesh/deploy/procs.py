@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .runinfo import free_port
+from ..transport.runinfo import free_port
 
 ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
 
@@ -204,7 +204,7 @@ class MeshProcesses:
         s = self.spec
         state = s.weights_state_dir or (Path(s.run_dir) / "mesh" / "weights")
         return [
-            "airgnn_mesh.mesh.serve_weights",
+            "airgnn_mesh.mesh.transport.serve_weights",
             "--mesh",
             s.mesh,
             "--run",

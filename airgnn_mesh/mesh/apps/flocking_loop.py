@@ -14,7 +14,7 @@ Each step t the world simulator (here: the driver process, which plays the world
 The transport is a small interface (:class:`MeshTransport`: ``set_topology`` and ``infer``),
 implemented over the in-process runtime (:class:`InProcessTransport`: the same node and
 emulator state machines, frames encoded/decoded, no Zenoh) and over the Zenoh processes
-(:class:`ZenohTransport` around :class:`airgnn_mesh.mesh.driver.ZenohDriver`), so one loop
+(:class:`ZenohTransport` around :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`), so one loop
 (:func:`mesh_rollout`) runs on both.
 
 The centralized comparison (:func:`centralized_rollout`) is the float64 torch model of the
@@ -37,20 +37,20 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .. import channel as ch
-from .. import wire
-from ..checkpoint import load_checkpoint
-from ..config import RunConfig
-from ..flocking_plots import animate_swarm, plot_variance_curves
-from ..graph import Graph
-from ..local import ModelWeights
-from ..tasks import flocking as fl
-from .driver import MeshNodeError
-from .inprocess import InProcessMesh
-from .launch import launch
-from .procs import MeshSpec
+from ... import channel as ch
+from ... import wire
+from ...checkpoint import load_checkpoint
+from ...config import RunConfig
+from ...flocking_plots import animate_swarm, plot_variance_curves
+from ...graph import Graph
+from ...local import ModelWeights
+from ...tasks import flocking as fl
+from ..core.inprocess import InProcessMesh
+from ..deploy.launch import launch
+from ..deploy.procs import MeshSpec
+from ..transport.driver import MeshNodeError
+from ..transport.runinfo import channel_seed, run_test_channel
 from .reference import model_config_of
-from .runinfo import channel_seed, run_test_channel
 
 TOPOLOGY_VERSION_OFFSET = 2  # step with inference id i sends topology version i + 2 (the checkpoint's is 1)
 
@@ -71,7 +71,7 @@ class MeshTransport(Protocol):
 
 
 class InProcessTransport:
-    """The in-process runtime (:class:`airgnn_mesh.mesh.inprocess.InProcessMesh`) as a transport.
+    """The in-process runtime (:class:`airgnn_mesh.mesh.core.inprocess.InProcessMesh`) as a transport.
 
     Starts on an edgeless placeholder graph; every step's TopologyFrame (encoded and decoded,
     as over the wire) replaces it in the emulator core.
@@ -175,7 +175,7 @@ def centralized_rollout(
 
     Returns (trajectories (M = 1), raw model outputs (T, N, 2) m/s^2).
     """
-    from ..filters import model_from_weights
+    from ...filters import model_from_weights
 
     model = model_from_weights(model_config_of(weights, "float64"), weights)
     inner = fl.model_controller(model, cfg, None if channel.is_ideal else channel, keyed_seed=int(seed))

@@ -3,8 +3,8 @@
 Started all at once, 100 node agents on 2 cores spent ~12% more CPU in total to start (each
 one's imports run with caches thrashed by the others) and the mesh was ready ~8% later than
 with 2-4 starting at a time (docs/mesh.md, start pacing). :class:`StartPacer` is the
-``node_gate`` of :meth:`airgnn_mesh.mesh.procs.MeshProcesses.start`, set by
-:func:`airgnn_mesh.mesh.launch.launch`: before spawning the k-th node agent it waits, through a
+``node_gate`` of :meth:`airgnn_mesh.mesh.deploy.procs.MeshProcesses.start`, set by
+:func:`airgnn_mesh.mesh.deploy.launch.launch`: before spawning the k-th node agent it waits, through a
 driver's liveliness view, until at most ``limit`` spawned nodes are not yet alive with their
 weights.
 """
@@ -21,7 +21,7 @@ STALL_S = 10.0  # no node came up for this long: stop pacing (the readiness wait
 
 class StartPacer:
     """``node_gate(k)``: blocks until fewer than ``limit`` of the k nodes spawned so far are
-    still starting. ``open_driver()`` gives a :class:`airgnn_mesh.mesh.driver.ZenohDriver`,
+    still starting. ``open_driver()`` gives a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`,
     called once, at the first gate (the emulator, the router, listens by then). If no node
     comes up for ``stall_s`` (a broken weights service, say), pacing stops and the rest are
     spawned at once, so a failing start fails in the readiness wait, not 100 stalls later.

@@ -20,10 +20,10 @@ from typing import Any
 
 import msgpack
 
-from . import wire
-from .checkpoint import CheckpointError, digest, weights_from_arrays, weights_to_arrays
-from .local import ModelWeights
-from .zenoh_wait import wait_matching
+from ... import wire
+from ...checkpoint import CheckpointError, digest, weights_from_arrays, weights_to_arrays
+from ...local import ModelWeights
+from .waiting import wait_matching
 
 
 def weights_frame(weights: ModelWeights, version: int | None = None) -> wire.WeightsFrame:

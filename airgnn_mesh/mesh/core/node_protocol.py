@@ -1,7 +1,7 @@
 """A node's round protocol as a pure state machine: ``step(state, event, now) -> (state, frames)``.
 
 No I/O, no clock, no threads: the node agent's Zenoh loop (``node_agent``) and the in-process
-transport (``airgnn_mesh.mesh.inprocess``) feed it decoded frames and ticks and send out the
+transport (``airgnn_mesh.mesh.core.inprocess``) feed it decoded frames and ticks and send out the
 frames it returns. numpy only (never torch).
 
 Per inference (DESIGN.md "Round protocol"; paper Sec. II, "Decentralized implementation"):
@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import local
-from ..local import ModelWeights
-from ..wire import InputFrame, OutFrame, RxFrame, TxFrame
+from ... import local
+from ...local import ModelWeights
+from ...wire import InputFrame, OutFrame, RxFrame, TxFrame
 
 _F8 = np.dtype(np.float64)
 MAX_EARLY_RX = 4096  # rx frames buffered for rounds the node has not reached yet
@@ -42,7 +42,7 @@ class Tick:
 
 @dataclass(frozen=True)
 class NewWeights:
-    """A verified weights version (see :func:`airgnn_mesh.weights.verify_frame`)."""
+    """A verified weights version (see :func:`airgnn_mesh.mesh.transport.weights_service.verify_frame`)."""
 
     weights: ModelWeights
 

@@ -12,10 +12,10 @@ from collections import deque
 
 import numpy as np
 
-from .. import channel as ch
-from .. import wire
-from ..graph import Graph
-from ..local import ModelWeights
+from ... import channel as ch
+from ... import wire
+from ...graph import Graph
+from ...local import ModelWeights
 from . import node_protocol as proto
 from .emulation import EmulatorCore, Topology
 

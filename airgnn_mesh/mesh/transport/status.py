@@ -20,7 +20,7 @@ from typing import Any
 
 from rich.table import Table
 
-from .. import wire
+from ... import wire
 from .driver import query_stats
 
 RATE_WINDOW_S = 5.0  # rounds per second: over the rounds closed in the last this-many seconds

@@ -5,7 +5,7 @@ has all N it answers each on ``rawbench/rx/<i>``; a client waits for its answer,
 next. This is the mesh's round with no protocol, no channel math and no decoding: the
 per-message cost of Zenoh + Python on this machine, received the way the mesh's processes
 receive (callback -> queue -> main thread). The relay prints the per-round seconds
-(JSON) on stdout. ``python -m airgnn_mesh.mesh.raw_round relay|client ...``.
+(JSON) on stdout. ``python -m airgnn_mesh.mesh.apps.raw_round relay|client ...``.
 
 ``node``: the *floor* of a mesh round -- a node agent that costs nothing, against the real
 ``channel_emulator``. It declares the node's liveliness token, waits until all N tokens are
@@ -27,9 +27,9 @@ import time
 
 import numpy as np
 
-from .. import wire
-from ..zenoh_config import ROUTER_TX_QUEUE_DATA, build_config
-from ..zenoh_wait import wait_matching
+from ... import wire
+from ..transport.waiting import wait_matching
+from ..transport.zenoh_config import ROUTER_TX_QUEUE_DATA, build_config
 
 WARM_ROUNDS = 5  # rounds not timed
 

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from os import PathLike
 from typing import Any
 
-from ..checkpoint import Checkpoint, load_checkpoint
-from ..zenoh_config import build_config
-from .driver import ZenohDriver
+from ...checkpoint import Checkpoint, load_checkpoint
+from ..transport.driver import ZenohDriver
+from ..transport.zenoh_config import build_config
 from .pacing import START_CONCURRENCY, StartPacer
 from .procs import ROLES, MeshProcesses, MeshSpec
 

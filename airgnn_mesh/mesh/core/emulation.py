@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import channel as ch
-from ..config import channel_from_dict
-from ..graph import Graph
-from ..wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
+from ... import channel as ch
+from ...config import channel_from_dict
+from ...graph import Graph
+from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
 PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)

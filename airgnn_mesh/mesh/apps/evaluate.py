@@ -2,7 +2,7 @@
 
 Used by ``airgnn-mesh mesh infer`` and ``airgnn-mesh demo``. Inference ``base + b`` carries
 test samples ``[b*B, (b+1)*B)`` (x: (B, N, F0)). Every inference is judged per round, as the
-fault scenarios judge it (:func:`airgnn_mesh.mesh.judge.judge`): the emulator reports each
+fault scenarios judge it (:func:`airgnn_mesh.mesh.core.judge.judge`): the emulator reports each
 round's missing senders (dead or late past the deadline), and the outputs of the nodes that
 answered must equal the centralized model with exactly those senders silenced in exactly
 those rounds (the same keyed realizations). A node that dies mid-inference transmitted in the
@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from ..checkpoint import Checkpoint
-from ..config import RunConfig
-from ..tasks.source_localization import make_data, per_node_accuracy
-from .judge import RoundLog, Verdict, judge
+from ...checkpoint import Checkpoint
+from ...config import RunConfig
+from ...tasks.source_localization import make_data, per_node_accuracy
+from ..core.judge import RoundLog, Verdict, judge
 from .reference import CentralizedReference
 
 
@@ -54,7 +54,7 @@ def run_test_set(
 ) -> dict:
     """Run the mesh on (x, y) in batches, judge every inference, and report.
 
-    ``driver``: a :class:`airgnn_mesh.mesh.driver.ZenohDriver`; the emulator's round reports
+    ``driver``: a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`; the emulator's round reports
     are read from its session. ``on_inference(k)``: called after the k-th inference (0-based)
     is judged. Accuracies count the inferences judged correct and the nodes that answered every
     one of them; ``max_abs_diff`` is the largest deviation over the correct inferences."""

@@ -10,7 +10,7 @@ import argparse
 import signal
 import threading
 
-from .. import zenoh_config
+from . import zenoh_config
 
 
 def process_parser(prog: str, description: str) -> argparse.ArgumentParser:

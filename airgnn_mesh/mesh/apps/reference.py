@@ -11,14 +11,14 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from .. import channel as ch
-from ..graph import Graph
-from ..local import ModelWeights
+from ... import channel as ch
+from ...graph import Graph
+from ...local import ModelWeights
 
 
 def model_config_of(weights: ModelWeights, dtype: str = "float64"):
     """The :class:`filters.ModelConfig` that ``weights`` fit (architecture read off shapes)."""
-    from ..filters import ModelConfig
+    from ...filters import ModelConfig
 
     ks = {layer.n_shifts for layer in weights.layers}
     nl = {layer.nonlinearity for layer in weights.layers}
@@ -41,7 +41,7 @@ class CentralizedReference:
     def __init__(self, weights: ModelWeights, graph: Graph, channel: ch.ChannelConfig, seed: int) -> None:
         import torch
 
-        from ..filters import model_from_weights
+        from ...filters import model_from_weights
 
         self.cfg = model_config_of(weights)
         self.model = model_from_weights(self.cfg, weights)
@@ -60,7 +60,7 @@ class CentralizedReference:
 
         ``silenced``: senders silenced in every round, or a mapping ``(layer, shift) -> senders``
         (0-based; rounds not in it silence nobody), as the emulator's RoundFrames report them."""
-        from ..filters import keyed_realizations
+        from ...filters import keyed_realizations
 
         torch = self._torch
         n = self.graph.n_nodes
