@@ -31,7 +31,7 @@ from .mesh.transport.driver import MeshNodeError, MeshTimeoutError, ZenohDriver
 from .mesh.transport.runinfo import channel_seed, free_port, read_state, run_test_channel, state_path, write_state
 from .mesh.transport.serve_weights import serve
 from .mesh.transport.status import MeshObserver, status_table
-from .mesh.transport.weights_service import publish_weights
+from .mesh.transport.weights_client import publish_weights
 from .mesh.transport.zenoh_config import lease_ms_arg
 
 PROG = "airgnn-mesh"

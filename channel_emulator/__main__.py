@@ -7,8 +7,10 @@ so a round's tx and rx each take one hop.
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 from airgnn_mesh.checkpoint import load_checkpoint
+from airgnn_mesh.config import channel_from_dict
 from airgnn_mesh.mesh.core.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
 from airgnn_mesh.mesh.transport import runinfo, zenoh_config
 from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
@@ -34,21 +36,24 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     ckpt = load_checkpoint(args.run)
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
-    core = EmulatorCore(
-        Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed),
-        args.deadline_ms / 1000.0,
-        alive=set(),
-        report_rounds=True,  # published on `rounds`
-        draws=RoundDraws(args.draw_ahead_min),
-    )
-    core.warm_up()
-    import zenoh
+    # the draw-ahead worker is the service's: started here, shut down when the service ends
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="emulator-draws") as draw_pool:
+        core = EmulatorCore(
+            Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed),
+            args.deadline_ms / 1000.0,
+            alive=set(),
+            report_rounds=True,  # published on `rounds`
+            draws=RoundDraws(draw_pool, args.draw_ahead_min),
+            parse_channel=channel_from_dict,  # a TopologyFrame's channel section
+        )
+        core.warm_up()
+        import zenoh
 
-    from .service import run_emulator
+        from .service import run_emulator
 
-    conf = zenoh_config.from_args(args, "router")
-    with zenoh.open(conf) as session:
-        return run_emulator(session, args.mesh, core, stop, args.parent_pid)
+        conf = zenoh_config.from_args(args, "router")
+        with zenoh.open(conf) as session:
+            return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 
 
 if __name__ == "__main__":

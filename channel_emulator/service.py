@@ -8,8 +8,9 @@ queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
 The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
 events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
-the time, publishes). The core arrives configured (its round reports on, its draw-ahead
-worker) from the entry point.
+the time, publishes). The core arrives configured from the entry point: its round reports on,
+its channel parser, and its draw-ahead :class:`RoundDraws` on the service's executor (started
+and shut down by the entry point, around the session).
 """
 
 from __future__ import annotations
@@ -174,9 +175,9 @@ class EmulatorService:
 def run_emulator(
     session: Any, mesh: str, core: EmulatorCore, stop: threading.Event, parent_pid: int | None = None
 ) -> int:
-    """Serve ``core`` on ``session`` until ``stop`` is set or ``parent_pid`` is gone; its draw-ahead
-    worker (``core.draws``) is closed on return. ``core.report_rounds`` should be on: the round
-    reports are published on ``rounds``."""
+    """Serve ``core`` on ``session`` until ``stop`` is set or ``parent_pid`` is gone; the draws
+    pending ahead (``core.draws``) are cancelled on return. ``core.report_rounds`` should be on:
+    the round reports are published on ``rounds``."""
     service = EmulatorService(session, mesh, core)
     try:
         return service.run(stop, parent_pid)

@@ -26,7 +26,7 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.core import node_protocol as proto
-from airgnn_mesh.mesh.transport.weights_service import decode_weights, fetch_weights
+from airgnn_mesh.mesh.transport.weights_client import decode_weights, fetch_weights
 
 TICK = proto.Tick()
 PARENT_CHECK_S = 0.1  # how often the parent is looked at (a syscall: not on every frame)
@@ -152,9 +152,9 @@ class NodeService:
                 except queue.Empty:
                     kind, payload = None, None
                 now = time.monotonic()
-                _, frames = proto.step(state, self.event_of(kind, payload), now)
+                frames = proto.step(state, self.event_of(kind, payload), now)
                 if kind is not None and proto.tick_due(state, now):  # a busy queue must not postpone deadlines
-                    _, more = proto.step(state, proto.Tick(), now)
+                    more = proto.step(state, proto.Tick(), now)
                     frames.extend(more)
                 for f in frames:
                     pubs["tx" if isinstance(f, wire.TxFrame) else "out"].put(wire.encode(f))

@@ -108,7 +108,7 @@ def valid_raw(t: str) -> dict:
         ),
     }
     if t == "weights":
-        from airgnn_mesh.mesh.transport.weights_service import weights_frame
+        from airgnn_mesh.mesh.transport.weights_codec import weights_frame
 
         frame = weights_frame(tiny_weights(), version=2)
     else:

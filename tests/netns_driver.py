@@ -34,9 +34,9 @@ import zenoh
 from airgnn_mesh import wire
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.mesh.apps.evaluate import run_test_set, test_set
-from airgnn_mesh.mesh.core.judge import RoundLog
 from airgnn_mesh.mesh.deploy.launch import open_client, stop_on_signals
 from airgnn_mesh.mesh.transport.driver import ZenohDriver
+from airgnn_mesh.mesh.transport.round_log import RoundLog
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
 
 

@@ -128,16 +128,16 @@ def test_pinned_version_waits_for_new_weights_then_runs_it():
     w2 = dataclasses.replace(w1, version=2, input_scale=w1.input_scale * 2)
     st = proto.NodeState(0, rx_timeout_s=1.0)
     proto.step(st, proto.NewWeights(w1), 0.0)
-    _, sent = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1)), weights_version=2), 0.0)
+    sent = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1)), weights_version=2), 0.0)
     assert sent == [] and st.running is None  # v2 not here yet: the input waits
-    _, (tx,) = proto.step(st, proto.NewWeights(w2), 0.5)
+    (tx,) = proto.step(st, proto.NewWeights(w2), 0.5)
     assert tx.weights_version == 2 and np.allclose(tx.values, w2.input_scale)
     st.running = None
-    _, (tx1,) = proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1)), weights_version=1), 0.6)
+    (tx1,) = proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1)), weights_version=1), 0.6)
     assert tx1.weights_version == 1  # an older version still held is used when asked for
     st.running = None
     proto.step(st, wire.InputFrame(2, 0, np.ones((1, 1)), weights_version=5), 1.0)
-    _, (err,) = proto.step(st, proto.Tick(), 2.5)
+    (err,) = proto.step(st, proto.Tick(), 2.5)
     assert err.error and "version 5" in err.error and err.inference == 2
 
 

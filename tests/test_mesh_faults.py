@@ -183,7 +183,8 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
 
 
 def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
-    from airgnn_mesh.mesh.transport.weights_service import fetch_weights, publish_weights, weights_frame
+    from airgnn_mesh.mesh.transport.weights_client import fetch_weights, publish_weights
+    from airgnn_mesh.mesh.transport.weights_codec import weights_frame
 
     zm = zmesh_factory("weights")
     w1 = zm.ckpt.weights

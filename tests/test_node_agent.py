@@ -15,7 +15,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.transport.weights_service import decode_weights, weights_frame
+from airgnn_mesh.mesh.transport.weights_codec import decode_weights, weights_frame
 from node_agent.agent import run_node
 
 pytestmark = ignore_runtime_warnings

@@ -1,9 +1,10 @@
-"""The node's round protocol and the emulator core as pure state machines (no network).
+"""The node's round protocol and the emulator core as state machines without I/O (no network).
 
 Last, topology frames fuzzed into the emulator core (strategies in fuzz_strategies.py).
 """
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
 from airgnn_mesh import channel as ch
 from airgnn_mesh import local, wire
+from airgnn_mesh.config import channel_from_dict
 from airgnn_mesh.graph import Graph
 from airgnn_mesh.mesh.core import node_protocol as proto
 from airgnn_mesh.mesh.core.emulation import EmulatorCore, RoundDraws, Topology
@@ -37,7 +39,7 @@ def rx_for(tx, value):
 def test_rounds_follow_layers_and_shifts_and_combine_locally(weights):
     st = started(weights)
     x = np.array([[0.2], [-0.1]])  # (B=2, F0=1)
-    _, sent = proto.step(st, wire.InputFrame(0, 0, x), 0.0)
+    sent = proto.step(st, wire.InputFrame(0, 0, x), 0.0)
     (tx,) = sent
     assert (tx.layer, tx.shift) == (0, 0) and np.allclose(tx.values, x * weights.input_scale)
     rounds, taps, outs = [], [[tx.values]], []
@@ -45,7 +47,7 @@ def test_rounds_follow_layers_and_shifts_and_combine_locally(weights):
     while not outs:
         y = rng.normal(size=tx.values.shape)
         rounds.append((tx.layer, tx.shift))
-        _, sent = proto.step(st, rx_for(tx, y), 0.1)
+        sent = proto.step(st, rx_for(tx, y), 0.1)
         taps[-1].append(y)
         assert len(sent) == 1
         if isinstance(sent[0], wire.OutFrame):
@@ -64,24 +66,24 @@ def test_rounds_follow_layers_and_shifts_and_combine_locally(weights):
 
 def test_early_rx_is_buffered_and_stale_rx_counted(weights):
     st = started(weights)
-    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
+    (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
     ahead = wire.RxFrame(0, 0, 1, 0, 1, np.ones((1, 1)), ())
-    _, sent = proto.step(st, ahead, 0.0)
+    sent = proto.step(st, ahead, 0.0)
     assert sent == [] and (0, 0, 1) in st.early
-    _, sent = proto.step(st, rx_for(tx, np.ones((1, 1))), 0.0)  # consumes (0,0,0) then the buffered (0,0,1)
+    sent = proto.step(st, rx_for(tx, np.ones((1, 1))), 0.0)  # consumes (0,0,0) then the buffered (0,0,1)
     assert [(f.layer, f.shift) for f in sent] == [(0, 1), (1, 0)]
-    _, sent = proto.step(st, wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()), 0.0)
+    sent = proto.step(st, wire.RxFrame(0, 0, 0, 0, 1, np.ones((1, 1)), ()), 0.0)
     assert sent == [] and st.counters["stale"] == 1
 
 
 def test_wrong_shape_or_node_rejected(weights):
     st = started(weights)
-    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((2, 1))), 0.0)
-    _, sent = proto.step(st, rx_for(tx, np.ones((3, 1))), 0.0)
+    (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((2, 1))), 0.0)
+    sent = proto.step(st, rx_for(tx, np.ones((3, 1))), 0.0)
     assert sent == [] and st.counters["rejected"] == 1
-    _, sent = proto.step(st, wire.RxFrame(0, 0, 0, 5, 1, np.ones((2, 1)), ()), 0.0)
+    sent = proto.step(st, wire.RxFrame(0, 0, 0, 5, 1, np.ones((2, 1)), ()), 0.0)
     assert sent == [] and st.counters["rejected"] == 2
-    _, sent = proto.step(st, wire.InputFrame(1, 9, np.ones((2, 1))), 0.0)
+    sent = proto.step(st, wire.InputFrame(1, 9, np.ones((2, 1))), 0.0)
     assert st.counters["rejected"] == 3 and len(st.inputs) == 0
 
 
@@ -89,9 +91,9 @@ def test_timeout_fails_inference_with_clear_error_then_next_runs(weights):
     st = started(weights, timeout=2.0)
     proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
     proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1))), 0.0)
-    _, sent = proto.step(st, proto.Tick(), 1.0)
+    sent = proto.step(st, proto.Tick(), 1.0)
     assert sent == []
-    _, sent = proto.step(st, proto.Tick(), 2.5)
+    sent = proto.step(st, proto.Tick(), 2.5)
     assert isinstance(sent[0], wire.OutFrame) and "timeout" in sent[0].error and "emulator" in sent[0].error
     assert isinstance(sent[1], wire.TxFrame) and sent[1].inference == 1  # the queue goes on
 
@@ -99,12 +101,12 @@ def test_timeout_fails_inference_with_clear_error_then_next_runs(weights):
 def test_weights_switch_only_between_inferences(weights):
     st = started(weights)
     w2 = dataclasses.replace(weights, version=2, input_scale=weights.input_scale * 2)
-    _, (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
+    (tx,) = proto.step(st, wire.InputFrame(0, 0, np.ones((1, 1))), 0.0)
     proto.step(st, proto.NewWeights(w2), 0.0)
     proto.step(st, wire.InputFrame(1, 0, np.ones((1, 1))), 0.0)
     versions = set()
     while st.running is not None and st.running.inference == 0:
-        _, sent = proto.step(st, rx_for(tx, tx.values), 0.0)
+        sent = proto.step(st, rx_for(tx, tx.values), 0.0)
         versions.update(f.weights_version for f in sent)
         tx = next((f for f in sent if isinstance(f, wire.TxFrame) and f.inference == 0), tx)
     assert versions == {1, 2}  # inference 0 finished on v1 (its out), inference 1 started on v2
@@ -117,7 +119,7 @@ def test_weights_switch_only_between_inferences(weights):
 # ---- emulator core ---------------------------------------------------------------------------
 def core(channel="nocsi", deadline=1.0):
     g = tiny_graph()
-    return g, EmulatorCore(Topology(1, g, CHANNELS[channel], 5), deadline)
+    return g, EmulatorCore(Topology(1, g, CHANNELS[channel], 5), deadline, parse_channel=channel_from_dict)
 
 
 def test_round_completes_when_all_alive_sent_and_matches_channel_apply():
@@ -202,7 +204,25 @@ def test_topology_versions():
     assert {f.topology_version for f in out} == {2} and len(out) == 6
 
 
+def test_a_core_without_a_channel_parser_refuses_a_topology_with_a_channel():
+    g = tiny_graph()
+    emu = EmulatorCore(Topology(1, g, CHANNELS["nocsi"], 5), 1.0)
+    small = tiny_graph(6, seed=1)
+    with pytest.raises(ValueError, match="no channel parser"):
+        emu.set_topology(wire.TopologyFrame(2, small.to_arrays(), {"fading": "ideal", "snr_db": "inf"}, 9))
+    assert emu.topology.version == 1
+    emu.set_topology(wire.TopologyFrame(2, small.to_arrays()))  # the channel stays: nothing to parse
+    assert emu.topology.graph.n_nodes == 6 and emu.topology.channel == CHANNELS["nocsi"]
+
+
 # ---- drawing rounds ahead (RoundDraws) ------------------------------------------------------
+@pytest.fixture()
+def draw_pool():
+    """The executor RoundDraws draws on (the emulator service's, in a process)."""
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="test-draws") as pool:
+        yield pool
+
+
 LAYOUT = [(0, 0, 1), (0, 1, 1), (1, 0, 3), (1, 1, 3)]  # (layer, shift, F) of one inference
 
 
@@ -220,10 +240,10 @@ def run_inferences(emu, g, inferences, layout=LAYOUT, batch=2):
     return got
 
 
-def test_rounds_drawn_ahead_equal_rounds_drawn_at_close():
+def test_rounds_drawn_ahead_equal_rounds_drawn_at_close(draw_pool):
     g, plain = core()
     _, ahead = core()
-    ahead.draws = RoundDraws(min_values=1)
+    ahead.draws = RoundDraws(draw_pool, min_values=1)
     try:
         want = run_inferences(plain, g, range(3))
         got = run_inferences(ahead, g, range(3))
@@ -237,10 +257,10 @@ def test_rounds_drawn_ahead_equal_rounds_drawn_at_close():
     assert c["drawn_ahead"] == 3 * len(LAYOUT) and c["drawn_at_close"] == 0 and c["draws_wasted"] == 0
 
 
-def test_a_wrong_guess_is_dropped_never_used():
+def test_a_wrong_guess_is_dropped_never_used(draw_pool):
     g, plain = core()
     _, ahead = core()
-    ahead.draws = RoundDraws(min_values=1)
+    ahead.draws = RoundDraws(draw_pool, min_values=1)
     other = [(0, 0, 1), (0, 1, 2), (1, 0, 3), (1, 1, 3)]  # round (0, 1) changes its F from 1 to 2
     try:
         run_inferences(ahead, g, [0])
@@ -254,16 +274,16 @@ def test_a_wrong_guess_is_dropped_never_used():
     assert c["draws_wasted"] >= 1
 
 
-def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted():
+def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted(draw_pool):
     g, emu = core()
-    emu.draws = RoundDraws(min_values=10**9)
+    emu.draws = RoundDraws(draw_pool, min_values=10**9)
     try:
         run_inferences(emu, g, range(2))
         assert emu.draws.counters["drawn_ahead"] == 0 and not emu.draws.pending
     finally:
         emu.draws.close()
     per_round = 8 * (2 * g.n_nodes * 3 + 2 * g.n_edges)  # bytes of one (B=2, F=3) realization
-    draws = RoundDraws(min_values=1, max_bytes=2 * per_round)
+    draws = RoundDraws(draw_pool, min_values=1, max_bytes=2 * per_round)
     topo = emu.topology
     try:
         for inf in range(5):  # guesses for inferences that never come
@@ -272,7 +292,7 @@ def test_small_rounds_are_drawn_at_close_and_stale_guesses_evicted():
         assert {k[1][0] for k in draws.pending} == {3, 4}  # the newest kept
     finally:
         draws.close()
-    draws = RoundDraws(min_values=1, stale_after=2)
+    draws = RoundDraws(draw_pool, min_values=1, stale_after=2)
     try:
         draws.opened(topo, (0, 1, 0), (2, 3))  # a round whose inference is abandoned
         for inf in range(1, 4):
@@ -288,7 +308,9 @@ def _arr(a) -> dict:
 
 
 def _emulator_core():
-    return EmulatorCore(Topology(1, Graph.from_edges(2, [0, 1], [1, 0]), ch.IDEAL, 0), deadline_s=5.0)
+    return EmulatorCore(
+        Topology(1, Graph.from_edges(2, [0, 1], [1, 0]), ch.IDEAL, 0), deadline_s=5.0, parse_channel=channel_from_dict
+    )
 
 
 channel_dicts = hs.one_of(

@@ -17,7 +17,7 @@ from airgnn_mesh.mesh.apps.evaluate import run_test_set
 from airgnn_mesh.mesh.apps.evaluate import test_set as load_test_set
 from airgnn_mesh.mesh.apps.publish_to import graph_mismatch, shape_mismatch
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel, write_state
-from airgnn_mesh.mesh.transport.weights_service import fetch_weights
+from airgnn_mesh.mesh.transport.weights_client import fetch_weights
 from airgnn_mesh.train import train_run
 
 TINY = [

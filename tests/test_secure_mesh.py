@@ -136,7 +136,7 @@ def test_no_certificate_foreign_ca_or_plain_tcp_cannot_connect(smesh):
 
 def _evil_frames(ckpt, inference: int, batch: int) -> dict[str, bytes]:
     """Well-formed frames for inference ``inference`` on keys node 1 does not own."""
-    from airgnn_mesh.mesh.transport.weights_service import weights_frame
+    from airgnn_mesh.mesh.transport.weights_codec import weights_frame
 
     w = ckpt.weights
     f_in = w.layers[0].taps.shape[1] if w.layers[0].taps.ndim == 3 else 1
@@ -244,7 +244,7 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert state["weights_zenoh_config"] == str(run / "mesh" / "secure" / "weights.json5")
         assert main(["weights", "publish", "--run", str(run)]) == 0  # speaks as the weights service
         assert "published weights version 2" in capsys.readouterr().out
-        from airgnn_mesh.mesh.transport.weights_service import current_version
+        from airgnn_mesh.mesh.transport.weights_client import current_version
 
         with zenoh.open(_conf(state["zenoh_config"])) as session:  # the service adopted it (the ACL let it through)
             deadline = time.monotonic() + 20

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from airgnn_mesh import wire
 from airgnn_mesh.checkpoint import CheckpointError, digest
-from airgnn_mesh.mesh.transport.weights_service import decode_weights
+from airgnn_mesh.mesh.transport.weights_codec import decode_weights
 
 pytestmark = ignore_runtime_warnings
 

@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.transport.weights_service import verify_frame, weights_frame
+from airgnn_mesh.mesh.transport.weights_codec import verify_frame, weights_frame
 
 
 def frames():

@@ -35,12 +35,14 @@ import numpy as np
 from .. import wire
 from ..checkpoint import digest, load_checkpoint
 from ..mesh.apps.reference import CentralizedReference
-from ..mesh.core.judge import RoundLog, Verdict, judge
+from ..mesh.core.judge import Verdict, judge
 from ..mesh.deploy.launch import launch
 from ..mesh.deploy.procs import MeshSpec
 from ..mesh.transport.driver import MeshNodeError, MeshTimeoutError
+from ..mesh.transport.round_log import RoundLog
 from ..mesh.transport.runinfo import channel_seed, run_test_channel
-from ..mesh.transport.weights_service import current_version, publish_weights, weights_frame
+from ..mesh.transport.weights_client import current_version, publish_weights
+from ..mesh.transport.weights_codec import weights_frame
 from .hostile import HostileActor
 
 HANG_MARGIN_S = 10.0

@@ -23,7 +23,8 @@ import numpy as np
 from ...checkpoint import Checkpoint
 from ...config import RunConfig
 from ...tasks.source_localization import make_data, per_node_accuracy
-from ..core.judge import RoundLog, Verdict, judge
+from ..core.judge import Verdict, judge
+from ..transport.round_log import RoundLog
 from .reference import CentralizedReference
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from ... import channel as ch
 from ... import wire
 from ...checkpoint import load_checkpoint
-from ...config import RunConfig
+from ...config import RunConfig, channel_from_dict
 from ...flocking_plots import animate_swarm, plot_variance_curves
 from ...graph import Graph
 from ...local import ModelWeights
@@ -80,7 +80,7 @@ class InProcessTransport:
     def __init__(self, weights: ModelWeights, n_robots: int, deadline_s: float = 1.0) -> None:
 
         empty = Graph.from_edges(n_robots, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        self.mesh = InProcessMesh(empty, weights, ch.IDEAL, 0, deadline_s=deadline_s)
+        self.mesh = InProcessMesh(empty, weights, ch.IDEAL, 0, deadline_s=deadline_s, parse_channel=channel_from_dict)
 
     def set_topology(self, frame: wire.TopologyFrame) -> None:
         self.mesh.emulator.set_topology(wire.decode(wire.encode(frame), expect="topology"))

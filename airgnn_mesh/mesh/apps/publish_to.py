@@ -25,7 +25,7 @@ from ...graph import Graph
 from ...local import ModelWeights
 from ..deploy.launch import open_client
 from ..transport.runinfo import read_state
-from ..transport.weights_service import fetch_weights, publish_weights
+from ..transport.weights_client import fetch_weights, publish_weights
 
 
 def weights_shape(w: ModelWeights) -> dict:

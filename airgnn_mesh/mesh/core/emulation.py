@@ -18,19 +18,23 @@ and applied with ``channel.apply`` -- the very functions the centralized model u
 
 Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes
 y = S_air x + n (B, N, F) and sends receiver i its row y[:, i, :].
+
+No I/O and no threads of its own: time comes in as ``now``; a TopologyFrame's channel (a
+dict) is turned into a ChannelConfig by the ``parse_channel`` its caller hands the core;
+:class:`RoundDraws` draws ahead on an executor its caller owns (the emulator service).
 """
 
 from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ... import channel as ch
-from ...config import channel_from_dict
 from ...graph import Graph
 from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
@@ -69,7 +73,10 @@ class Topology:
 
 
 class EmulatorCore:
-    """Round collection and channel application (pure: time comes in as ``now``)."""
+    """Round collection and channel application (no I/O: time comes in as ``now``).
+
+    Its methods update the core in place and return the rx frames to send.
+    """
 
     def __init__(
         self,
@@ -78,10 +85,15 @@ class EmulatorCore:
         alive: set | None = None,
         report_rounds: bool = False,
         draws: RoundDraws | None = None,
+        parse_channel: Callable[[dict], ch.ChannelConfig] | None = None,
     ) -> None:
         """``report_rounds``: keep a RoundFrame per closed round in :attr:`reports` (the caller
-        drains them); ``draws``: large rounds' realizations are drawn ahead on its worker thread."""
+        drains them); ``draws``: large rounds' realizations are drawn ahead on its executor;
+        ``parse_channel``: a TopologyFrame's channel dict -> ChannelConfig (raising ValueError
+        naming a bad value; e.g. ``airgnn_mesh.config.channel_from_dict``). Without it, a
+        topology that brings a channel is refused (one that keeps the current channel is not)."""
         self.topology = topology
+        self.parse_channel = parse_channel
         self.deadline_s = float(deadline_s)
         self.alive: set[int] = set(range(topology.graph.n_nodes)) if alive is None else set(alive)
         self.suspect: set[int] = set()  # alive senders that missed a deadline and have not sent since
@@ -116,7 +128,9 @@ class EmulatorCore:
         graph = Graph.from_arrays(frame.graph)
         if graph.n_nodes > MAX_NODES:
             raise ValueError(f"topology has {graph.n_nodes} nodes, more than the wire's {MAX_NODES}")
-        cfg = self.topology.channel if frame.channel is None else _channel_from_dict(frame.channel)
+        if frame.channel is not None and self.parse_channel is None:
+            raise ValueError("this emulator takes no channel in a topology (it was given no channel parser)")
+        cfg = self.topology.channel if frame.channel is None else self.parse_channel(frame.channel)
         seed = self.topology.seed if frame.seed is None else int(frame.seed)
         ch.link_scale(graph, cfg)  # fails early on path loss without positions
         self.topology = Topology(frame.version, graph, cfg, seed)
@@ -246,7 +260,7 @@ def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int,
 
 
 class RoundDraws:
-    """Draws large rounds' realizations ahead, on one worker thread.
+    """Draws large rounds' realizations ahead, on the ``executor`` it is given.
 
     A round's realization depends on its key and shape only (:func:`draw_round`), so it can be
     drawn before its frames arrive. When round (i, l, k) closes, the next round of inference i
@@ -261,11 +275,20 @@ class RoundDraws:
     thread (a hand-off costs more than such a draw); at most ``max_bytes`` of realizations are
     held ahead (the oldest guess is dropped first), and a guess not used within ``stale_after``
     closed rounds (its inference was abandoned, or the topology changed) is dropped.
+
+    The executor (one worker is enough: the draws of a round are one numpy call chain) is the
+    caller's: it is started and shut down by whoever runs the emulator (the emulator service);
+    :meth:`close` only cancels the draws still pending.
     """
 
     def __init__(
-        self, min_values: int = PREFETCH_MIN_VALUES, max_bytes: int = PREFETCH_MAX_BYTES, stale_after: int = 64
+        self,
+        executor: Executor,
+        min_values: int = PREFETCH_MIN_VALUES,
+        max_bytes: int = PREFETCH_MAX_BYTES,
+        stale_after: int = 64,
     ) -> None:
+        self.executor = executor
         self.min_values = int(min_values)
         self.max_bytes = int(max_bytes)
         self.stale_after = int(stale_after)
@@ -273,7 +296,6 @@ class RoundDraws:
         # (topology version, round id, shape) -> (draw, bytes, self.closed when submitted)
         self.pending: dict[tuple, tuple[Future, int, int]] = {}
         self.layout: dict[tuple[int, int], tuple[int, int]] = {}  # (layer, shift) -> shape last seen
-        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="emulator-draws")
         self.counters = {"drawn_ahead": 0, "drawn_at_close": 0, "draws_wasted": 0}
 
     def _submit(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> None:
@@ -288,7 +310,7 @@ class RoundDraws:
             return
         while self.pending and sum(p[1] for p in self.pending.values()) + n_bytes > self.max_bytes:
             self._drop(next(iter(self.pending)))  # the oldest: likely a guess gone stale
-        self.pending[key] = (self.pool.submit(draw_round, topo, round_id, shape), n_bytes, self.closed)
+        self.pending[key] = (self.executor.submit(draw_round, topo, round_id, shape), n_bytes, self.closed)
 
     def _drop(self, key: tuple) -> None:
         self.pending.pop(key)[0].cancel()
@@ -318,10 +340,10 @@ class RoundDraws:
         return got[0].result(timeout=60.0)  # CPU only, no I/O: 60 s would mean a broken worker
 
     def close(self) -> None:
+        """Cancel the draws not started yet and forget every pending one (the executor stays up)."""
         for fut, _, _ in self.pending.values():
             fut.cancel()
         self.pending.clear()
-        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def apply_round(
@@ -354,8 +376,3 @@ def apply_round(
         mask[list(missing)] = 0.0
     real = draw_round(topo, round_id, shape) if realization is None else realization
     return ch.apply(x, real, graph, mask), missing
-
-
-def _channel_from_dict(d: dict) -> ch.ChannelConfig:
-
-    return channel_from_dict(d)

@@ -9,6 +9,7 @@ sees them as not alive, as after a liveliness DELETE.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -24,7 +25,8 @@ class InProcessMesh:
     """N node state machines + one emulator core, exchanging encoded frames through a queue.
 
     Shapes: :meth:`infer` takes x (B, N, F0) and returns outputs (B, N, C) (NaN rows for
-    dead nodes) and the set of missing senders reported by the nodes.
+    dead nodes) and the set of missing senders reported by the nodes. ``parse_channel``: how
+    the emulator core reads a TopologyFrame's channel (:class:`EmulatorCore`).
     """
 
     def __init__(
@@ -35,13 +37,16 @@ class InProcessMesh:
         seed: int,
         dead: set | None = None,
         deadline_s: float = 1.0,
+        parse_channel: Callable[[dict], ch.ChannelConfig] | None = None,
     ) -> None:
         self.graph = graph
         self.dead = set(dead or ())
         self.nodes = {i: proto.NodeState(i) for i in range(graph.n_nodes) if i not in self.dead}
         for st in self.nodes.values():
             proto.step(st, proto.NewWeights(weights), 0.0)
-        self.emulator = EmulatorCore(Topology(1, graph, channel, seed), deadline_s, alive=set(self.nodes))
+        self.emulator = EmulatorCore(
+            Topology(1, graph, channel, seed), deadline_s, alive=set(self.nodes), parse_channel=parse_channel
+        )
         self.n_outputs = weights.n_outputs
         self.now = 0.0
 
@@ -63,7 +68,7 @@ class InProcessMesh:
             dest, payload = queue.popleft()
             frame = wire.decode(payload)
             if dest == "node":
-                _, sent = proto.step(self.nodes[frame.node], frame, self.now)
+                sent = proto.step(self.nodes[frame.node], frame, self.now)
             else:
                 sent = self.emulator.on_tx(frame, self.now)
             for f in sent:

@@ -1,7 +1,9 @@
 """What a correct inference is under faults, and the check of every inference against it.
 
 Used by ``mesh infer`` and ``demo`` (:func:`airgnn_mesh.mesh.apps.evaluate.run_test_set`) and by the
-fault scenarios of ``airgnn-mesh chaos``: one judgement for both.
+fault scenarios of ``airgnn-mesh chaos``: one judgement for both. The RoundFrames come from
+:class:`airgnn_mesh.mesh.transport.round_log.RoundLog` (or any source of them); the
+references are any objects with an ``outputs(inference, x, silenced)`` method.
 
 Semantics (DESIGN.md "Round protocol", docs/mesh.md): a sender that is dead or late past a
 round's deadline contributes nothing to that round; the emulator says who, per round, in a
@@ -13,48 +15,12 @@ the weights version the inference was pinned to -- and no round may mix weights 
 
 from __future__ import annotations
 
-import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ... import wire
-
 TOLERANCE = 1e-9  # float64 mesh vs float64 centralized model (measured ~1e-15 when healthy)
-
-
-class RoundLog:
-    """Collects the emulator's RoundFrames (subscriber on ``rounds``), by inference."""
-
-    def __init__(self, session: Any, mesh: str) -> None:
-        self._cv = threading.Condition()
-        self.by_inference: dict[int, dict[tuple[int, int], wire.RoundFrame]] = {}
-        self.rejected = 0
-        self._sub = session.declare_subscriber(wire.key(mesh, "rounds"), self._on_sample)
-
-    def _on_sample(self, sample: Any) -> None:
-        try:
-            f = wire.decode(sample.payload.to_bytes(), expect="round")
-        except wire.FrameError:
-            with self._cv:
-                self.rejected += 1
-            return
-        with self._cv:
-            self.by_inference.setdefault(f.inference, {})[(f.layer, f.shift)] = f
-            self._cv.notify_all()
-
-    def wait(self, inference: int, n_rounds: int, timeout_s: float) -> dict | None:
-        """The ``n_rounds`` reports of ``inference`` (None if they did not all come in time)."""
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while len(self.by_inference.get(inference, {})) < n_rounds:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cv.wait(left)
-            return dict(self.by_inference.pop(inference))
 
 
 @dataclass

@@ -1,8 +1,10 @@
-"""A node's round protocol as a pure state machine: ``step(state, event, now) -> (state, frames)``.
+"""A node's round protocol as a state machine: ``step(state, event, now) -> frames``.
 
-No I/O, no clock, no threads: the node agent's Zenoh loop (``node_agent``) and the in-process
-transport (``airgnn_mesh.mesh.core.inprocess``) feed it decoded frames and ticks and send out the
-frames it returns. numpy only (never torch).
+No I/O, no clock, no threads: ``step`` updates the :class:`NodeState` it is given, in place,
+and returns the frames to send. The node agent's Zenoh loop (``node_agent``) and the in-process
+mesh (``airgnn_mesh.mesh.core.inprocess``) keep one state per node, feed it decoded frames and
+ticks and send out the frames it returns; nothing else is shared between nodes, so any number
+of states can be stepped side by side. numpy only (never torch).
 
 Per inference (DESIGN.md "Round protocol"; paper Sec. II, "Decentralized implementation"):
 node i scales its input ``h = x * input_scale`` (B, F0); for each layer l it transmits
@@ -42,7 +44,7 @@ class Tick:
 
 @dataclass(frozen=True)
 class NewWeights:
-    """A verified weights version (see :func:`airgnn_mesh.mesh.transport.weights_service.verify_frame`)."""
+    """A verified weights version (see :func:`airgnn_mesh.mesh.transport.weights_codec.verify_frame`)."""
 
     weights: ModelWeights
 
@@ -81,10 +83,11 @@ class NodeState:
         return 0 if self.weights is None else int(self.weights.version)
 
 
-def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
+def step(state: NodeState, event: object, now: float) -> list:
     """Advance the node by one event (InputFrame, RxFrame, NewWeights or Tick) at time ``now``.
 
-    Returns the state (updated in place) and the frames to send (TxFrame, OutFrame).
+    Updates ``state`` in place (it is not copied) and returns the frames to send, in order
+    (TxFrame, OutFrame).
     """
     out: list = []
     if isinstance(event, RxFrame):  # the frequent event first
@@ -120,7 +123,7 @@ def step(state: NodeState, event: object, now: float) -> tuple[NodeState, list]:
             )
             _finish(state, run)
     _maybe_start(state, now, out)
-    return state, out
+    return out
 
 
 def tick_due(state: NodeState, now: float) -> bool:

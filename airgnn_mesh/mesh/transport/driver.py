@@ -22,7 +22,7 @@ import zenoh
 
 from ... import wire
 from .waiting import wait_matching
-from .weights_service import fetch_weights
+from .weights_client import fetch_weights
 
 
 def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:

@@ -9,7 +9,8 @@ import threading
 from ...checkpoint import load_checkpoint
 from . import zenoh_config
 from .entry import process_parser, stop_on_signals
-from .weights_service import WeightsService, weights_frame
+from .weights_codec import weights_frame
+from .weights_service import WeightsService
 
 
 def serve(

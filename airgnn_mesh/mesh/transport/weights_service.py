@@ -1,13 +1,10 @@
-"""Weights service: a checkpoint's weights as a versioned, checksummed blob over Zenoh.
+"""The weights service: serves the current weights blob to late joiners, adopts new versions.
 
 Key ``airgnn/<mesh>/weights`` (DESIGN.md "The mesh runtime"): a queryable answers late joiners
 with the current :class:`airgnn_mesh.wire.WeightsFrame`; a new version is announced by a put
-on the same key (``airgnn-mesh weights publish``), which the service also adopts, so later
-joiners get it. A receiver checks, with :func:`verify_frame`, that the header's version
-matches the frame's and that the SHA-256 (:func:`airgnn_mesh.checkpoint.digest` over the
-arrays and header) matches, then rebuilds the weights (shapes validated); a blob failing any
-check is rejected and the old weights stay. numpy + msgpack only (no torch); library code here
-receives an open session and never builds a Zenoh config.
+on the same key (:func:`airgnn_mesh.mesh.transport.weights_client.publish_weights`), which
+the service verifies (:mod:`airgnn_mesh.mesh.transport.weights_codec`) and adopts, so later
+joiners get it. numpy + msgpack only (no torch); it receives an open session.
 """
 
 from __future__ import annotations
@@ -21,55 +18,7 @@ from typing import Any
 import msgpack
 
 from ... import wire
-from ...checkpoint import CheckpointError, digest, weights_from_arrays, weights_to_arrays
-from ...local import ModelWeights
-from .waiting import wait_matching
-
-
-def weights_frame(weights: ModelWeights, version: int | None = None) -> wire.WeightsFrame:
-    """The blob of ``weights`` (its own version unless ``version`` is given)."""
-    arrays, header = weights_to_arrays(weights)
-    if version is not None:
-        header["version"] = int(version)
-    return wire.WeightsFrame(int(header["version"]), digest(arrays, header), header, arrays)
-
-
-def verify_frame(frame: wire.WeightsFrame) -> ModelWeights:
-    """Check version and checksum and rebuild the weights. Raises CheckpointError."""
-    if frame.header.get("version") != frame.version:
-        raise CheckpointError(
-            f"weights frame version {frame.version} != header version {frame.header.get('version')!r}"
-        )
-    try:
-        got = digest(frame.arrays, frame.header)
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"weights header not hashable: {exc}") from None
-    if got != frame.sha256:
-        raise CheckpointError(f"weights checksum mismatch (frame {frame.sha256[:12]}..., computed {got[:12]}...)")
-    return weights_from_arrays(frame.arrays, frame.header)
-
-
-def decode_weights(payload: bytes) -> tuple[wire.WeightsFrame, ModelWeights]:
-    """Decode + verify; raises FrameError or CheckpointError (both ValueError)."""
-    frame = wire.decode(payload, expect="weights")
-    return frame, verify_frame(frame)
-
-
-def fetch_weights(session: Any, mesh: str, timeout_s: float = 5.0) -> tuple[wire.WeightsFrame, ModelWeights] | None:
-    """Ask the weights service for the current blob (late joiner). None if none answered
-    with a valid blob within ``timeout_s``."""
-    best = None
-    for reply in session.get(wire.key(mesh, "weights"), timeout=timeout_s):
-        if reply.ok is None:
-            continue
-        try:
-            frame, w = decode_weights(reply.ok.payload.to_bytes())
-        except ValueError:
-            continue
-        if best is None or frame.version > best[0].version:
-            best = (frame, w)
-    return best
-
+from .weights_codec import decode_weights, verify_frame
 
 STATE_KEEP = 4  # published versions kept in a service's state directory
 
@@ -197,27 +146,3 @@ class WeightsService:
     def close(self) -> None:
         """Drop the declarations (the token first: the mesh sees the service go)."""
         self._token = self._stats = self._subscriber = self._queryable = None
-
-
-def current_version(session: Any, mesh: str, timeout_s: float = 3.0) -> int | None:
-    """Version the mesh's weights service serves now (None when none answers)."""
-    got = fetch_weights(session, mesh, timeout_s)
-    return None if got is None else got[0].version
-
-
-def publish_weights(
-    session: Any, mesh: str, weights: ModelWeights, version: int | None = None, timeout_s: float = 5.0
-) -> int:
-    """Announce ``weights`` as a new version (default: served version + 1). Waits until a
-    subscriber matches (a put before that is lost), then puts. Returns the version."""
-    import zenoh
-
-    if version is None:
-        cur = current_version(session, mesh, timeout_s)
-        version = max(int(weights.version), (cur or 0) + 1)
-    frame = weights_frame(weights, version)
-    pub = session.declare_publisher(wire.key(mesh, "weights"), congestion_control=zenoh.CongestionControl.BLOCK)
-    if not wait_matching(pub, timeout_s):
-        raise TimeoutError(f"no subscriber on {wire.key(mesh, 'weights')} within {timeout_s:g} s (is the mesh up?)")
-    pub.put(wire.encode(frame))
-    return frame.version
