@@ -30,7 +30,7 @@ from pathlib import Path
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.dead_senders import DEFAULT_FRACTIONS, dead_set, evaluate_dead_senders
 from airgnn_mesh.mesh.deploy.proc_output import output_lines, wait_line
-from airgnn_mesh.mesh.transport.runinfo import read_state
+from airgnn_mesh.mesh.transport.run_state import read_state
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
 

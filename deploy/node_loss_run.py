@@ -24,12 +24,15 @@ import sys
 from pathlib import Path
 
 from airgnn_mesh.checkpoint import CHECKPOINT_NAME, load_checkpoint
-from airgnn_mesh.mesh.apps.evaluate import run_test_set, test_set
-from airgnn_mesh.mesh.deploy.launch import open_client
+from airgnn_mesh.mesh.apps.evaluate import run_test_set
+from airgnn_mesh.mesh.apps.infer import load_test_set
 from airgnn_mesh.mesh.deploy.proc_output import output_lines, wait_line
 from airgnn_mesh.mesh.transport.driver import ZenohDriver
-from airgnn_mesh.mesh.transport.runinfo import channel_seed, read_state, run_test_channel
+from airgnn_mesh.mesh.transport.run_state import read_state
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.transport.session import open_client
 from airgnn_mesh.mesh.transport.status import MeshObserver
+from airgnn_mesh.tasks.source_localization import per_node_accuracy
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]
 
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         ckpt = load_checkpoint(run)
         n = ckpt.graph.n_nodes
         victims = sorted(random.Random(args.seed).sample(range(n), args.kill))
-        x, y = test_set(ckpt, args.samples)
+        x, y = load_test_set(ckpt, args.samples)
         with open_client(state["endpoint"], state.get("zenoh_config")) as session:
             observer = MeshObserver(session, state["mesh"], n)
             before = observer.snapshot(args.timeout)
@@ -81,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
                 timeout_s=args.timeout,
                 base=driver.next_inference(),
                 on_inference=kill_at,
+                accuracy=per_node_accuracy,
             )
             after = observer.snapshot(args.timeout)
         keep = ("alive_nodes", "not_alive", "weights_versions", "served_weights_version", "rounds_per_s")

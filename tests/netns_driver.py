@@ -33,11 +33,14 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.checkpoint import load_checkpoint
-from airgnn_mesh.mesh.apps.evaluate import run_test_set, test_set
-from airgnn_mesh.mesh.deploy.launch import open_client, stop_on_signals
+from airgnn_mesh.mesh.apps.evaluate import run_test_set
+from airgnn_mesh.mesh.apps.infer import load_test_set
+from airgnn_mesh.mesh.deploy.launch import stop_on_signals
 from airgnn_mesh.mesh.transport.driver import ZenohDriver
 from airgnn_mesh.mesh.transport.round_log import RoundLog
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.transport.session import open_client
+from airgnn_mesh.tasks.source_localization import per_node_accuracy
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     out = threading.Thread(target=printer, daemon=True)
     out.start()
     ckpt = load_checkpoint(args.run)
-    x, y = test_set(ckpt, None)
+    x, y = load_test_set(ckpt, None)
     seed = channel_seed(ckpt)
     n = ckpt.graph.n_nodes
     alive_prefix = wire.alive_key(args.mesh, "node", "")  # airgnn/<m>/alive/node/
@@ -100,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                     window=1,
                     timeout_s=args.timeout,
                     base=inference,
+                    accuracy=per_node_accuracy,
                 )
                 got = rounds.wait(inference, n_rounds, timeout_s=5.0)  # None: not every round was reported
                 frames = list((got if got is not None else rounds.by_inference.pop(inference, {})).values())

@@ -24,8 +24,8 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
+from airgnn_mesh.mesh.deploy.procs import free_port  # noqa: E402
 from airgnn_mesh.mesh.deploy.secure import make_pki  # noqa: E402
-from airgnn_mesh.mesh.transport.runinfo import free_port  # noqa: E402
 from airgnn_mesh.mesh.transport.waiting import wait_matching  # noqa: E402
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"

@@ -108,8 +108,8 @@ def test_flocking_mesh_rollout_equals_centralized(transport, weights, channel):
 @pytest.mark.parametrize(
     "argv,msg",
     [
-        (["demo", "flocking", "--robots", "1"], "--robots must be >= 2"),
-        (["demo", "flocking", "--steps", "0"], "--steps must be >= 1"),
+        (["demo", "flocking", "--robots", "1"], "argument --robots: must be >= 2, got "),
+        (["demo", "flocking", "--steps", "0"], "argument --steps: must be >= 1, got "),
         (["demo", "--robots", "8"], "--robots and --steps only apply to 'demo flocking'"),
     ],
 )

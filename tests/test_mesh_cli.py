@@ -15,16 +15,16 @@ from airgnn_mesh.cli import main
 @pytest.mark.parametrize(
     "argv,msg",
     [
-        (["mesh", "infer", "--run", "RUN", "--batch", "0"], "--batch must be >= 1"),
-        (["mesh", "up", "--run", "RUN", "--nodes", "0"], "--nodes must be >= 1"),
+        (["mesh", "infer", "--run", "RUN", "--batch", "0"], "argument --batch: must be >= 1, got "),
+        (["mesh", "up", "--run", "RUN", "--nodes", "0"], "argument --nodes: must be >= 1, got "),
         (["mesh", "up", "--run", "RUN", "--nodes", "99"], "--nodes must be in 1..12"),
         (["mesh", "infer", "--run", "RUN"], "no running mesh"),
         (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
-        (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
+        (["weights", "publish", "--run", "RUN", "--version", "0"], "argument --version: must be >= 1, got "),
         (["mesh"], "mesh needs an action"),
-        (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "--roles must be a comma list"),
+        (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "argument --roles: must be a comma list"),
         (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
-        (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "--node-ids must look like 0-5"),
+        (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "argument --node-ids: must look like 0-5"),
         (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
         (
             [
@@ -44,7 +44,7 @@ from airgnn_mesh.cli import main
         (["mesh", "up", "--run", "RUN", "--listen", "tcp/127.0.0.1"], "endpoint must look like tcp/HOST:PORT"),
         (
             ["mesh", "up", "--run", "RUN", "--connect", "udp/127.0.0.1:7447", "--roles", "nodes"],
-            "--connect must be a tcp/",
+            "argument --connect: must be a tcp/",
         ),
         (
             ["mesh", "up", "--run", "RUN", "--roles", "nodes", "--listen", "tcp/127.0.0.1:7447"],
@@ -63,10 +63,10 @@ from airgnn_mesh.cli import main
             ["mesh", "up", "--run", "RUN", "--certs", "/nonexistent/pki", "--roles", "emulator"],
             "no ca.pem in /nonexistent/pki",
         ),
-        (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "--nodes must be >= 1"),
+        (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "argument --nodes: must be >= 1, got "),
         (
             ["mesh", "certs", "--out", "DIR", "--nodes", "2", "--listen", "tcp/127.0.0.1:7448"],
-            "--listen must be a tls/",
+            "argument --listen: must be a tls/",
         ),
     ],
 )

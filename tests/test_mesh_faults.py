@@ -14,10 +14,11 @@ from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_di
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.apps.evaluate import run_test_set
-from airgnn_mesh.mesh.apps.evaluate import test_set as load_test_set
+from airgnn_mesh.mesh.apps.infer import load_test_set
 from airgnn_mesh.mesh.apps.reference import CentralizedReference
 from airgnn_mesh.mesh.transport.driver import MeshTimeoutError
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.tasks.source_localization import per_node_accuracy
 
 pytestmark = [pytest.mark.mesh, pytest.mark.faults]
 DEAD = 3
@@ -108,6 +109,7 @@ def test_test_set_run_judges_every_inference_per_round_while_nodes_die(tmp_path)
             window=2,
             timeout_s=20.0,
             on_inference=kill_after,
+            accuracy=per_node_accuracy,
         )
     finally:
         assert_no_process_left(zm.close())

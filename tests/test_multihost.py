@@ -26,7 +26,7 @@ import pytest
 from mesh_fixtures import make_run_dir, output_lines, reap, stop_host_parts, wait_line
 
 from airgnn_mesh.cli import main
-from airgnn_mesh.mesh.transport.runinfo import free_port
+from airgnn_mesh.mesh.deploy.procs import free_port
 
 pytestmark = pytest.mark.mesh
 M = "multihost"

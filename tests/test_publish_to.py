@@ -14,10 +14,12 @@ from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.cli import main
 from airgnn_mesh.config import resolve
 from airgnn_mesh.mesh.apps.evaluate import run_test_set
-from airgnn_mesh.mesh.apps.evaluate import test_set as load_test_set
+from airgnn_mesh.mesh.apps.infer import load_test_set
 from airgnn_mesh.mesh.apps.publish_to import graph_mismatch, shape_mismatch
-from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel, write_state
+from airgnn_mesh.mesh.transport.run_state import write_state
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
 from airgnn_mesh.mesh.transport.weights_client import fetch_weights
+from airgnn_mesh.tasks.source_localization import per_node_accuracy
 from airgnn_mesh.train import train_run
 
 TINY = [
@@ -84,7 +86,17 @@ def test_train_publishes_each_best_to_a_running_mesh(tmp_path, capsys):
             np.testing.assert_array_equal(a.bias, b.bias)
         ck = load_checkpoint(run)
         x, y = load_test_set(ck, None)
-        r = run_test_set(zm.driver, ck, run_test_channel(ck), channel_seed(ck), x, y, batch=8, timeout_s=20.0)
+        r = run_test_set(
+            zm.driver,
+            ck,
+            run_test_channel(ck),
+            channel_seed(ck),
+            x,
+            y,
+            batch=8,
+            timeout_s=20.0,
+            accuracy=per_node_accuracy,
+        )
         assert r["weights_version"] == last and r["verdicts"] == {"correct": 3, "failed_clean": 0, "wrong": 0}
         assert r["max_abs_diff"] < 1e-9
 

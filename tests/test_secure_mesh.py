@@ -37,11 +37,11 @@ from mesh_fixtures import assert_no_process_left, inputs, make_run_dir, reap  # 
 
 from airgnn_mesh import wire  # noqa: E402
 from airgnn_mesh.checkpoint import load_checkpoint  # noqa: E402
-from airgnn_mesh.mesh import secure  # noqa: E402
 from airgnn_mesh.mesh.apps.reference import CentralizedReference  # noqa: E402
-from airgnn_mesh.mesh.deploy.procs import MeshProcesses, MeshSpec  # noqa: E402
+from airgnn_mesh.mesh.deploy import secure  # noqa: E402
+from airgnn_mesh.mesh.deploy.procs import MeshProcesses, MeshSpec, free_port  # noqa: E402
 from airgnn_mesh.mesh.transport.driver import ZenohDriver  # noqa: E402
-from airgnn_mesh.mesh.transport.runinfo import channel_seed, free_port, run_test_channel  # noqa: E402
+from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel  # noqa: E402
 
 pytestmark = pytest.mark.mesh
 M = "secure"

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import platform
 import subprocess
@@ -34,6 +33,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,10 +42,12 @@ from ... import wire
 from ...checkpoint import load_checkpoint, save_checkpoint
 from ...config import resolve
 from ...graph import Graph, sbm_adjacency
+from ...local import ModelWeights
 from ..core.emulation import Topology, apply_round
 from ..deploy.launch import launch
-from ..deploy.procs import MeshProcesses, MeshSpec, wait_listening
-from ..transport.runinfo import channel_seed, free_port, run_test_channel
+from ..deploy.procs import MeshProcesses, MeshSpec, free_port, wait_listening
+from ..transport.runinfo import channel_seed, run_test_channel
+from .flocking_loop import channel_to_dict
 from .reference import CentralizedReference
 
 
@@ -200,7 +202,9 @@ def run_bench(
     throughput_inferences: int = 4,
     pairs: int = 3,
 ) -> dict:
-
+    """Every figure of the module doc, for each mesh size in ``nodes`` (the largest also gives
+    the throughput, readiness and memory figures); ``run_dir``: use its model where its graph
+    has the size (else an untrained quick-size model on an SBM graph)."""
     nodes = sorted(set(int(n) for n in nodes))
     res: dict = {
         "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.system()} {platform.release()}",
@@ -218,90 +222,15 @@ def run_bench(
                 else _bench_run_dir(Path(tmp), n)
             )
             ckpt = load_checkpoint(d)
-            w = ckpt.weights
-            f_max = max(layer.in_features for layer in w.layers)
-            size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
-            lk = sum(layer.n_shifts for layer in w.layers)
             with launch(MeshSpec(d, n, mesh=f"bench{n}", rx_timeout_s=60.0), ready_timeout_s=120) as lm:
-                drv, mp, ready = lm.driver, lm.procs, lm.ready_s
-                x1 = np.random.default_rng(0).normal(size=(1, n, 1)) * 0.02
-                for r in range(3):  # warm-up
-                    drv.infer(r, x1, timeout_s=60)
-                # raw rounds and mesh inferences alternate in `pairs` blocks, so that a slower or
-                # faster spell of a shared machine moves both sides of each ratio alike; the
-                # idle mesh (timers only) stays up while the raw round runs
-                raws, lats, ratios, floors, inf = [], [], [], [], 3
-                per_block = max(1, repeats // pairs)
-                air = [layer for layer in w.layers if layer.n_shifts]  # layers that use the air
-                for _ in range(pairs):
-                    raws.append(raw_round_ms(n, rounds, size))
-                    if air and len({layer.n_shifts for layer in air}) == 1 and "floor_error" not in res:
-                        # the emulator with nodes that cost nothing, frames as large as the raw
-                        # round's, next to it: what the emulator's work adds to a raw round
-                        try:
-                            floors.append(floor_round_ms(d, n, rounds, [f_max] * len(air), air[0].n_shifts) / raws[-1])
-                        except Exception as exc:  # noqa: BLE001 - a reference figure: keep the others
-                            res["floor_error"] = f"{type(exc).__name__}: {exc}"
-                    block = []
-                    for _ in range(per_block):
-                        t0 = time.perf_counter()
-                        drv.infer(inf, x1, timeout_s=60)
-                        block.append(time.perf_counter() - t0)
-                        inf += 1
-                    lats.append(float(np.median(block) * 1e3))
-                    ratios.append(lats[-1] / (lk * raws[-1]))
-                res["raw_round_ms"][n] = float(np.median(raws))
-                if floors:
-                    res.setdefault("floor_to_raw_ratio", {})[n] = float(np.median(floors))
-                    res.setdefault("floor_to_raw_ratio_blocks", {})[n] = floors
-                    res.setdefault("floor_round_ms", {})[n] = float(np.median(floors)) * res["raw_round_ms"][n]
-                res["latency_ms"][n] = float(np.median(lats))
-                res["latency_to_raw_ratio"][n] = float(np.median(ratios))
-                res.setdefault("latency_to_raw_ratio_blocks", {})[n] = ratios
-                emu = next((st for st in drv.stats() if st.get("role") == "emulator"), None)
-                if emu and emu.get("rounds"):  # where a single-sample round's time goes (means)
-                    res.setdefault("emulator_live_ms_per_round", {})[n] = {
-                        "collect": 1e3 * emu["collect_s"] / max(1, emu["rounds"] - 3),
-                        "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3),
-                    }
-                res.setdefault("rounds_per_inference", lk)
-                res.setdefault("tx_frame_bytes", {})[n] = size
+                inf = _latency_blocks(res, lm.driver, d, ckpt.weights, n, rounds, repeats, pairs)
                 if n == nodes[-1]:
-                    res["ready_seconds"] = ready
+                    res["ready_seconds"] = lm.ready_s
                     res["nodes_throughput"] = n
-                    res["node_rss_mb"] = _node_rss_mb(p.pid for name, p in mp.procs.items() if name.startswith("node-"))
-                    try:
-                        xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
-                        base = inf + 10
-                        sps, cen = {}, {}
-                        version = 2
-                        for block in ch.FADING_BLOCKS:
-                            chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
-                            drv.set_topology(
-                                wire.TopologyFrame(
-                                    version, ckpt.graph.to_arrays(), _chan_dict(chan), channel_seed(ckpt)
-                                )
-                            )
-                            version += 1
-                            jobs = [(base + j, xb) for j in range(throughput_inferences)]
-                            base += throughput_inferences
-                            t0 = time.perf_counter()
-                            for _ in drv.run(jobs, window=2, timeout_s=120):
-                                pass
-                            sps[block] = batch * throughput_inferences / (time.perf_counter() - t0)
-                            ref = CentralizedReference(w, ckpt.graph, chan, channel_seed(ckpt))
-                            t0 = time.perf_counter()
-                            for inf, xx in jobs[:2]:
-                                ref.outputs(inf, xx)
-                            cen[block] = batch * 2 / (time.perf_counter() - t0)
-                        res["samples_per_s_by_fading_block"] = sps
-                        res["centralized_samples_per_s_by_fading_block"] = cen
-                        res["samples_per_s"] = sps["frame"]
-                        res["centralized_samples_per_s"] = cen["frame"]
-                        res["throughput_ratio"] = sps["frame"] / cen["frame"]
-                        res["throughput_ratio_by_fading_block"] = {b: sps[b] / cen[b] for b in sps}
-                    except Exception as exc:  # noqa: BLE001 - report what was measured so far
-                        res["throughput_error"] = f"{type(exc).__name__}: {exc}"
+                    res["node_rss_mb"] = _node_rss_mb(
+                        p.pid for name, p in lm.procs.procs.items() if name.startswith("node-")
+                    )
+                    _throughput(res, lm.driver, ckpt, n, batch, throughput_inferences, base=inf + 10)
     res["emulator_nodes"] = emulator_nodes
     res["emulator_round_ms"] = {
         "B=1": emulator_round_ms(emulator_nodes, 32, 1),
@@ -310,9 +239,92 @@ def run_bench(
     return res
 
 
-def _chan_dict(c: ch.ChannelConfig) -> dict:
+def _latency_blocks(
+    res: dict, drv: Any, d: Path, w: ModelWeights, n: int, rounds: int, repeats: int, pairs: int
+) -> int:
+    """The latency figures of the running n-node mesh of run ``d`` (weights ``w``) into ``res``; returns the
+    next free inference id. Raw rounds and mesh inferences alternate in ``pairs`` blocks, so
+    that a slower or faster spell of a shared machine moves both sides of each ratio alike (the
+    idle mesh, timers only, stays up while the raw round runs); next to each raw block, the
+    floor round of the same size."""
+    f_max = max(layer.in_features for layer in w.layers)
+    size = len(wire.encode(wire.TxFrame(0, 0, 0, n - 1, 1, np.zeros((1, f_max)))))
+    lk = sum(layer.n_shifts for layer in w.layers)
+    x1 = np.random.default_rng(0).normal(size=(1, n, 1)) * 0.02
+    for r in range(3):  # warm-up
+        drv.infer(r, x1, timeout_s=60)
+    raws, lats, ratios, floors, inf = [], [], [], [], 3
+    per_block = max(1, repeats // pairs)
+    air = [layer for layer in w.layers if layer.n_shifts]  # layers that use the air
+    for _ in range(pairs):
+        raws.append(raw_round_ms(n, rounds, size))
+        if air and len({layer.n_shifts for layer in air}) == 1 and "floor_error" not in res:
+            # the emulator with nodes that cost nothing, frames as large as the raw
+            # round's, next to it: what the emulator's work adds to a raw round
+            try:
+                floors.append(floor_round_ms(d, n, rounds, [f_max] * len(air), air[0].n_shifts) / raws[-1])
+            except Exception as exc:  # noqa: BLE001 - a reference figure: keep the others
+                res["floor_error"] = f"{type(exc).__name__}: {exc}"
+        block = []
+        for _ in range(per_block):
+            t0 = time.perf_counter()
+            drv.infer(inf, x1, timeout_s=60)
+            block.append(time.perf_counter() - t0)
+            inf += 1
+        lats.append(float(np.median(block) * 1e3))
+        ratios.append(lats[-1] / (lk * raws[-1]))
+    res["raw_round_ms"][n] = float(np.median(raws))
+    if floors:
+        res.setdefault("floor_to_raw_ratio", {})[n] = float(np.median(floors))
+        res.setdefault("floor_to_raw_ratio_blocks", {})[n] = floors
+        res.setdefault("floor_round_ms", {})[n] = float(np.median(floors)) * res["raw_round_ms"][n]
+    res["latency_ms"][n] = float(np.median(lats))
+    res["latency_to_raw_ratio"][n] = float(np.median(ratios))
+    res.setdefault("latency_to_raw_ratio_blocks", {})[n] = ratios
+    emu = next((st for st in drv.stats() if st.get("role") == "emulator"), None)
+    if emu and emu.get("rounds"):  # where a single-sample round's time goes (means)
+        res.setdefault("emulator_live_ms_per_round", {})[n] = {
+            "collect": 1e3 * emu["collect_s"] / max(1, emu["rounds"] - 3),
+            "apply": 1e3 * emu["apply_s"] / max(1, emu["rounds"] - 3),
+        }
+    res.setdefault("rounds_per_inference", lk)
+    res.setdefault("tx_frame_bytes", {})[n] = size
+    return inf
 
-    return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
+
+def _throughput(res: dict, drv: Any, ckpt: Any, n: int, batch: int, throughput_inferences: int, base: int) -> None:
+    """Samples per second of the running mesh on B-sample frames, per ``fading_block``, against
+    the centralized model in one process on the same keyed draws, into ``res`` (an error is
+    reported as ``throughput_error``, the figures measured so far kept)."""
+    try:
+        xb = np.random.default_rng(1).normal(size=(batch, n, 1)) * 0.02
+        sps, cen = {}, {}
+        version = 2
+        for block in ch.FADING_BLOCKS:
+            chan = dataclasses.replace(run_test_channel(ckpt), fading_block=block)
+            drv.set_topology(
+                wire.TopologyFrame(version, ckpt.graph.to_arrays(), channel_to_dict(chan), channel_seed(ckpt))
+            )
+            version += 1
+            jobs = [(base + j, xb) for j in range(throughput_inferences)]
+            base += throughput_inferences
+            t0 = time.perf_counter()
+            for _ in drv.run(jobs, window=2, timeout_s=120):
+                pass
+            sps[block] = batch * throughput_inferences / (time.perf_counter() - t0)
+            ref = CentralizedReference(ckpt.weights, ckpt.graph, chan, channel_seed(ckpt))
+            t0 = time.perf_counter()
+            for inf, xx in jobs[:2]:
+                ref.outputs(inf, xx)
+            cen[block] = batch * 2 / (time.perf_counter() - t0)
+        res["samples_per_s_by_fading_block"] = sps
+        res["centralized_samples_per_s_by_fading_block"] = cen
+        res["samples_per_s"] = sps["frame"]
+        res["centralized_samples_per_s"] = cen["frame"]
+        res["throughput_ratio"] = sps["frame"] / cen["frame"]
+        res["throughput_ratio_by_fading_block"] = {b: sps[b] / cen[b] for b in sps}
+    except Exception as exc:  # noqa: BLE001 - report what was measured so far
+        res["throughput_error"] = f"{type(exc).__name__}: {exc}"
 
 
 def format_bench(r: dict) -> str:

@@ -1,6 +1,7 @@
 """Decentralized inference over a test set, each inference judged against the centralized model.
 
-Used by ``airgnn-mesh mesh infer`` and ``airgnn-mesh demo``. Inference ``base + b`` carries
+Used by ``airgnn-mesh mesh infer`` and ``airgnn-mesh demo`` (:mod:`airgnn_mesh.mesh.apps.infer`,
+which loads a run's test set and passes it in). Inference ``base + b`` carries
 test samples ``[b*B, (b+1)*B)`` (x: (B, N, F0)). Every inference is judged per round, as the
 fault scenarios judge it (:func:`airgnn_mesh.mesh.core.judge.judge`): the emulator reports each
 round's missing senders (dead or late past the deadline), and the outputs of the nodes that
@@ -9,35 +10,21 @@ those rounds (the same keyed realizations). A node that dies mid-inference trans
 rounds before, so silencing it for the whole inference would be wrong. Verdicts: ``correct``
 (max |mesh - semantics| below ``judge.TOLERANCE``; ~1e-15 on a float64 mesh, whatever died),
 ``failed_clean`` (the inference reported a failure: a timeout, a node error) and ``wrong``.
+Task-agnostic: the inputs, labels and the accuracy function come from the caller.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ...checkpoint import Checkpoint
-from ...config import RunConfig
-from ...tasks.source_localization import make_data, per_node_accuracy
 from ..core.judge import Verdict, judge
 from ..transport.round_log import RoundLog
 from .reference import CentralizedReference
-
-
-def test_set(ckpt: Checkpoint, samples: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """The run's test inputs x (M, N, 1) and labels y (M,) (source localization)."""
-    run = RunConfig.from_dict(ckpt.config)
-    if run.task != "source-localization":
-        raise ValueError(f"mesh infer supports the source-localization task, the run is {run.task!r}")
-    data = make_data(run.data, run.seed)
-    if data.graph.n_nodes != ckpt.graph.n_nodes:
-        raise ValueError(f"test data has {data.graph.n_nodes} nodes, the checkpoint's graph {ckpt.graph.n_nodes}")
-    m = data.x_test.shape[0] if samples is None else min(int(samples), data.x_test.shape[0])
-    return data.x_test[:m], data.y_test[:m]
 
 
 def run_test_set(
@@ -52,13 +39,17 @@ def run_test_set(
     timeout_s: float = 30.0,
     base: int = 0,
     on_inference: Callable[[int], None] | None = None,
+    *,
+    accuracy: Callable[[np.ndarray, np.ndarray], float],
 ) -> dict:
-    """Run the mesh on (x, y) in batches, judge every inference, and report.
+    """Run the mesh on (x (M, N, F0), y) in batches, judge every inference, and report.
 
-    ``driver``: a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`; the emulator's round reports
-    are read from its session. ``on_inference(k)``: called after the k-th inference (0-based)
-    is judged. Accuracies count the inferences judged correct and the nodes that answered every
-    one of them; ``max_abs_diff`` is the largest deviation over the correct inferences."""
+    ``driver``: a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`; the emulator's round
+    reports are read from its session. ``on_inference(k)``: called after the k-th inference
+    (0-based) is judged. ``accuracy(outputs (M', N', C), y (M',))``: the task's score of the
+    answering nodes (e.g. :func:`airgnn_mesh.tasks.source_localization.per_node_accuracy`).
+    Accuracies count the inferences judged correct and the nodes that answered every one of
+    them; ``max_abs_diff`` is the largest deviation over the correct inferences."""
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
     rounds = RoundLog(driver.session, driver.mesh)  # subscribed before the first round
@@ -122,28 +113,33 @@ def run_test_set(
         "channel_seed": int(seed),
         "weights_version": int(driver.weights_version),
     }
-    if mesh_out:
-        mo, co, yy = np.concatenate(mesh_out), np.concatenate(cen_out), np.concatenate(ys)  # (M', N, C), (M',)
-        live = ~np.any(np.isnan(mo), axis=(0, 2))  # nodes that answered every correct inference
-        report |= {
-            "nodes": int(live.sum()),
-            "samples_judged_correct": int(mo.shape[0]),
-            "accuracy_mesh": per_node_accuracy(mo[:, live], yy),
-            "accuracy_centralized": per_node_accuracy(co[:, live], yy),
-            "max_abs_diff": max(v["max_abs_diff"] for v in verdicts if v["outcome"] == "correct"),
-        }
-    else:
-        report |= {
+    report |= _scores(verdicts, mesh_out, cen_out, ys, accuracy)
+    return report
+
+
+OUTCOMES = ("correct", "failed_clean", "wrong")
+
+
+def _scores(verdicts: list[dict], mesh_out: list, cen_out: list, ys: list, accuracy: Callable) -> dict:
+    """Accuracies of the mesh and the centralized model over the correct inferences' outputs
+    (each (B, N, C)) and labels, on the nodes that answered every one of them (NaN: none)."""
+    if not mesh_out:
+        return {
             "nodes": 0,
             "samples_judged_correct": 0,
             "accuracy_mesh": float("nan"),
             "accuracy_centralized": float("nan"),
             "max_abs_diff": float("nan"),
         }
-    return report
-
-
-OUTCOMES = ("correct", "failed_clean", "wrong")
+    mo, co, yy = np.concatenate(mesh_out), np.concatenate(cen_out), np.concatenate(ys)  # (M', N, C), (M',)
+    live = ~np.any(np.isnan(mo), axis=(0, 2))  # nodes that answered every correct inference
+    return {
+        "nodes": int(live.sum()),
+        "samples_judged_correct": int(mo.shape[0]),
+        "accuracy_mesh": accuracy(mo[:, live], yy),
+        "accuracy_centralized": accuracy(co[:, live], yy),
+        "max_abs_diff": max(v["max_abs_diff"] for v in verdicts if v["outcome"] == "correct"),
+    }
 
 
 def format_report(r: dict) -> str:
@@ -168,7 +164,3 @@ def format_report(r: dict) -> str:
     if "ready_seconds" in r:
         lines.insert(1, f"  ready in {r['ready_seconds']:.1f} s")
     return "\n".join(lines)
-
-
-def default_demo_dir() -> Path:
-    return Path("runs") / "demo-quick"

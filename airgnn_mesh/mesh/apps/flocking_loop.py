@@ -20,13 +20,13 @@ emulator state machines, frames encoded/decoded, no Zenoh) and over the Zenoh pr
 The centralized comparison (:func:`centralized_rollout`) is the float64 torch model of the
 same weights on the same keyed draws ``channel.round_rng(seed, inference, layer, shift)``
 (``flocking.model_controller(..., keyed_seed=seed)``, its step t shifted to the mesh's
-inference id), so the two trajectories must agree to float rounding.
+inference id), so the two trajectories must agree to float rounding. The demo that runs both
+from a trained run and draws them is :mod:`airgnn_mesh.mesh.apps.flocking_demo`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from collections.abc import Iterator
@@ -39,9 +39,7 @@ import numpy as np
 
 from ... import channel as ch
 from ... import wire
-from ...checkpoint import load_checkpoint
-from ...config import RunConfig, channel_from_dict
-from ...flocking_plots import animate_swarm, plot_variance_curves
+from ...config import channel_from_dict
 from ...graph import Graph
 from ...local import ModelWeights
 from ...tasks import flocking as fl
@@ -49,7 +47,6 @@ from ..core.inprocess import InProcessMesh
 from ..deploy.launch import launch
 from ..deploy.procs import MeshSpec
 from ..transport.driver import MeshNodeError
-from ..transport.runinfo import channel_seed, run_test_channel
 from .reference import model_config_of
 
 TOPOLOGY_VERSION_OFFSET = 2  # step with inference id i sends topology version i + 2 (the checkpoint's is 1)
@@ -215,119 +212,3 @@ def zenoh_flocking_mesh(
     spec = MeshSpec(Path(run_dir), int(n_robots), mesh=mesh, rx_timeout_s=rx_timeout_s)
     with launch(spec, ready_timeout_s=timeout_s, driver_nodes=int(n_robots)) as lm:
         yield ZenohTransport(lm.driver, timeout_s), lm.ready_s, lm.procs
-
-
-# ---- the demo ---------------------------------------------------------------------------------
-def run_flocking_demo(
-    run_dir: Path,
-    n_robots: int | None = None,
-    n_steps: int | None = None,
-    mesh: str = "flocking",
-    timeout_s: float = 60.0,
-    figures: bool = True,
-    log: Any = None,
-) -> dict:
-    """Mesh rollout vs centralized rollout (same keyed draws) vs expert, from one test state.
-
-    The world is the run's data config with ``n_robots`` robots; the initial state is the
-    first of the run's test split (:func:`airgnn_mesh.tasks.flocking.split_initial_states`); the channel is
-    the run's test channel, the channel seed the run's seed. Writes ``flocking_mesh.json``,
-    ``flocking_mesh_variance.png`` and ``flocking_mesh_swarm.gif`` into ``run_dir``.
-    """
-
-    run_dir = Path(run_dir)
-    ckpt = load_checkpoint(run_dir)
-    rcfg = RunConfig.from_dict(ckpt.config)
-    if rcfg.task != "flocking":
-        raise ValueError(f"{run_dir} holds a {rcfg.task} model, not a flocking one")
-    dcfg = rcfg.data
-    cfg = dataclasses.replace(dcfg, n_robots=int(n_robots or dcfg.n_robots))
-    steps = int(n_steps or dcfg.n_steps)
-    channel = run_test_channel(ckpt)
-    seed = channel_seed(ckpt)
-    pos0, vel0 = fl.split_initial_states(cfg, rcfg.seed, "test", 1)
-    state0 = fl.FlockState(pos0[0], vel0[0], 0)
-
-    def say(msg: str) -> None:
-        if log is not None:
-            print(msg, file=log, flush=True)
-
-    with zenoh_flocking_mesh(run_dir, cfg.n_robots, mesh, timeout_s) as (transport, ready, _):
-        say(f"mesh up: {cfg.n_robots} node agents + channel emulator + weights service in {ready:.1f} s")
-        m = mesh_rollout(transport, cfg, state0, steps, channel, seed)
-    say("mesh shut down")
-    c_traj, c_actions = centralized_rollout(ckpt.weights, cfg, state0, steps, channel, seed)
-    e_traj = expert_rollout(cfg, state0, steps)
-    curves = {
-        "expert": e_traj.velocity_variance_curve()[0],
-        "centralized": c_traj.velocity_variance_curve()[0],
-        "mesh": m.traj.velocity_variance_curve()[0],
-    }
-    ms = np.asarray(m.step_s) * 1e3
-    mi = np.asarray(m.infer_s) * 1e3
-    report = {
-        "robots": cfg.n_robots,
-        "steps": steps,
-        "channel": channel.describe(),
-        "channel_seed": seed,
-        "mode": rcfg.mode,
-        "run": str(run_dir),
-        "ready_seconds": ready,
-        "velocity_variance_mesh": float(curves["mesh"].mean()),
-        "velocity_variance_centralized": float(curves["centralized"].mean()),
-        "velocity_variance_expert": float(curves["expert"].mean()),
-        "velocity_variance_final_mesh": float(curves["mesh"][-1]),
-        "velocity_variance_final_centralized": float(curves["centralized"][-1]),
-        "velocity_variance_final_expert": float(curves["expert"][-1]),
-        "velocity_variance_initial": float(curves["expert"][0]),
-        "min_distance_mesh": float(m.traj.min_distance_curve().min()),
-        "min_distance_centralized": float(c_traj.min_distance_curve().min()),
-        "min_distance_expert": float(e_traj.min_distance_curve().min()),
-        "max_abs_diff": max_abs_diff(m.traj, m.actions, c_traj, c_actions),
-        "max_abs_diff_actions": float(np.max(np.abs(m.actions - c_actions))),
-        "latency_ms_per_step_p50": float(np.percentile(ms, 50)),
-        "latency_ms_per_step_p99": float(np.percentile(ms, 99)),
-        "latency_ms_per_step_mean": float(ms.mean()),
-        "inference_ms_p50": float(np.percentile(mi, 50)),
-        "topology_ms_p50": float(np.percentile(np.asarray(m.topology_s) * 1e3, 50)),
-        "missing_senders": sorted(m.missing),
-    }
-    if figures:
-        png = plot_variance_curves(
-            curves,
-            cfg.sampling_time_s,
-            run_dir / "flocking_mesh_variance.png",
-            f"Flocking over the mesh, {cfg.n_robots} robots, {channel.describe()}",
-        )
-        gif = animate_swarm(
-            m.traj.pos[0],
-            m.traj.vel[0],
-            cfg.comm_radius_m,
-            cfg.sampling_time_s,
-            run_dir / "flocking_mesh_swarm.gif",
-            title="mesh",
-        )
-        report["png"], report["gif"] = str(png), str(gif)
-
-    (run_dir / "flocking_mesh.json").write_text(json.dumps(report, indent=1, default=float))
-    return report
-
-
-def format_flocking_report(r: dict) -> str:
-    return "\n".join(
-        [
-            f"flocking over the mesh: {r['robots']} robots, {r['steps']} steps, channel {r['channel']} (seed "
-            f"{r['channel_seed']})",
-            f"  velocity variance  mesh {r['velocity_variance_mesh']:.4f}   centralized "
-            f"{r['velocity_variance_centralized']:.4f}"
-            f"   expert {r['velocity_variance_expert']:.4f}   (initial {r['velocity_variance_initial']:.4f} m^2/s^2)",
-            f"  min distance       mesh {r['min_distance_mesh']:.3f} m   centralized "
-            f"{r['min_distance_centralized']:.3f} m"
-            f"   expert {r['min_distance_expert']:.3f} m",
-            f"  max |mesh - centralized| (positions, velocities, actions) {r['max_abs_diff']:.2e}",
-            f"  latency per step p50 {r['latency_ms_per_step_p50']:.1f} ms   p99 {r['latency_ms_per_step_p99']:.1f} ms"
-            f"   (inference p50 {r['inference_ms_p50']:.1f} ms, topology p50 {r['topology_ms_p50']:.1f} ms)",
-            f"  missing senders {r['missing_senders'] or 'none'}",
-        ]
-        + ([f"  figures {r['png']}, {r['gif']}"] if "png" in r else [])
-    )

@@ -23,8 +23,8 @@ import numpy as np
 from ...checkpoint import load_checkpoint
 from ...graph import Graph
 from ...local import ModelWeights
-from ..deploy.launch import open_client
-from ..transport.runinfo import read_state
+from ..transport.run_state import read_state
+from ..transport.session import open_client
 from ..transport.weights_client import fetch_weights, publish_weights
 
 

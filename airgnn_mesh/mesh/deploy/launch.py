@@ -9,10 +9,11 @@ driver session -> paced start -> readiness -> stop sequence exists once:
 
 A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes) is
 ready once spawned (and its router listens): the readiness of the whole mesh is the driver's
-business on the host that runs it. Zenoh sessions are opened only here and at the processes'
-entry points. The paced node agents are spawned while the driver session is open: each is a
-fresh interpreter (subprocess: fork, then exec at once), so no child runs on a copy of the
-session (ZENOH-NOTES.md: never fork after opening a session and keep running).
+business on the host that runs it. Zenoh sessions are opened only by
+:func:`airgnn_mesh.mesh.transport.session.open_client` and at the processes' entry points.
+The paced node agents are spawned while the driver session is open: each is a fresh
+interpreter (subprocess: fork, then exec at once), so no child runs on a copy of the session
+(ZENOH-NOTES.md: never fork after opening a session and keep running).
 """
 
 from __future__ import annotations
@@ -23,39 +24,13 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from os import PathLike
 from typing import Any
 
 from ...checkpoint import Checkpoint, load_checkpoint
 from ..transport.driver import ZenohDriver
-from ..transport.zenoh_config import build_config
+from ..transport.session import open_client
 from .pacing import START_CONCURRENCY, StartPacer
 from .procs import ROLES, MeshProcesses, MeshSpec
-
-
-def zerror_text(exc: BaseException) -> str:
-    """A ZError's message without its Rust source location, on one line."""
-    text = " ".join(str(exc).split())
-    return text.split(" at /", 1)[0].strip() or type(exc).__name__
-
-
-def open_client(endpoint: str, config_file: str | PathLike | None = None, lease_ms: int | None = None) -> Any:
-    """A Zenoh client session to ``endpoint`` (use it as ``with open_client(...) as session``).
-
-    ``config_file``: a json5 Zenoh config (a secure mesh's driver identity); ``lease_ms``: the
-    link lease (None: Zenoh's default). Raises ValueError with one readable line when the file
-    cannot be read or nothing answers at the endpoint."""
-    import zenoh
-
-    cfg_file = None if config_file is None else str(config_file)
-    try:
-        conf = build_config("client", connect=[endpoint], config_file=cfg_file, lease_ms=lease_ms)
-    except zenoh.ZError as exc:  # missing or unparsable json5: one line, not a traceback
-        raise ValueError(f"cannot read Zenoh config {cfg_file}: {zerror_text(exc)}") from None
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError as exc:  # nothing listens at the endpoint, bad TLS files, ...
-        raise ValueError(f"cannot open a Zenoh session to {endpoint}: {zerror_text(exc)}") from None
 
 
 @contextlib.contextmanager

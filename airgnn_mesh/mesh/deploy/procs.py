@@ -23,8 +23,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..transport.runinfo import free_port
-
 ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
 
 
@@ -48,6 +46,13 @@ def ensure_bytecode() -> bool:
             except OSError:
                 ok = False
     return ok
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def endpoint_port(endpoint: str) -> int:

@@ -36,6 +36,7 @@ import ipaddress
 import json
 import os
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 CA_NAME = "airgnn-mesh CA"
@@ -306,3 +307,34 @@ def make_secure_dir(
     names = identities(n_nodes)
     make_pki(Path(out_dir) / "certs", names, hosts=hosts)
     return write_configs(Path(out_dir) / "certs", out_dir, names, mesh, n_nodes, listen, connect, lease_ms)
+
+
+@dataclass(frozen=True)
+class CertsDir:
+    """What :func:`make_certs_dir` made: the configs written, the certificates' SANs, the
+    endpoint the clients dial."""
+
+    written: dict[str, Path]
+    hosts: list[str]
+    connect: str
+
+
+def make_certs_dir(
+    out_dir: str | os.PathLike,
+    n_nodes: int,
+    mesh: str,
+    listen: str,
+    connect: str | None = None,
+    san: Sequence[str] = (),
+    force: bool = False,
+) -> CertsDir:
+    """``mesh certs``: a CA, every identity's certificate and config in ``out_dir``, for a
+    (multi-host) mesh whose router listens on ``listen`` and is dialled at ``connect``
+    (default ``listen``, 0.0.0.0 read as 127.0.0.1). ``san``: names or IPs added to
+    :data:`DEFAULT_HOSTS`. ValueError when ``out_dir`` holds a CA already, unless ``force``."""
+    out = Path(out_dir)
+    if (out / "certs" / "ca.pem").exists() and not force:
+        raise ValueError(f"{out / 'certs'} already holds a CA (pass --force to replace every certificate)")
+    hosts = list(dict.fromkeys([*DEFAULT_HOSTS, *san]))
+    connect = connect or listen.replace("/0.0.0.0:", "/127.0.0.1:")
+    return CertsDir(make_secure_dir(out, n_nodes, mesh, listen, connect, hosts=hosts), hosts, connect)

@@ -1,14 +1,19 @@
-"""``python -m airgnn_mesh.mesh.transport.serve_weights --mesh M --run DIR --connect ...``: the weights
-service process (``airgnn-mesh weights serve``). numpy + zenoh only."""
+"""``python -m airgnn_mesh.mesh.transport.serve_weights --mesh M --run DIR --connect ...``: the
+weights service process that ``mesh up`` starts; :func:`serving` is ``airgnn-mesh weights serve``.
+numpy + zenoh only."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
+from collections.abc import Iterator
 
 from ...checkpoint import load_checkpoint
 from . import zenoh_config
 from .entry import process_parser, stop_on_signals
+from .run_state import MeshAddress
+from .session import open_client
 from .weights_codec import weights_frame
 from .weights_service import WeightsService
 
@@ -30,6 +35,20 @@ def serve(
         return service.run(stop, parent_pid)
     finally:
         service.close()
+
+
+@contextlib.contextmanager
+def serving(address: MeshAddress, run_dir: str, ident: str) -> Iterator[WeightsService]:
+    """A weights service of ``run_dir``'s weights on its own session to the mesh at ``address``
+    (``service.run(stop)`` serves; closed on exit). The checkpoint is read and verified before
+    any network wait."""
+    frame = weights_frame(load_checkpoint(run_dir).weights)
+    with open_client(address.endpoint, address.zenoh_config) as session:
+        service = WeightsService(session, address.mesh, frame, ident=ident)
+        try:
+            yield service
+        finally:
+            service.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,14 +14,19 @@ renders one as a rich table (``--watch`` refreshes it in place).
 from __future__ import annotations
 
 import collections
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 from rich.table import Table
 
 from ... import wire
+from ...checkpoint import load_checkpoint
 from .driver import query_stats
+from .run_state import MeshAddress
+from .session import open_client
 
 RATE_WINDOW_S = 5.0  # rounds per second: over the rounds closed in the last this-many seconds
 RECENT_ROUNDS = 5  # rounds listed with their missing senders
@@ -32,7 +37,7 @@ class MeshObserver:
 
     def __init__(self, session: Any, mesh: str, expected_nodes: int) -> None:
         self.session, self.mesh, self.expected_nodes = session, mesh, int(expected_nodes)
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()  # notified on every round report
         self.rounds: collections.deque = collections.deque(maxlen=10_000)  # (monotonic time, RoundFrame)
         self.rounds_seen = 0
         self.rounds_rejected = 0
@@ -48,9 +53,21 @@ class MeshObserver:
             with self._lock:
                 self.rounds.append((time.monotonic(), frame))
                 self.rounds_seen += 1
+                self._lock.notify_all()
 
         self._rounds_sub = session.declare_subscriber(wire.key(mesh, "rounds"), on_round)  # referenced: kept alive
         self._started = time.monotonic()
+
+    def wait_rounds(self, count: int, timeout_s: float) -> bool:
+        """Wait until ``count`` round reports came in since the observer started (False on timeout)."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self.rounds_seen < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._lock.wait(left)
+        return True
 
     def alive_now(self, timeout_s: float = 3.0) -> dict[str, set]:
         """The liveliness tokens up now (a liveliness query: the router answers for every token it
@@ -107,6 +124,16 @@ class MeshObserver:
             "rejected": rejected,
             "rejected_total": sum(rejected.values()) + rejected_rounds,
         }
+
+
+@contextlib.contextmanager
+def observe(address: MeshAddress, run_dir: str) -> Iterator[MeshObserver]:
+    """A :class:`MeshObserver` of the mesh at ``address`` on its own session (closed on exit);
+    it expects the mesh's node count (its state's, else the graph size of ``run_dir``'s
+    checkpoint, read before any network wait)."""
+    expected = int(address.state.get("nodes") or load_checkpoint(run_dir).graph.n_nodes)
+    with open_client(address.endpoint, address.zenoh_config) as session:
+        yield MeshObserver(session, address.mesh, expected)
 
 
 def status_table(s: dict) -> Any:

@@ -13,7 +13,10 @@ from __future__ import annotations
 from typing import Any
 
 from ... import wire
+from ...checkpoint import load_checkpoint
 from ...local import ModelWeights
+from .run_state import MeshAddress
+from .session import open_client
 from .waiting import wait_matching
 from .weights_codec import decode_weights, weights_frame
 
@@ -56,3 +59,11 @@ def publish_weights(
         raise TimeoutError(f"no subscriber on {wire.key(mesh, 'weights')} within {timeout_s:g} s (is the mesh up?)")
     pub.put(wire.encode(frame))
     return frame.version
+
+
+def publish_run_weights(address: MeshAddress, run_dir: str, version: int | None = None, timeout_s: float = 5.0) -> int:
+    """``weights publish``: announce the weights of ``run_dir``'s checkpoint (read and verified
+    before any network wait) to the mesh at ``address``; returns the version published."""
+    weights = load_checkpoint(run_dir).weights
+    with open_client(address.endpoint, address.zenoh_config) as session:
+        return publish_weights(session, address.mesh, weights, version, timeout_s)
