@@ -1,6 +1,8 @@
-"""Shared helpers of the mesh tests: a tiny float64 model on a 12-node graph, checkpointed.
+"""Shared helpers of the tests: a tiny float64 model on a 12-node graph, checkpointed; a
+running mesh; process clean-up; a child's output lines.
 
-Imported by tests/test_mesh_*.py (a plain module beside the tests, not a conftest).
+Imported by tests/conftest.py (the fixtures built on these) and by the test modules that call
+them directly.
 """
 
 from __future__ import annotations
@@ -77,8 +79,10 @@ def with_graph(channel_name: str) -> ch.ChannelConfig:
 
 
 def channel_dict(c: ch.ChannelConfig) -> dict:
-    """ChannelConfig as a JSON/msgpack-safe dict (inf as the string 'inf')."""
-    return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
+    """ChannelConfig as a JSON/msgpack-safe dict (inf as the string 'inf'), as a TopologyFrame carries it."""
+    from airgnn_mesh.mesh.apps.flocking_loop import channel_to_dict
+
+    return channel_to_dict(c)
 
 
 def assert_no_process_left(pids) -> None:
@@ -108,6 +112,7 @@ class ZenohMesh:
         self.ckpt, self.procs, self.session, self.driver = lm.ckpt, lm.procs, lm.session, lm.driver
 
     def close(self) -> list[int]:
+        """Stop everything (again: a no-op); the pids of every process the mesh ran."""
         pids = list(self.procs.pids().values())
         self._running.close()
         self.session = None

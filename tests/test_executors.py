@@ -147,11 +147,12 @@ def test_sigterm_stops_a_sweep_its_workers_and_logs_the_call_as_interrupted(tmp_
 
     import psutil
 
+    from airgnn_mesh.mesh.transport.waiting import wait_until
+
     out = tmp_path / "o"
     t_start = time.time()
     proc = subprocess.Popen([sys.executable, "-c", SWEEP_SCRIPT, str(out), executor], stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
         # both units started in their workers: a local worker writes into DIR/units, a Ray worker into
         # its own temporary directory (no shared filesystem)
         started = (
@@ -165,9 +166,12 @@ def test_sigterm_stops_a_sweep_its_workers_and_logs_the_call_as_interrupted(tmp_
                 ]
             )
         )
-        while len(started()) < 2:
-            assert time.monotonic() < deadline and proc.poll() is None, "the sweep did not start its units"
-            time.sleep(0.05)
+
+        def both_started() -> bool:
+            assert proc.poll() is None, "the sweep exited before it started its units"
+            return len(started()) >= 2
+
+        wait_until(both_started, 60, "the sweep starting both units", interval_s=0.05)
         workers = psutil.Process(proc.pid).children(recursive=True)
         assert workers
         proc.send_signal(signal.SIGTERM)

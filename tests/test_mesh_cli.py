@@ -281,3 +281,19 @@ def test_wait_matching_wakes_on_the_first_subscriber_and_times_out_without_one()
         finally:
             t.join()
         assert pub.matching_status.matching and wait_matching(pub, 0.0) is True
+
+
+def test_wait_until_returns_the_first_true_value_times_out_and_stops():
+    import threading
+
+    from airgnn_mesh.mesh.transport.waiting import wait_until
+
+    asked = []
+    assert wait_until(lambda: asked.append(1) or (len(asked) >= 3 and "third"), 5.0, "the third ask") == "third"
+    assert len(asked) == 3
+    with pytest.raises(TimeoutError, match="never true not within 0.05 s"):
+        wait_until(lambda: False, 0.05, "never true")
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(InterruptedError, match="stopped while waiting for a stop"):
+        wait_until(lambda: False, 5.0, "a stop", stop=stop)

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from mesh_fixtures import ZenohMesh, assert_no_process_left, inputs, make_run_dir
+from mesh_fixtures import inputs, make_run_dir
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.apps.evaluate import run_test_set
@@ -18,45 +18,21 @@ from airgnn_mesh.mesh.apps.infer import load_test_set
 from airgnn_mesh.mesh.apps.reference import CentralizedReference
 from airgnn_mesh.mesh.transport.driver import MeshTimeoutError
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.transport.waiting import wait_matching, wait_until
 from airgnn_mesh.tasks.source_localization import per_node_accuracy
 
 pytestmark = [pytest.mark.mesh, pytest.mark.faults]
 DEAD = 3
 
 
-@pytest.fixture()
-def zmesh_factory(tmp_path):
-    made = []
-
-    def make(name, **kw):
-        zm = ZenohMesh(make_run_dir(tmp_path / name, "nocsi"), 12, mesh=name, **kw)
-        made.append(zm)
-        return zm
-
-    yield make
-    for zm in made:
-        assert_no_process_left(zm.close())
-
-
-def wait_for(predicate, timeout_s=10.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
-
-
 @pytest.mark.parametrize(
     "n_inferences,kill_at,draw_ahead_min", [(20, 6, 1), pytest.param(200, 60, None, marks=pytest.mark.slow)]
 )
-def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, kill_at, draw_ahead_min):
+def test_kill9_node_survivors_equal_silenced_model(zenoh_meshes, n_inferences, kill_at, draw_ahead_min):
     """The fast case has the emulator draw every round ahead (``RoundDraws``), the slow one
     draws each round when it closes (the default for rounds this small)."""
     deadline_ms = 1000.0
-    zm = zmesh_factory(f"kill{n_inferences}", deadline_ms=deadline_ms, draw_ahead_min=draw_ahead_min)
+    zm = zenoh_meshes(f"kill{n_inferences}", deadline_ms=deadline_ms, draw_ahead_min=draw_ahead_min)
     ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
     survivors = [i for i in range(12) if i != DEAD]
     n_rounds = sum(layer.n_shifts for layer in zm.ckpt.weights.layers)
@@ -82,37 +58,34 @@ def test_kill9_node_survivors_equal_silenced_model(zmesh_factory, n_inferences, 
     assert (emu["drawn_ahead"] > 0) == (draw_ahead_min is not None)
 
 
-def test_test_set_run_judges_every_inference_per_round_while_nodes_die(tmp_path):
+def test_test_set_run_judges_every_inference_per_round_while_nodes_die(zenoh_meshes, tmp_path):
     """``mesh infer``'s evaluation under kill -9 of 2 of 12 node agents mid-run: every inference
     is judged per round (the emulator's reports of who was missing in which round), none is
     wrong, max |diff| over the correct ones is float rounding, the failed ones are listed."""
     dead = (3, 7)
-    zm = ZenohMesh(make_run_dir(tmp_path / "inferkill", "nocsi", n_test=40), 12, mesh="inferkill", deadline_ms=500.0)
-    try:
-        x, y = load_test_set(zm.ckpt, None)
-        killed = []
+    zm = zenoh_meshes("inferkill", make_run_dir(tmp_path / "inferkill", "nocsi", n_test=40), deadline_ms=500.0)
+    x, y = load_test_set(zm.ckpt, None)
+    killed = []
 
-        def kill_after(k: int) -> None:  # inference k judged; k + 1 is in flight (window 2)
-            if k == 4:
-                for i in dead:
-                    os.kill(zm.procs.procs[f"node-{i}"].pid, signal.SIGKILL)
-                killed.append(k)
+    def kill_after(k: int) -> None:  # inference k judged; k + 1 is in flight (window 2)
+        if k == 4:
+            for i in dead:
+                os.kill(zm.procs.procs[f"node-{i}"].pid, signal.SIGKILL)
+            killed.append(k)
 
-        r = run_test_set(
-            zm.driver,
-            zm.ckpt,
-            run_test_channel(zm.ckpt),
-            channel_seed(zm.ckpt),
-            x,
-            y,
-            batch=2,
-            window=2,
-            timeout_s=20.0,
-            on_inference=kill_after,
-            accuracy=per_node_accuracy,
-        )
-    finally:
-        assert_no_process_left(zm.close())
+    r = run_test_set(
+        zm.driver,
+        zm.ckpt,
+        run_test_channel(zm.ckpt),
+        channel_seed(zm.ckpt),
+        x,
+        y,
+        batch=2,
+        window=2,
+        timeout_s=20.0,
+        on_inference=kill_after,
+        accuracy=per_node_accuracy,
+    )
     assert killed == [4]
     c = r["verdicts"]
     assert sum(c.values()) == 20 and c["wrong"] == 0, r["wrong"]
@@ -125,8 +98,8 @@ def test_test_set_run_judges_every_inference_per_round_while_nodes_die(tmp_path)
     assert r["accuracy_mesh"] == r["accuracy_centralized"]
 
 
-def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
-    zm = zmesh_factory("emukill")
+def test_kill9_emulator_fails_inflight_inference_with_timeout(zenoh_meshes):
+    zm = zenoh_meshes("emukill")
     zm.driver.infer(0, inputs(1), timeout_s=20)
     emulator = zm.procs.procs["emulator"].pid
     os.kill(emulator, signal.SIGSTOP)  # no round can complete now: the inference below stays in flight
@@ -139,10 +112,10 @@ def test_kill9_emulator_fails_inflight_inference_with_timeout(zmesh_factory):
     assert time.monotonic() - t0 < 4.0
 
 
-def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
+def test_malformed_frames_on_every_key_dropped_and_counted(zenoh_meshes):
     import zenoh
 
-    zm = zmesh_factory("garbage")
+    zm = zenoh_meshes("garbage")
     s = zm.session
     nan_in = wire.encode(wire.InputFrame(5, 0, np.ones((1, 1))))
     nan_in = wire.seal(bytes(wire.unseal(nan_in)).replace(np.float64(1.0).tobytes(), np.float64(np.nan).tobytes()))
@@ -157,7 +130,7 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
         wire.key("garbage", "topology"),
     ]:
         pub = s.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-        wait_for(lambda pub=pub: pub.matching_status.matching, what=f"a subscriber on {k}")
+        assert wait_matching(pub, 10.0), f"no subscriber on {k}"
         for payload in bad:
             pub.put(payload)
         pubs.append(pub)
@@ -172,10 +145,10 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
             return node0, emu
         return None
 
-    node0, emu = wait_for(counts, what="rejection counters")
+    node0, emu = wait_until(counts, 10.0, "rejection counters")
     assert node0["decode_rejected"] == 5 and node0["weights_rejected"] == 2  # in x3, rx x2; weights x2
     assert emu["rejected"] == 5  # tx x3 (2 bad + wrong node), topology x2
-    assert wait_for(lambda: zm.driver.decode_rejected >= 0 and zm.driver.frames_rejected() >= 12, what="total")
+    assert wait_until(lambda: zm.driver.decode_rejected >= 0 and zm.driver.frames_rejected() >= 12, 10.0, "total")
     del token
     # the mesh still computes the centralized model
     ref = CentralizedReference(zm.ckpt.weights, zm.ckpt.graph, run_test_channel(zm.ckpt), channel_seed(zm.ckpt))
@@ -184,11 +157,11 @@ def test_malformed_frames_on_every_key_dropped_and_counted(zmesh_factory):
     assert np.max(np.abs(out - ref.outputs(10, x))) < 1e-9
 
 
-def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
+def test_weights_new_version_adopted_bad_blob_rejected(zenoh_meshes):
     from airgnn_mesh.mesh.transport.weights_client import fetch_weights, publish_weights
     from airgnn_mesh.mesh.transport.weights_codec import weights_frame
 
-    zm = zmesh_factory("weights")
+    zm = zenoh_meshes("weights")
     w1 = zm.ckpt.weights
     w2 = dataclasses.replace(w1, readout_bias=w1.readout_bias + 0.5)
     assert publish_weights(zm.session, "weights", w2) == 2
@@ -197,15 +170,16 @@ def test_weights_new_version_adopted_bad_blob_rejected(zmesh_factory):
         vs = [d["weights_version"] for d in zm.driver.stats() if d["role"] == "node"]
         return len(vs) == 12 and set(vs) == {2}
 
-    wait_for(versions, what="all nodes on version 2")
+    wait_until(versions, 10.0, "all nodes on version 2")
     good = weights_frame(w2, version=3)
     tampered = wire.WeightsFrame(
         3, good.sha256, good.header, {**good.arrays, "readout/bias": good.arrays["readout/bias"] * 0}
     )
     zm.session.put(wire.key("weights", "weights"), wire.encode(tampered))
-    wait_for(
+    wait_until(
         lambda: all(d.get("weights_rejected", 0) >= 1 for d in zm.driver.stats() if d["role"] == "node"),
-        what="bad blob rejected by every node",
+        10.0,
+        "bad blob rejected by every node",
     )
     assert fetch_weights(zm.session, "weights")[0].version == 2  # late joiners get v2, not the bad v3
     chan, seed = run_test_channel(zm.ckpt), channel_seed(zm.ckpt)

@@ -4,7 +4,6 @@ Last, topology frames fuzzed into the emulator core (strategies in fuzz_strategi
 """
 
 import dataclasses
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -216,13 +215,6 @@ def test_a_core_without_a_channel_parser_refuses_a_topology_with_a_channel():
 
 
 # ---- drawing rounds ahead (RoundDraws) ------------------------------------------------------
-@pytest.fixture()
-def draw_pool():
-    """The executor RoundDraws draws on (the emulator service's, in a process)."""
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="test-draws") as pool:
-        yield pool
-
-
 LAYOUT = [(0, 0, 1), (0, 1, 1), (1, 0, 3), (1, 1, 3)]  # (layer, shift, F) of one inference
 
 

@@ -1,14 +1,13 @@
-"""`train --publish-to RUN` (airgnn_mesh/mesh/publish_to.py): a trainer that publishes to a running mesh."""
+"""`train --publish-to RUN` (airgnn_mesh/mesh/apps/publish_to.py): a trainer that publishes to a running mesh."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import time
 
 import numpy as np
 import pytest
-from mesh_fixtures import ZenohMesh, assert_no_process_left, tiny_graph, tiny_weights
+from mesh_fixtures import tiny_graph, tiny_weights
 
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.cli import main
@@ -18,6 +17,7 @@ from airgnn_mesh.mesh.apps.infer import load_test_set
 from airgnn_mesh.mesh.apps.publish_to import graph_mismatch, shape_mismatch
 from airgnn_mesh.mesh.transport.run_state import write_state
 from airgnn_mesh.mesh.transport.runinfo import channel_seed, run_test_channel
+from airgnn_mesh.mesh.transport.waiting import wait_until
 from airgnn_mesh.mesh.transport.weights_client import fetch_weights
 from airgnn_mesh.tasks.source_localization import per_node_accuracy
 from airgnn_mesh.train import train_run
@@ -54,63 +54,57 @@ def test_shape_and_graph_mismatches_are_named():
 
 
 @pytest.mark.mesh
-def test_train_publishes_each_best_to_a_running_mesh(tmp_path, capsys):
+def test_train_publishes_each_best_to_a_running_mesh(zenoh_meshes, tmp_path, capsys):
     run = tmp_path / "run"
     base = resolve("source-localization", "airgnn-nocsi", "quick", 0, {**_overrides(TINY), "train": {"epochs": 1}})
     train_run(base, run, progress=False)  # the model the mesh starts with (version 1)
-    zm = ZenohMesh(run, 12, mesh="pub")
-    try:
-        write_state(run, {"endpoint": zm.procs.spec.endpoint, "mesh": "pub", "nodes": 12})
-        out = tmp_path / "new"
-        flags = ["--mode", "airgnn-nocsi", "--preset", "quick", "--seed", "0", *TINY]
-        flags += ["--set", "train.epochs=4", "--set", "train.lr=0.02", "--threads", "1", "--quiet", "--json"]
-        assert main(["train", *flags, "--out", str(out), "--publish-to", str(run)]) == 0
-        metrics = json.loads(capsys.readouterr().out)
-        versions = metrics["published_versions"]
-        assert versions and versions == list(range(2, 2 + len(versions)))  # one per new best, in order
-        last = versions[-1]
+    zm = zenoh_meshes("pub", run)
+    write_state(run, {"endpoint": zm.procs.spec.endpoint, "mesh": "pub", "nodes": 12})
+    out = tmp_path / "new"
+    flags = ["--mode", "airgnn-nocsi", "--preset", "quick", "--seed", "0", *TINY]
+    flags += ["--set", "train.epochs=4", "--set", "train.lr=0.02", "--threads", "1", "--quiet", "--json"]
+    assert main(["train", *flags, "--out", str(out), "--publish-to", str(run)]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    versions = metrics["published_versions"]
+    assert versions and versions == list(range(2, 2 + len(versions)))  # one per new best, in order
+    last = versions[-1]
 
-        def nodes_on_last() -> bool:
-            nodes = [s for s in zm.driver.stats() if s.get("role") == "node"]
-            return len(nodes) == 12 and all(s["weights_version"] == last for s in nodes)
+    def nodes_on_last() -> bool:
+        nodes = [s for s in zm.driver.stats() if s.get("role") == "node"]
+        return len(nodes) == 12 and all(s["weights_version"] == last for s in nodes)
 
-        deadline = time.monotonic() + 20
-        while not nodes_on_last():
-            assert time.monotonic() < deadline, "the nodes did not all switch to the last published version"
-            time.sleep(0.1)
-        served = fetch_weights(zm.session, "pub", 5.0)
-        final = load_checkpoint(out).weights  # the best model: the last one published
-        assert served[0].version == last
-        for a, b in zip(served[1].layers, final.layers):
-            np.testing.assert_array_equal(a.taps, b.taps)
-            np.testing.assert_array_equal(a.bias, b.bias)
-        ck = load_checkpoint(run)
-        x, y = load_test_set(ck, None)
-        r = run_test_set(
-            zm.driver,
-            ck,
-            run_test_channel(ck),
-            channel_seed(ck),
-            x,
-            y,
-            batch=8,
-            timeout_s=20.0,
-            accuracy=per_node_accuracy,
-        )
-        assert r["weights_version"] == last and r["verdicts"] == {"correct": 3, "failed_clean": 0, "wrong": 0}
-        assert r["max_abs_diff"] < 1e-9
+    wait_until(nodes_on_last, 20, "every node on the last published version", interval_s=0.1)
+    served = fetch_weights(zm.session, "pub", 5.0)
+    final = load_checkpoint(out).weights  # the best model: the last one published
+    assert served[0].version == last
+    for a, b in zip(served[1].layers, final.layers):
+        np.testing.assert_array_equal(a.taps, b.taps)
+        np.testing.assert_array_equal(a.bias, b.bias)
+    ck = load_checkpoint(run)
+    x, y = load_test_set(ck, None)
+    r = run_test_set(
+        zm.driver,
+        ck,
+        run_test_channel(ck),
+        channel_seed(ck),
+        x,
+        y,
+        batch=8,
+        timeout_s=20.0,
+        accuracy=per_node_accuracy,
+    )
+    assert r["weights_version"] == last and r["verdicts"] == {"correct": 3, "failed_clean": 0, "wrong": 0}
+    assert r["max_abs_diff"] < 1e-9
 
-        # a model the mesh cannot run is refused before anything is sent
-        wider = [*flags, "--set", "model.hidden=[5,3]", "--set", "train.epochs=1"]
-        assert main(["train", *wider, "--out", str(tmp_path / "wider"), "--publish-to", str(run)]) == 2
-        err = capsys.readouterr().err
-        assert "refused, the model has layer 0 taps (3, 1, 5), the mesh runs (3, 1, 4)" in err
-        other_graph = [*flags, "--seed", "1", "--set", "train.epochs=1"]
-        assert main(["train", *other_graph, "--out", str(tmp_path / "g"), "--publish-to", str(run)]) == 2
-        assert "refused, the model has a graph" in capsys.readouterr().err
-        assert fetch_weights(zm.session, "pub", 5.0)[0].version == last
-    finally:
-        assert_no_process_left(zm.close())
+    # a model the mesh cannot run is refused before anything is sent
+    wider = [*flags, "--set", "model.hidden=[5,3]", "--set", "train.epochs=1"]
+    assert main(["train", *wider, "--out", str(tmp_path / "wider"), "--publish-to", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "refused, the model has layer 0 taps (3, 1, 5), the mesh runs (3, 1, 4)" in err
+    other_graph = [*flags, "--seed", "1", "--set", "train.epochs=1"]
+    assert main(["train", *other_graph, "--out", str(tmp_path / "g"), "--publish-to", str(run)]) == 2
+    assert "refused, the model has a graph" in capsys.readouterr().err
+    assert fetch_weights(zm.session, "pub", 5.0)[0].version == last
 
 
 def test_publish_to_without_a_running_mesh_is_one_line(tmp_path, capsys):

@@ -244,13 +244,11 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert state["weights_zenoh_config"] == str(run / "mesh" / "secure" / "weights.json5")
         assert main(["weights", "publish", "--run", str(run)]) == 0  # speaks as the weights service
         assert "published weights version 2" in capsys.readouterr().out
+        from airgnn_mesh.mesh.transport.waiting import wait_until
         from airgnn_mesh.mesh.transport.weights_client import current_version
 
         with zenoh.open(_conf(state["zenoh_config"])) as session:  # the service adopted it (the ACL let it through)
-            deadline = time.monotonic() + 20
-            while current_version(session, "sec-cli") != 2:
-                assert time.monotonic() < deadline, "the weights service never served version 2"
-                time.sleep(0.05)
+            wait_until(lambda: current_version(session, "sec-cli") == 2, 20, "the weights service serving version 2")
         up.send_signal(signal.SIGTERM)
         assert up.wait(timeout=30) == 0
         assert_no_process_left(pids)

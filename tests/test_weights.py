@@ -1,4 +1,4 @@
-"""Weights blobs (airgnn_mesh/weights.py): fuzzed blobs are rejected with the documented errors.
+"""Weights blobs (airgnn_mesh/mesh/transport/weights_codec.py): fuzzed blobs are rejected with the documented errors.
 
 Strategies in fuzz_strategies.py, which says how the fuzzing works.
 """

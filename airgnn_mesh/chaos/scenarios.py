@@ -41,6 +41,7 @@ from ..mesh.deploy.procs import MeshSpec
 from ..mesh.transport.driver import MeshNodeError, MeshTimeoutError
 from ..mesh.transport.round_log import RoundLog
 from ..mesh.transport.runinfo import channel_seed, run_test_channel
+from ..mesh.transport.waiting import wait_until
 from ..mesh.transport.weights_client import current_version, publish_weights
 from ..mesh.transport.weights_codec import weights_frame
 from .hostile import HostileActor
@@ -179,12 +180,9 @@ class ChaosMesh:
         return {int(s["id"]): s for s in self.driver.stats() if s.get("role") == "node"}
 
     def wait_for(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> float:
-        """Seconds until ``predicate()`` is true (polled); TimeoutError naming ``what``."""
+        """Seconds until ``predicate()`` is true (asked every 10 ms); TimeoutError naming ``what``."""
         t0 = time.monotonic()
-        while not predicate():
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"{what} not within {timeout_s:g} s")
-            time.sleep(0.01)
+        wait_until(predicate, timeout_s, what, interval_s=0.01)
         return time.monotonic() - t0
 
     def alive_nodes(self) -> set:

@@ -261,7 +261,9 @@ class MeshProcesses:
         for name in names:
             conf = s.zenoh_config(name)
             if conf is not None and not conf.is_file():
-                raise ValueError(f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/secure.py)")
+                raise ValueError(
+                    f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/deploy/secure.py)"
+                )
         if "emulator" in s.roles:
             self._spawn("emulator", self.emulator_args())
             wait_listening(s.port, timeout_s, self.procs["emulator"], s.listen_host)

@@ -146,6 +146,18 @@ class ZenohDriver:
                 self._cv.wait(left)
         return True
 
+    def wait_gone(self, nodes: set | list, timeout_s: float) -> bool:
+        """Wait until none of ``nodes`` is alive (their liveliness tokens gone); False on timeout."""
+        gone = set(nodes)
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while self.alive["node"] & gone:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(left)
+        return True
+
     def alive_nodes(self) -> set:
         """The node ids whose liveliness token is up now (they hold weights)."""
         with self._cv:
