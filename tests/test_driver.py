@@ -1,4 +1,4 @@
-"""The driver's collection of outputs (airgnn_mesh/mesh/transport/driver.py) over an in-memory session (fake_zenoh.py)."""
+"""The driver's collection of outputs (airgnn_mesh/mesh/transport/driver.py) over an in-memory session."""
 
 from __future__ import annotations
 
