@@ -21,7 +21,7 @@ def test_status_sees_nodes_versions_rounds_and_a_dead_node(zenoh_meshes):
         zm.driver.infer(inf, inputs(1, seed=inf), timeout_s=20)
     assert obs.wait_rounds(3 * n_rounds, 10), "the round reports did not all come"
     s = obs.snapshot()
-    assert s["alive_nodes"] == 12 and s["not_alive"] == [] and s["nodes_answering_stats"] == 12
+    assert s["alive_nodes"] == 12 and s["not_alive"] == [] and s["nodes_answering_stats"] == 12, s
     assert s["emulator_alive"] and s["weights_service_alive"] and s["served_weights_version"] == 1
     assert s["weights_versions"] == {"1": 12} and set(s["node_weights_version"].values()) == {1}
     assert s["rounds_observed"] == 3 * n_rounds and s["rounds_per_s"] > 0
@@ -34,7 +34,7 @@ def test_status_sees_nodes_versions_rounds_and_a_dead_node(zenoh_meshes):
     zm.driver.infer(3, inputs(1, seed=3), timeout_s=20)
     assert obs.wait_rounds(4 * n_rounds, 10), "the last round reports did not all come"
     s = obs.snapshot()
-    assert s["alive_nodes"] == 11 and s["not_alive"] == [3]
+    assert s["alive_nodes"] == 11 and s["not_alive"] == [3], s
     assert s["weights_versions"] == {"1": 11}
     assert s["recent_rounds"][-1]["missing"] == [3] and s["recent_rounds"][-1]["inference"] == 3
     text = _render(status_table(s))
