@@ -29,8 +29,8 @@ from pathlib import Path
 
 from airgnn_mesh.checkpoint import load_checkpoint
 from airgnn_mesh.dead_nodes import dead_set
-from airgnn_mesh.mesh.proc_output import output_lines, wait_line
-from airgnn_mesh.mesh.runinfo import read_state
+from airgnn_mesh.mesh.deploy.proc_output import output_lines, wait_line
+from airgnn_mesh.mesh.transport.run_state import read_state
 from airgnn_mesh.training.evaluate import DEFAULT_FRACTIONS, evaluate_dead_nodes
 
 CLI = [sys.executable, "-m", "airgnn_mesh.cli"]

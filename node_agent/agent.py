@@ -1,4 +1,4 @@
-"""The node agent's Zenoh loop around :func:`airgnn_mesh.mesh.node_protocol.step`.
+"""The node agent's Zenoh loop around :func:`airgnn_mesh.mesh.core.node_protocol.step`.
 
 Declares (``<m>`` = mesh): subscribers ``in/<i>``, ``rx/<i>``, ``weights``; publishers
 ``tx/<i>``, ``out/<i>`` (congestion control BLOCK, express); queryable ``stats/node/<i>``;
@@ -25,8 +25,8 @@ import msgpack
 import zenoh
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh import node_protocol as proto
-from airgnn_mesh.weights import decode_weights, fetch_weights
+from airgnn_mesh.mesh.core import node_protocol as proto
+from airgnn_mesh.mesh.transport.weights_client import decode_weights, fetch_weights
 
 TICK = proto.Tick()
 PARENT_CHECK_S = 0.1  # how often the parent is looked at (a syscall: not on every frame)
@@ -152,9 +152,9 @@ class NodeService:
                 except queue.Empty:
                     kind, payload = None, None
                 now = time.monotonic()
-                _, frames = proto.step(state, self.event_of(kind, payload), now)
+                frames = proto.step(state, self.event_of(kind, payload), now)
                 if kind is not None and proto.tick_due(state, now):  # a busy queue must not postpone deadlines
-                    _, more = proto.step(state, proto.Tick(), now)
+                    more = proto.step(state, proto.Tick(), now)
                     frames.extend(more)
                 for f in frames:
                     pubs["tx" if isinstance(f, wire.TxFrame) else "out"].put(wire.encode(f))

@@ -1,6 +1,8 @@
-"""Shared helpers of the mesh tests: a tiny float64 model on a 12-node graph, checkpointed.
+"""Shared helpers of the tests: a tiny float64 model on a 12-node graph, checkpointed; a
+running mesh; process clean-up; a child's output lines.
 
-Imported by tests/test_mesh_*.py (a plain module beside the tests, not a conftest).
+Imported by tests/conftest.py (the fixtures built on these) and by the test modules that call
+them directly.
 """
 
 from __future__ import annotations
@@ -77,8 +79,10 @@ def with_graph(channel_name: str) -> ch.ChannelConfig:
 
 
 def channel_dict(c: ch.ChannelConfig) -> dict:
-    """ChannelConfig as a JSON/msgpack-safe dict (inf as the string 'inf')."""
-    return {k: ("inf" if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(c).items()}
+    """ChannelConfig as a JSON/msgpack-safe dict (inf as the string 'inf'), as a TopologyFrame carries it."""
+    from airgnn_mesh.mesh.apps.flocking_loop import channel_to_dict
+
+    return channel_to_dict(c)
 
 
 def assert_no_process_left(pids) -> None:
@@ -99,8 +103,8 @@ class ZenohMesh:
     """A running local mesh (processes + a driver session) for tests; always stopped."""
 
     def __init__(self, run_dir: Path, n_nodes: int, mesh: str, **spec_kw) -> None:
-        from airgnn_mesh.mesh.launch import launch
-        from airgnn_mesh.mesh.procs import MeshSpec
+        from airgnn_mesh.mesh.deploy.launch import launch
+        from airgnn_mesh.mesh.deploy.procs import MeshSpec
 
         spec = MeshSpec(Path(run_dir), n_nodes, mesh=mesh, log_dir=Path(run_dir) / "logs", **spec_kw)
         self._running = contextlib.ExitStack()
@@ -108,6 +112,7 @@ class ZenohMesh:
         self.ckpt, self.procs, self.session, self.driver = lm.ckpt, lm.procs, lm.session, lm.driver
 
     def close(self) -> list[int]:
+        """Stop everything (again: a no-op); the pids of every process the mesh ran."""
         pids = list(self.procs.pids().values())
         self._running.close()
         self.session = None
@@ -115,8 +120,8 @@ class ZenohMesh:
 
 
 def output_lines(proc):
-    """A queue of ``proc``'s stdout lines (None at EOF): airgnn_mesh.mesh.proc_output."""
-    from airgnn_mesh.mesh.proc_output import output_lines as lines_of
+    """A queue of ``proc``'s stdout lines (None at EOF): airgnn_mesh.mesh.deploy.proc_output."""
+    from airgnn_mesh.mesh.deploy.proc_output import output_lines as lines_of
 
     return lines_of(proc)
 
@@ -124,7 +129,7 @@ def output_lines(proc):
 def wait_line(q, needle: str, timeout_s: float, what: str = "") -> str:
     """The first line from ``q`` containing ``needle``; AssertionError (with ``what`` and the
     lines that came instead) after ``timeout_s`` or at EOF."""
-    from airgnn_mesh.mesh.proc_output import wait_line as first_line
+    from airgnn_mesh.mesh.deploy.proc_output import wait_line as first_line
 
     try:
         return first_line(q, needle, timeout_s)

@@ -18,8 +18,8 @@ from airgnn_mesh.checkpoint import load_checkpoint, weights_to_arrays
 from airgnn_mesh.cli import main
 from airgnn_mesh.dead_nodes import dead_set, draw_alive_mask, surviving_accuracy, surviving_cross_entropy
 from airgnn_mesh.filters import keyed_realizations, model_from_weights
-from airgnn_mesh.mesh.inprocess import InProcessMesh
-from airgnn_mesh.mesh.reference import CentralizedReference
+from airgnn_mesh.mesh.apps.reference import CentralizedReference
+from airgnn_mesh.mesh.core.inprocess import InProcessMesh
 from airgnn_mesh.train import evaluate_dead_nodes, make_generator, train_run
 from airgnn_mesh.training import loop as loop_module
 

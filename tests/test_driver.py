@@ -1,4 +1,4 @@
-"""The driver's collection of outputs (airgnn_mesh/mesh/driver.py) over an in-memory session (fake_zenoh.py)."""
+"""The driver's collection of outputs (airgnn_mesh/mesh/transport/driver.py) over an in-memory session."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 from fake_zenoh import FakeSession
 
 from airgnn_mesh import wire
-from airgnn_mesh.mesh.driver import ZenohDriver
+from airgnn_mesh.mesh.transport.driver import ZenohDriver
 
 
 def _driver(n_nodes: int = 3) -> tuple[ZenohDriver, FakeSession]:

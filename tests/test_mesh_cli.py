@@ -15,16 +15,16 @@ from airgnn_mesh.cli import main
 @pytest.mark.parametrize(
     "argv,msg",
     [
-        (["mesh", "infer", "--run", "RUN", "--batch", "0"], "--batch must be >= 1"),
-        (["mesh", "up", "--run", "RUN", "--nodes", "0"], "--nodes must be >= 1"),
+        (["mesh", "infer", "--run", "RUN", "--batch", "0"], "argument --batch: must be >= 1, got "),
+        (["mesh", "up", "--run", "RUN", "--nodes", "0"], "argument --nodes: must be >= 1, got "),
         (["mesh", "up", "--run", "RUN", "--nodes", "99"], "--nodes must be in 1..12"),
         (["mesh", "infer", "--run", "RUN"], "no running mesh"),
         (["mesh", "up", "--run", "/nonexistent/run"], "no checkpoint"),
-        (["weights", "publish", "--run", "RUN", "--version", "0"], "--version must be >= 1"),
+        (["weights", "publish", "--run", "RUN", "--version", "0"], "argument --version: must be >= 1, got "),
         (["mesh"], "mesh needs an action"),
-        (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "--roles must be a comma list"),
+        (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "argument --roles: must be a comma list"),
         (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
-        (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "--node-ids must look like 0-5"),
+        (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "argument --node-ids: must look like 0-5"),
         (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
         (
             [
@@ -44,7 +44,7 @@ from airgnn_mesh.cli import main
         (["mesh", "up", "--run", "RUN", "--listen", "tcp/127.0.0.1"], "endpoint must look like tcp/HOST:PORT"),
         (
             ["mesh", "up", "--run", "RUN", "--connect", "udp/127.0.0.1:7447", "--roles", "nodes"],
-            "--connect must be a tcp/",
+            "argument --connect: must be a tcp/",
         ),
         (
             ["mesh", "up", "--run", "RUN", "--roles", "nodes", "--listen", "tcp/127.0.0.1:7447"],
@@ -63,10 +63,10 @@ from airgnn_mesh.cli import main
             ["mesh", "up", "--run", "RUN", "--certs", "/nonexistent/pki", "--roles", "emulator"],
             "no ca.pem in /nonexistent/pki",
         ),
-        (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "--nodes must be >= 1"),
+        (["mesh", "certs", "--out", "DIR", "--nodes", "0"], "argument --nodes: must be >= 1, got "),
         (
             ["mesh", "certs", "--out", "DIR", "--nodes", "2", "--listen", "tcp/127.0.0.1:7448"],
-            "--listen must be a tls/",
+            "argument --listen: must be a tls/",
         ),
     ],
 )
@@ -168,8 +168,9 @@ def test_mesh_up_infer_restart_and_sigterm_leave_nothing(tmp_path, capsys):
 def test_node_agent_and_emulator_never_import_torch():
     code = (
         "import sys, node_agent.__main__, node_agent.agent, channel_emulator.__main__, channel_emulator.service, "
-        "airgnn_mesh.mesh.serve_weights; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy') "
-        "or m.startswith('airgnn_mesh.chaos')]; assert not bad, bad"
+        "airgnn_mesh.mesh.transport.serve_weights; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'scipy') or m.startswith('airgnn_mesh.chaos')]; "
+        "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
@@ -213,7 +214,7 @@ def test_spawner_byte_compiles_what_children_import():
     from pathlib import Path
 
     from airgnn_mesh import wire
-    from airgnn_mesh.mesh.procs import ensure_bytecode
+    from airgnn_mesh.mesh.deploy.procs import ensure_bytecode
 
     cached = Path(importlib.util.cache_from_source(wire.__file__))
     if cached.exists():
@@ -235,7 +236,7 @@ def test_emulator_rejects_a_negative_draw_ahead_threshold(capsys):
 
 
 def test_start_pacer_waits_for_nodes_and_stops_pacing_when_they_stall():
-    from airgnn_mesh.mesh.pacing import StartPacer
+    from airgnn_mesh.mesh.deploy.pacing import StartPacer
 
     class FakeDriver:
         def __init__(self, up_until: int):
@@ -266,8 +267,8 @@ def test_wait_matching_wakes_on_the_first_subscriber_and_times_out_without_one()
 
     import zenoh
 
-    from airgnn_mesh.zenoh_config import build_config
-    from airgnn_mesh.zenoh_wait import wait_matching
+    from airgnn_mesh.mesh.transport.waiting import wait_matching
+    from airgnn_mesh.mesh.transport.zenoh_config import build_config
 
     with zenoh.open(build_config("peer", listen=["tcp/127.0.0.1:0"])) as s:  # loopback only
         pub = s.declare_publisher("airgnn-test/matching/x")
@@ -280,3 +281,19 @@ def test_wait_matching_wakes_on_the_first_subscriber_and_times_out_without_one()
         finally:
             t.join()
         assert pub.matching_status.matching and wait_matching(pub, 0.0) is True
+
+
+def test_wait_until_returns_the_first_true_value_times_out_and_stops():
+    import threading
+
+    from airgnn_mesh.mesh.transport.waiting import wait_until
+
+    asked = []
+    assert wait_until(lambda: asked.append(1) or (len(asked) >= 3 and "third"), 5.0, "the third ask") == "third"
+    assert len(asked) == 3
+    with pytest.raises(TimeoutError, match="never true not within 0.05 s"):
+        wait_until(lambda: False, 0.05, "never true")
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(InterruptedError, match="stopped while waiting for a stop"):
+        wait_until(lambda: False, 5.0, "a stop", stop=stop)

@@ -1,4 +1,4 @@
-"""Weights blobs (airgnn_mesh/weights.py): fuzzed blobs are rejected with the documented errors.
+"""Weights blobs (airgnn_mesh/mesh/transport/weights_codec.py): fuzzed blobs are rejected with the documented errors.
 
 Strategies in fuzz_strategies.py, which says how the fuzzing works.
 """
@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from airgnn_mesh import wire
 from airgnn_mesh.checkpoint import CheckpointError, digest
-from airgnn_mesh.weights import decode_weights
+from airgnn_mesh.mesh.transport.weights_codec import decode_weights
 
 pytestmark = ignore_runtime_warnings
 

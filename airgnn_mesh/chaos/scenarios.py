@@ -1,8 +1,8 @@
 """Scripted fault scenarios on a local mesh, every inference checked (``airgnn-mesh chaos``).
 
-:class:`ChaosMesh` spawns a mesh (:class:`airgnn_mesh.mesh.procs.MeshProcesses`), opens a
+:class:`ChaosMesh` spawns a mesh (:class:`airgnn_mesh.mesh.deploy.procs.MeshProcesses`), opens a
 driver session, follows the emulator's round reports and runs inferences one at a time,
-each in a worker thread watched by a hard bound, classified by :func:`airgnn_mesh.mesh.judge.judge`:
+each in a worker thread watched by a hard bound, classified by :func:`airgnn_mesh.mesh.core.judge.judge`:
 
 * ``correct``: every answering node equals the centralized model with the reported missing
   senders silenced per round, on the pinned weights version;
@@ -34,13 +34,16 @@ import numpy as np
 
 from .. import wire
 from ..checkpoint import digest, load_checkpoint
-from ..mesh.driver import MeshNodeError, MeshTimeoutError
-from ..mesh.judge import RoundLog, Verdict, judge
-from ..mesh.launch import launch
-from ..mesh.procs import MeshSpec
-from ..mesh.reference import CentralizedReference
-from ..mesh.runinfo import channel_seed, run_test_channel
-from ..weights import current_version, publish_weights, weights_frame
+from ..mesh.apps.reference import CentralizedReference
+from ..mesh.core.judge import Verdict, judge
+from ..mesh.deploy.launch import launch
+from ..mesh.deploy.procs import MeshSpec
+from ..mesh.transport.driver import MeshNodeError, MeshTimeoutError
+from ..mesh.transport.round_log import RoundLog
+from ..mesh.transport.runinfo import channel_seed, run_test_channel
+from ..mesh.transport.waiting import wait_until
+from ..mesh.transport.weights_client import current_version, publish_weights
+from ..mesh.transport.weights_codec import weights_frame
 from .hostile import HostileActor
 
 HANG_MARGIN_S = 10.0
@@ -177,12 +180,9 @@ class ChaosMesh:
         return {int(s["id"]): s for s in self.driver.stats() if s.get("role") == "node"}
 
     def wait_for(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> float:
-        """Seconds until ``predicate()`` is true (polled); TimeoutError naming ``what``."""
+        """Seconds until ``predicate()`` is true (asked every 10 ms); TimeoutError naming ``what``."""
         t0 = time.monotonic()
-        while not predicate():
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"{what} not within {timeout_s:g} s")
-            time.sleep(0.01)
+        wait_until(predicate, timeout_s, what, interval_s=0.01)
         return time.monotonic() - t0
 
     def alive_nodes(self) -> set:

@@ -20,9 +20,9 @@ import msgpack
 import numpy as np
 import zenoh
 
-from .. import wire
-from ..weights import fetch_weights
-from ..zenoh_wait import wait_matching
+from ... import wire
+from .waiting import wait_matching
+from .weights_client import fetch_weights
 
 
 def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:
@@ -140,6 +140,18 @@ class ZenohDriver:
         deadline = time.monotonic() + timeout_s
         with self._cv:
             while len(self.alive["node"]) < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(left)
+        return True
+
+    def wait_gone(self, nodes: set | list, timeout_s: float) -> bool:
+        """Wait until none of ``nodes`` is alive (their liveliness tokens gone); False on timeout."""
+        gone = set(nodes)
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while self.alive["node"] & gone:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False

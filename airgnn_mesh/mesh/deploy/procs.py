@@ -23,8 +23,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .runinfo import free_port
-
 ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
 
 
@@ -48,6 +46,13 @@ def ensure_bytecode() -> bool:
             except OSError:
                 ok = False
     return ok
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def endpoint_port(endpoint: str) -> int:
@@ -204,7 +209,7 @@ class MeshProcesses:
         s = self.spec
         state = s.weights_state_dir or (Path(s.run_dir) / "mesh" / "weights")
         return [
-            "airgnn_mesh.mesh.serve_weights",
+            "airgnn_mesh.mesh.transport.serve_weights",
             "--mesh",
             s.mesh,
             "--run",
@@ -256,7 +261,9 @@ class MeshProcesses:
         for name in names:
             conf = s.zenoh_config(name)
             if conf is not None and not conf.is_file():
-                raise ValueError(f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/secure.py)")
+                raise ValueError(
+                    f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/deploy/secure.py)"
+                )
         if "emulator" in s.roles:
             self._spawn("emulator", self.emulator_args())
             wait_listening(s.port, timeout_s, self.procs["emulator"], s.listen_host)
