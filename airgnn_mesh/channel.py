@@ -312,12 +312,6 @@ def _gain_shape(cfg: ChannelConfig, n_draws: int, n_edges: int, n_features: int)
     return (n_draws, n_edges, n_features if cfg.fading_block == "feature" else 1)
 
 
-def _effective_gain_np(h: np.ndarray, cfg: ChannelConfig) -> np.ndarray:
-    if cfg.csi:
-        return (h * h >= cfg.gamma).astype(h.dtype)
-    return h
-
-
 def draw_realization(
     rng: np.random.Generator,
     graph: Any,
@@ -339,21 +333,37 @@ def draw_realization(
     """
     n_draws = batch if per_sample else 1
     shape = _gain_shape(cfg, n_draws, graph.n_edges, n_features)
-    if cfg.fading == "ideal":
-        h = np.ones(shape)
-    elif cfg.fading == "rayleigh":
-        scale = link_scale(graph, cfg)[None, :, None]
-        h = rng.rayleigh(1.0, size=shape) * scale
-    else:
-        h = cfg.mu + cfg.delta * rng.standard_normal(size=shape)
+    h = draw_fading(rng, cfg, link_scale(graph, cfg), shape)
     if cfg.reciprocal:
         h = h[:, graph.reciprocal_index(), :]
-    gain = _effective_gain_np(h, cfg).astype(dtype, copy=False)
+    gain = effective_gain(h, cfg).astype(dtype, copy=False)
     scale_n = noise_scale(graph, cfg)
     noise = None
     if np.any(scale_n > 0):
         noise = rng.standard_normal(size=(batch, graph.n_nodes, n_features)).astype(dtype, copy=False)
     return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n.astype(dtype))
+
+
+def draw_fading(
+    rng: np.random.Generator, cfg: ChannelConfig, scale: np.ndarray, shape: tuple[int, int, int]
+) -> np.ndarray:
+    """Raw fading ``h`` of ``shape`` (D, E, Fg) from ``rng``, before truncation: ones (ideal, no
+    draws), ``rayleigh(1) * scale[e]`` (``scale``: the edges' :func:`link_scale`, shape (E,)) or
+    ``mu + delta * N(0, 1)``. Each call continues ``rng``'s stream in C order, so drawing a
+    stream's D rows in consecutive calls gives the numbers of one call."""
+    if cfg.fading == "ideal":
+        return np.ones(shape)
+    if cfg.fading == "rayleigh":
+        return rng.rayleigh(1.0, size=shape) * scale[None, :, None]
+    return cfg.mu + cfg.delta * rng.standard_normal(size=shape)
+
+
+def effective_gain(h: np.ndarray, cfg: ChannelConfig) -> np.ndarray:
+    """The effective gain g of raw fading ``h`` (numpy): ``1{h^2 >= gamma}`` with truncated
+    inversion (eq. 14), else ``h`` itself."""
+    if cfg.csi:
+        return (h * h >= cfg.gamma).astype(h.dtype)
+    return h
 
 
 def draw_realization_torch(
@@ -449,29 +459,23 @@ def _permute(x: Any, axes: tuple[int, ...]) -> Any:
 
 
 def _shift_operator(graph: Any, edge_gain: Any, like: Any) -> Any:
-    """The realized S_air of every draw block as one block-diagonal sparse CSR matrix.
+    """The realized S_air of every draw block as one block-diagonal sparse CSR matrix (torch).
 
     ``edge_gain`` (D, E, Fg) gives G = D * Fg blocks; block g has entries
     ``[S_air]_{r_e, s_e} = w_e * g_e`` in canonical (receiver, sender) order, which is CSR
-    order. Shape (G*N, G*N); scipy.sparse for numpy, torch sparse CSR for torch.
+    order. Shape (G*N, G*N), torch sparse CSR (numpy: :func:`superpose`).
     """
+    import torch
+
     d, e, fg = edge_gain.shape
     n_blocks, n = d * fg, graph.n_nodes
-    if _is_torch(like):
-        import torch
-
-        weights = _torch_cached(graph, "weights", lambda: graph.weights, like.device, like.dtype)
-        values = (_permute(edge_gain, (0, 2, 1)) * weights).reshape(-1)  # (G*E,) block-major
-        crow = _torch_cached(graph, "csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
-        cols = _torch_cached(graph, "csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
-        return torch.sparse_csr_tensor(
-            crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n), check_invariants=False
-        )
-    from scipy.sparse import csr_matrix
-
-    values = (_permute(edge_gain, (0, 2, 1)) * graph.weights).reshape(-1)
-    crow, cols = graph.block_csr(n_blocks)
-    return csr_matrix((values.astype(like.dtype, copy=False), cols, crow), shape=(n_blocks * n, n_blocks * n))
+    weights = _torch_cached(graph, "weights", lambda: graph.weights, like.device, like.dtype)
+    values = (_permute(edge_gain, (0, 2, 1)) * weights).reshape(-1)  # (G*E,) block-major
+    crow = _torch_cached(graph, "csr_rows", lambda: graph.block_csr(n_blocks)[0], like.device, None, key=n_blocks)
+    cols = _torch_cached(graph, "csr_cols", lambda: graph.block_csr(n_blocks)[1], like.device, None, key=n_blocks)
+    return torch.sparse_csr_tensor(
+        crow, cols, values.to(like.dtype), (n_blocks * n, n_blocks * n), check_invariants=False
+    )
 
 
 def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None) -> Any:
@@ -499,13 +503,9 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
         raise ValueError(
             f"realization gains of shape {tuple(realization.edge_gain.shape)} do not fit a signal of shape {(b, n, f)}"
         )
-    if not torch_mode and d * fg == 1 and n <= DENSE_MAX_NODES:
-        # one draw block on a small graph (a single-sample round in the mesh): the same sum as
-        # a dense (N, N) product, without building a scipy matrix per round (its set-up, not
-        # the product, is the cost at this size)
-        s_dense = np.zeros((n, n), dtype=x.dtype)
-        s_dense[graph.receivers, graph.senders] = realization.edge_gain.reshape(-1) * graph.weights
-        out = (s_dense @ x.transpose(1, 0, 2).reshape(n, b * f)).reshape(n, b, f).transpose(1, 0, 2)
+    if not torch_mode:
+        dense = d * fg == 1 and n <= DENSE_MAX_NODES
+        out = dense_signal(x, realization.edge_gain, graph) if dense else superpose(x, realization.edge_gain, graph)
         return _add_noise(out, x, realization, graph, torch_mode)
     s_air = _shift_operator(graph, realization.edge_gain, x)
     # lay the frames out as (blocks * N, columns): block index = (sample if D = B) x (feature if Fg = F)
@@ -520,9 +520,81 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
     else:
         cols = _permute(x, (0, 2, 1)).reshape(b * f * n, 1)  # blocks over (sample, feature)
         out = _permute((s_air @ cols).reshape(b, f, n), (0, 2, 1))
-    if not torch_mode:
-        out = np.asarray(out)
     return _add_noise(out, x, realization, graph, torch_mode)
+
+
+def dense_signal(x: np.ndarray, edge_gain: np.ndarray, graph: Any) -> np.ndarray:
+    """``S_air x`` (B, N, F) of one draw block (``edge_gain`` (1, E, 1)) as a dense (N, N) product
+    (numpy): :func:`apply`'s choice for graphs of at most :data:`DENSE_MAX_NODES` nodes (a
+    single-sample round in the mesh), where building a sparse matrix per round costs more
+    than the product."""
+    b, n, f = x.shape
+    s_dense = np.zeros((n, n), dtype=x.dtype)
+    s_dense[graph.receivers, graph.senders] = edge_gain.reshape(-1) * graph.weights
+    return (s_dense @ x.transpose(1, 0, 2).reshape(n, b * f)).reshape(n, b, f).transpose(1, 0, 2)
+
+
+def superpose(x: np.ndarray, edge_gain: np.ndarray, graph: Any, receivers: np.ndarray | None = None) -> np.ndarray:
+    """``[S_air x]_i = sum_{e=(j->i)} w_e g_e x_j`` for the ``receivers`` (numpy; eq. 5 without noise).
+
+    One sparse CSR product per draw block (a block per sample and/or feature, see
+    :class:`Realization`), over the rows of ``receivers`` only: each row is the sum of its
+    in-edges in canonical order, computed alone, so a row's value never depends on which other
+    rows are computed with it (the emulator's shards and chunks rely on this).
+
+    Args:
+        x: (B, N, F) every node's transmitted frame (zeros for a silent node).
+        edge_gain: (D, E_R, Fg) the effective gains of the receivers' in-edges in canonical
+            order (E_R = E: every edge, when ``receivers`` is None); D = 1 or B, Fg = 1 or F.
+        receivers: sorted node indices (int64), or None for every node.
+    Returns:
+        (B, R, F) with R = len(receivers) (N when None).
+    """
+    b, n, f = x.shape
+    d, e_r, fg = edge_gain.shape
+    n_blocks = d * fg
+    if receivers is None:
+        n_r, weights = n, graph.weights
+        crow, cols = graph.block_csr(n_blocks)
+    else:
+        n_r, crow, cols, weights = len(receivers), *_rows_csr(graph, receivers, n_blocks, e_r)
+    if e_r != weights.shape[0]:
+        raise ValueError(f"{e_r} edge gains for receivers with {weights.shape[0]} in-edges")
+    from scipy.sparse import csr_matrix
+
+    values = (edge_gain.transpose(0, 2, 1) * weights).reshape(-1)  # (G * E_R,) block-major
+    s_air = csr_matrix((values.astype(x.dtype, copy=False), cols, crow), shape=(n_blocks * n_r, n_blocks * n))
+    if d == 1 and fg == 1:
+        out = (s_air @ x.transpose(1, 0, 2).reshape(n, b * f)).reshape(n_r, b, f).transpose(1, 0, 2)
+    elif fg == 1:
+        out = (s_air @ x.reshape(b * n, f)).reshape(b, n_r, f)  # blocks over samples
+    elif d == 1:
+        out = (s_air @ x.transpose(2, 1, 0).reshape(f * n, b)).reshape(f, n_r, b).transpose(2, 1, 0)
+    else:
+        out = (s_air @ x.transpose(0, 2, 1).reshape(b * f * n, 1)).reshape(b, f, n_r).transpose(0, 2, 1)
+    return np.asarray(out)
+
+
+def receiver_edges(graph: Any, receivers: np.ndarray) -> np.ndarray:
+    """The canonical indices (int64) of the in-edges of the sorted ``receivers``, in canonical order."""
+    ptr = graph.receiver_ptr()
+    starts, stops = ptr[receivers], ptr[receivers + 1]
+    counts = stops - starts
+    if counts.sum() == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.repeat(starts - np.r_[0, np.cumsum(counts)[:-1]], counts)
+    return np.arange(int(counts.sum()), dtype=np.int64) + offsets
+
+
+def _rows_csr(graph: Any, receivers: np.ndarray, n_blocks: int, e_r: int) -> tuple:
+    """(row pointers, columns, weights) of ``n_blocks`` diagonal copies of the rows ``receivers`` of S."""
+    ptr = graph.receiver_ptr()
+    counts = ptr[receivers + 1] - ptr[receivers]
+    edges = receiver_edges(graph, receivers)
+    senders = graph.senders[edges]
+    row_ptr = np.r_[0, np.cumsum(np.tile(counts, n_blocks))].astype(np.int64)
+    cols = (senders[None, :] + graph.n_nodes * np.arange(n_blocks)[:, None]).reshape(-1)
+    return row_ptr, cols, graph.weights[edges]
 
 
 def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mode: bool) -> Any:
@@ -536,5 +608,11 @@ def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mod
                 else graph.node_group
             )
             rms = rms[:, group, :]
-        out = out + realization.noise_scale[None, :, None] * rms * realization.noise
+        out = out + received_noise(realization.noise_scale, rms, realization.noise)
     return out
+
+
+def received_noise(noise_scale: Any, rms: Any, z: Any) -> Any:
+    """Eq. 5's noise ``n_i = noise_scale_i * rms(x) * z_i``: ``noise_scale`` (R,), ``rms`` (B, 1, F)
+    (or (B, R, F)), ``z`` (B, R, F) standard normal; returns (B, R, F)."""
+    return noise_scale[None, :, None] * rms * z

@@ -49,7 +49,7 @@ import torch
 from torch import nn
 
 from . import channel as ch
-from . import local
+from . import local, round_channel
 from .config import ModelConfig  # re-exported: `from airgnn_mesh.filters import ModelConfig` keeps working
 from .graph import Graph
 
@@ -486,18 +486,20 @@ def keyed_realizations(
     batch: int,
     device: Any = "cpu",
 ) -> list[list[ch.Realization]]:
-    """The mesh's realizations of one inference (``channel.round_rng`` keys), as torch tensors.
+    """The mesh's realizations of one inference, as torch tensors.
 
     Round (layer l, shift k) of inference ``inference`` is drawn with key
-    ``[seed, inference, l, k]`` (0-based), per sample, exactly as the channel emulator does.
+    ``(seed, inference, l, k)`` (0-based) per sample and receiver block, exactly as the
+    channel emulator does (:func:`airgnn_mesh.round_channel.keyed_realization`; a graph of at
+    most 256 nodes is one block, keyed ``channel.round_rng(seed, inference, l, k)``). Each is a
+    whole realization, O(|E| B F): the mesh's centralized reference streams instead
+    (:class:`airgnn_mesh.mesh.apps.reference.CentralizedReference`).
     """
     out = []
     for layer, f_in in enumerate(cfg.feature_sizes()):
         row = []
         for shift in range(cfg.n_shifts):
-            real = ch.draw_realization(
-                ch.round_rng(seed, inference, layer, shift), graph, channel, batch, f_in, per_sample=True
-            )
+            real = round_channel.keyed_realization(graph, channel, (seed, inference, layer, shift), batch, f_in)
             row.append(realization_to_torch(real, device, cfg.torch_dtype))
         out.append(row)
     return out

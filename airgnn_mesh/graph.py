@@ -238,6 +238,10 @@ class Graph:
             self._cache["segments"] = seg
         return seg
 
+    def receiver_ptr(self) -> np.ndarray:
+        """(N + 1,) int64 CSR row pointers: receiver i's in-edges are ``ptr[i]:ptr[i + 1]`` (canonical order)."""
+        return self.memo("receiver_ptr", lambda: np.r_[0, np.cumsum(self.in_degrees())].astype(np.int64))
+
     def block_csr(self, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
         """CSR (row pointers, column indices) of ``n_blocks`` copies of S on the diagonal.
 

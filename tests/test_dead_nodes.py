@@ -109,7 +109,8 @@ def test_channel_draws_are_the_same_with_and_without_dropout(tmp_path, monkeypat
 
 def test_a_training_mask_silences_exactly_as_the_mesh_reference_does():
     """The training's (N,) mask through AirGNN.forward == the centralized reference of the mesh
-    with those senders missing in every round (same keyed draws, float64)."""
+    with those senders missing in every round (same keyed draws, float64; the reference shifts
+    with the emulator's numpy rows, the training with torch's sparse product: equal to rounding)."""
     from mesh_fixtures import CHANNELS, tiny_graph, tiny_weights
 
     graph, (cfg, weights) = tiny_graph(), tiny_weights()
@@ -122,7 +123,7 @@ def test_a_training_mask_silences_exactly_as_the_mesh_reference_does():
     reals = keyed_realizations(cfg, graph, CHANNELS["nocsi"], 2, 4, x.shape[0])
     with torch.no_grad():
         out = model(torch.as_tensor(x), graph, realizations=reals, tx_mask=alive).numpy()
-    assert np.array_equal(out, reference)
+    assert np.max(np.abs(out - reference)) < 1e-14 * np.max(np.abs(reference))
 
 
 def test_surviving_cross_entropy():

@@ -1,6 +1,6 @@
 """The mesh runtime's layers, beyond what the import-linter contracts of pyproject.toml say.
 
-* the core imports numpy, scipy, ``airgnn_mesh.wire``, ``channel``, ``local``, ``graph`` and
+* the core imports numpy, scipy, ``airgnn_mesh.wire``, ``round_channel``, ``channel``, ``local``, ``graph`` and
   the standard library only (an allow-list: the contracts can only forbid);
 * no function of the runtime (mesh/, the CLI's mesh commands, the node agent, the emulator)
   is longer than 100 lines.
@@ -20,6 +20,7 @@ CORE_MAY_IMPORT = {
     "scipy",
     "airgnn_mesh.wire",
     "airgnn_mesh.channel",
+    "airgnn_mesh.round_channel",
     "airgnn_mesh.local",
     "airgnn_mesh.graph",
 }

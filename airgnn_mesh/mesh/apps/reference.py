@@ -1,8 +1,11 @@
 """The centralized model on the mesh's keyed draws (torch, float64; driver side only).
 
-Re-draws round (layer l, shift k) of inference i with ``channel.round_rng(seed, i, l, k)``
-per sample (:func:`airgnn_mesh.filters.keyed_realizations`, exactly what the emulator draws)
-and runs the AirGNN (eq. 7) with the mesh's missing senders silenced (``tx_mask``).
+The trainer's AirGNN (eq. 7) with every shift computed by the emulator's own row function,
+:func:`airgnn_mesh.round_channel.shift_rows`: round (layer l, shift k) of inference i is drawn
+with key (seed, i, l, k) per sample and receiver block, exactly what the emulator draws, and
+applied block by block in bounded chunks, with the mesh's missing senders silenced. Memory:
+O(N B F (K + 1)) for one layer's taps plus the channel's chunk ceiling, never a realization
+of the whole inference (the trainer's path holds L x K realizations of O(|E| B F) each).
 """
 
 from __future__ import annotations
@@ -60,29 +63,36 @@ class CentralizedReference:
 
         ``silenced``: senders silenced in every round, or a mapping ``(layer, shift) -> senders``
         (0-based; rounds not in it silence nobody), as the emulator's RoundFrames report them."""
-        from ...filters import keyed_realizations
+        torch = self._torch
+        n, n_layers = self.graph.n_nodes, len(self.cfg.feature_sizes())
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 3 or x.shape[1] != n or x.shape[2] != self.cfg.in_features:
+            raise ValueError(f"inputs must have shape (B, {n}, {self.cfg.in_features}), got {x.shape}")
+
+        def silent(layer: int, shift: int) -> list[int]:
+            nodes = silenced.get((layer, shift), ()) if isinstance(silenced, Mapping) else silenced
+            return sorted(set(nodes))
+
+        shifts = [
+            [self._shift(inference, layer, k, silent(layer, k)) for k in range(self.cfg.n_shifts)]
+            for layer in range(n_layers)
+        ]
+        with torch.no_grad():
+            y = self.model.forward_shifts(torch.as_tensor(x), shifts)
+        return y.numpy()
+
+    def _shift(self, inference: int, layer: int, shift: int, silent: list[int]):
+        """Shift k of layer l of the inference as a function (B, N, F) -> (B, N, F) (torch, float64)."""
+        from ...round_channel import shift_rows
 
         torch = self._torch
-        n = self.graph.n_nodes
 
-        def mask_of(nodes) -> object:
-            nodes = sorted(set(nodes))
-            if not nodes:
-                return None
-            m = torch.ones(n, dtype=torch.float64)
-            m[nodes] = 0.0
-            return m
+        def apply(h):
+            frames = h.detach().numpy()
+            if silent:
+                frames = frames.copy()
+                frames[:, silent, :] = 0.0  # a missing sender sends nothing (also nothing to rms(x))
+            rows = shift_rows(frames, self.graph, self.channel, (self.seed, inference, layer, shift))  # (N, B, F)
+            return torch.from_numpy(np.ascontiguousarray(rows.transpose(1, 0, 2)))
 
-        if isinstance(silenced, Mapping):
-            mask = [
-                [mask_of(silenced.get((layer, shift), ())) for shift in range(self.cfg.n_shifts)]
-                for layer in range(len(self.cfg.feature_sizes()))
-            ]
-        else:
-            mask = mask_of(silenced)
-        reals = keyed_realizations(self.cfg, self.graph, self.channel, self.seed, inference, x.shape[0])
-        with torch.no_grad():
-            y = self.model(
-                torch.as_tensor(np.asarray(x, dtype=np.float64)), self.graph, realizations=reals, tx_mask=mask
-            )
-        return y.numpy()
+        return apply

@@ -11,13 +11,15 @@ open still counts. A round's rx goes to the nodes alive or heard in it; a node t
 neither (its liveliness token was still on its way when the round closed -- right after it
 joined) and whose frame then arrives late is sent that round's rx, with itself missing, so it
 goes on instead of stalling for a round that is over. The round's
-realization is drawn from ``channel.round_rng(seed, inference, layer, shift)`` per sample
-and applied with ``channel.apply`` -- the very functions the centralized model uses
-(``filters.keyed_realizations``), so there is no second copy of the channel math
-(paper eq. 2-5; DESIGN.md "The channel, defined once").
+realization is keyed by (seed, inference, layer, shift) and the receiver block, drawn per
+sample and applied block by block in bounded chunks by :func:`airgnn_mesh.round_channel.shift_rows`
+-- the very function the centralized reference shifts with -- so there is no second copy of
+the channel math (paper eq. 2-5; DESIGN.md "The channel, defined once").
 
-Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes
-y = S_air x + n (B, N, F) and sends receiver i its row y[:, i, :].
+Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes the
+rows y_i = [S_air x]_i + n_i, (N, B, F), and sends receiver i its row. :func:`apply_round`
+computes the rows of any subset of receivers (a shard of the emulator), bitwise those of the
+whole round.
 
 No I/O and no threads of its own: time comes in as ``now``; a TopologyFrame's channel (a
 dict) is turned into a ChannelConfig by the ``parse_channel`` its caller hands the core;
@@ -31,10 +33,12 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ... import channel as ch
+from ... import round_channel as rc
 from ...graph import Graph
 from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
@@ -128,6 +132,8 @@ class EmulatorCore:
         graph = Graph.from_arrays(frame.graph)
         if graph.n_nodes > MAX_NODES:
             raise ValueError(f"topology has {graph.n_nodes} nodes, more than the wire's {MAX_NODES}")
+        if graph.n_groups != 1:
+            raise ValueError("a topology is one graph: its node_group must have one group")
         if frame.channel is not None and self.parse_channel is None:
             raise ValueError("this emulator takes no channel in a topology (it was given no channel parser)")
         cfg = self.topology.channel if frame.channel is None else self.parse_channel(frame.channel)
@@ -215,13 +221,12 @@ class EmulatorCore:
         while len(self.closed) > CLOSED_MEMORY:
             self.closed.popitem(last=False)
         t0 = time.perf_counter()
-        real = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
-        y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, real)
+        drawn = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
+        rows, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, drawn)  # (N, B, F)
         self.counters["rounds"] += 1
         self.counters["missing"] += len(missing)
         receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
         inf, layer, shift = rnd.round_id
-        rows = np.ascontiguousarray(y.transpose(1, 0, 2))  # (N, B, F): each receiver's frame contiguous
         if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
             self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
         if self.report_rounds:
@@ -251,12 +256,20 @@ class EmulatorCore:
         return [RxFrame(*rid, node, version, rows[node], missing)]
 
 
-def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
-    """Round ``round_id``'s realization: ``draw_realization(round_rng(seed, *round_id))``, per
-    sample, for frames of ``shape`` (B, F). It depends on the key and shape only, never on
-    the transmitted values, so it can be drawn before the round's frames arrive."""
+def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> dict[int, rc.BlockDraw]:
+    """Round ``round_id``'s whole realization, block by block (:func:`airgnn_mesh.round_channel.draw_blocks`
+    with key (seed, *round_id)), per sample, for frames of ``shape`` (B, F). It depends on the
+    key and shape only, never on the transmitted values, so it can be drawn before the
+    round's frames arrive."""
     b, f = shape
-    return ch.draw_realization(ch.round_rng(topo.seed, *round_id), topo.graph, topo.channel, b, f, per_sample=True)
+    return rc.draw_blocks(topo.graph, topo.channel, (topo.seed, *round_id), b, f, per_sample=True)
+
+
+def round_bytes(topo: Topology, shape: tuple[int, int]) -> int:
+    """Bytes of one round's whole realization (gains B x E x Fg, noise B x N x F; float64)."""
+    b, f = shape
+    fg = f if topo.channel.fading_block == "feature" else 1
+    return 8 * (b * topo.graph.n_nodes * f + b * topo.graph.n_edges * fg)
 
 
 class RoundDraws:
@@ -266,15 +279,18 @@ class RoundDraws:
     drawn before its frames arrive. When round (i, l, k) closes, the next round of inference i
     -- (i, l, k+1), else (i, l+1, 0), with the shape that round had in an earlier inference --
     is drawn while the nodes compute what they will send in it; a round that nobody predicted
-    is drawn from its first frame on. ``take`` at close returns the very realization
-    :func:`draw_round` would give (a guess that turns out wrong is dropped, never used), so
-    results do not depend on this. numpy's generators and ufuncs release the GIL on large
-    arrays, so the draw runs beside the loop that decodes frames.
+    is drawn from its first frame on. ``take`` at close returns the very blocks
+    :func:`draw_round` would give, or None: the round is then drawn at close, in chunks, by
+    :func:`apply_round` (a guess that turns out wrong is dropped, never used), so results do
+    not depend on this. numpy's generators and ufuncs release the GIL on large arrays, so the
+    draw runs beside the loop that decodes frames.
 
     Rounds of fewer than ``min_values`` values (B x N x F) are drawn at close on the caller's
     thread (a hand-off costs more than such a draw); at most ``max_bytes`` of realizations are
-    held ahead (the oldest guess is dropped first), and a guess not used within ``stale_after``
-    closed rounds (its inference was abandoned, or the topology changed) is dropped.
+    held ahead (the oldest guess is dropped first; a round larger than that is never drawn
+    whole, so this is the emulator's memory ceiling for draws ahead), and a guess not used
+    within ``stale_after`` closed rounds (its inference was abandoned, or the topology
+    changed) is dropped.
 
     The executor (one worker is enough: the draws of a round are one numpy call chain) is the
     caller's: it is started and shut down by whoever runs the emulator (the emulator service);
@@ -304,9 +320,8 @@ class RoundDraws:
         key = (topo.version, round_id, shape)
         if n_values < self.min_values or key in self.pending:
             return
-        fg = f if topo.channel.fading_block == "feature" else 1
-        n_bytes = 8 * (n_values + b * topo.graph.n_edges * fg)
-        if n_bytes > self.max_bytes:
+        n_bytes = round_bytes(topo, shape)
+        if n_bytes > self.max_bytes:  # too large to hold whole: drawn at close, in chunks
             return
         while self.pending and sum(p[1] for p in self.pending.values()) + n_bytes > self.max_bytes:
             self._drop(next(iter(self.pending)))  # the oldest: likely a guess gone stale
@@ -322,8 +337,11 @@ class RoundDraws:
             self.layout[round_id[1:]] = shape
         self._submit(topo, round_id, shape)
 
-    def take(self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> ch.Realization:
-        """The realization of a closing round; starts drawing the round predicted to come next."""
+    def take(
+        self, topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]
+    ) -> dict[int, rc.BlockDraw] | None:
+        """The realization of a closing round drawn ahead (None: draw it at close, in chunks);
+        starts drawing the round predicted to come next."""
         got = self.pending.pop((topo.version, round_id, shape), None)
         self.closed += 1
         for key, (_, _, since) in list(self.pending.items()):
@@ -335,7 +353,7 @@ class RoundDraws:
             self._submit(topo, (inf, *nxt), self.layout[nxt])
         if got is None:
             self.counters["drawn_at_close"] += 1
-            return draw_round(topo, round_id, shape)
+            return None
         self.counters["drawn_ahead"] += 1
         return got[0].result(timeout=60.0)  # CPU only, no I/O: 60 s would mean a broken worker
 
@@ -351,28 +369,44 @@ def apply_round(
     round_id: tuple[int, int, int],
     values: dict,
     shape: tuple[int, int],
-    realization: ch.Realization | None = None,
+    drawn: dict[int, rc.BlockDraw] | None = None,
+    receivers: Any = None,
+    senders: Any = None,
+    rms: np.ndarray | None = None,
+    max_values: int = rc.CHUNK_VALUES,
 ) -> tuple[np.ndarray, tuple[int, ...]]:
-    """y (B, N, F) of one round from the senders' frames ``values`` (node -> (B, F)).
+    """The rx rows of one round, (R, B, F), from the senders' frames ``values`` (node -> (B, F)).
 
-    Draws ``round_rng(seed, *round_id)`` per sample (:func:`draw_round`, unless the round's
-    ``realization`` was drawn ahead) and calls ``channel.apply`` with the senders that did not
-    transmit silenced (tx_mask). Returns (y, missing senders).
+    The round's realization is keyed by (seed, *round_id) and each receiver's block, drawn per
+    sample (``drawn``: the blocks drawn ahead by :func:`draw_round`), applied in chunks of at
+    most ``max_values`` per-edge values; senders that did not transmit are silent (zeros, also
+    in rms(x)). Returns (rows, missing senders).
+
+    For a shard of the emulator: ``receivers`` (sorted node ids; default every node) are the
+    rows to compute, ``senders`` the nodes whose frames this process expects (default every
+    node: ``missing`` is those of them that sent nothing), ``rms`` (B, 1, F) the round's
+    rms(x) over all N nodes, :func:`airgnn_mesh.round_channel.rms_of` of every block's
+    :func:`airgnn_mesh.round_channel.block_power` (default: from ``values``, which must then
+    hold every sender). The rows are bitwise those of the whole round (module doc of
+    :mod:`airgnn_mesh.round_channel`).
     """
-    graph = topo.graph
+    n = topo.graph.n_nodes
+    x, missing = frames_to_signal(values, shape, n, senders)
+    rows = rc.shift_rows(x, topo.graph, topo.channel, (topo.seed, *round_id), receivers, rms, True, max_values, drawn)
+    return rows, missing
+
+
+def frames_to_signal(
+    values: dict, shape: tuple[int, int], n_nodes: int, senders: Any = None
+) -> tuple[np.ndarray, tuple[int, ...]]:
+    """x (B, N, F) from the frames ``values`` (node -> (B, F); zeros for the others) and the
+    senders of ``senders`` (default: every node) that sent nothing."""
     b, f = shape
-    n = graph.n_nodes
-    if len(values) == n:  # every sender: one concatenation, (B, N F) -> (B, N, F)
-        x = np.concatenate([values[i] for i in range(n)], axis=1).reshape(b, n, f)
-        missing: tuple = ()
-    else:
-        x = np.zeros((b, n, f))  # (B, N, F)
-        for i, v in values.items():
-            x[:, i, :] = v
-        missing = tuple(i for i in range(n) if i not in values)
-    mask = None
-    if missing:
-        mask = np.ones(n)
-        mask[list(missing)] = 0.0
-    real = draw_round(topo, round_id, shape) if realization is None else realization
-    return ch.apply(x, real, graph, mask), missing
+    if len(values) == n_nodes:  # every sender: one concatenation, (B, N F) -> (B, N, F)
+        x = np.concatenate([values[i] for i in range(n_nodes)], axis=1).reshape(b, n_nodes, f)
+        return x, ()
+    x = np.zeros((b, n_nodes, f))  # (B, N, F)
+    for i, v in values.items():
+        x[:, i, :] = v
+    expected = range(n_nodes) if senders is None else sorted(int(i) for i in senders)
+    return x, tuple(i for i in expected if i not in values)
