@@ -47,7 +47,12 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
         metavar="FILE.npz",
         help="train on your own graph and node data (task own-data; format: docs/own-data.md)",
     )
-    p.add_argument("--preset", default=None, help="quick (default) | paper (TOML overrides in airgnn_mesh/presets)")
+    p.add_argument(
+        "--preset",
+        default=None,
+        help="quick (default) | paper | geometric-1000 (source localization on a 1,000-node geometric graph); "
+        "TOML overrides in airgnn_mesh/presets",
+    )
     p.add_argument(
         "--config",
         default=None,

@@ -22,10 +22,11 @@ from typing import Any
 from rich.console import Console
 from rich.live import Live
 
-from .mesh.apps.bench import format_bench, run_bench
+from .mesh.apps.bench import format_bench, launcher_options, run_bench
 from .mesh.apps.demo import DEFAULT_RUNS, ensure_demo_model, run_demo
 from .mesh.apps.evaluate import format_report
 from .mesh.apps.flocking_demo import format_flocking_report, run_flocking_demo
+from .mesh.apps.growth_plot import plot_growth
 from .mesh.apps.infer import infer_running_mesh
 from .mesh.deploy import secure
 from .mesh.deploy.launch import stop_on_signals
@@ -327,6 +328,7 @@ def cmd_demo(args: Any) -> int:
 
 # ---- bench ----------------------------------------------------------------------------------
 def cmd_bench_mesh(args: Any) -> int:
+    launcher_options(args.nodes_per_process, args.emulators)  # refused before anything starts
     result = run_bench(
         nodes=args.nodes,
         rounds=args.rounds,
@@ -335,7 +337,14 @@ def cmd_bench_mesh(args: Any) -> int:
         emulator_nodes=args.emulator_nodes,
         run_dir=args.run,
         pairs=args.blocks,
+        graph=args.graph,
+        mean_degree=args.mean_degree,
+        nodes_per_process=args.nodes_per_process,
+        emulators=args.emulators,
+        floor_max_nodes=args.floor_max_nodes,
     )
+    if args.plot:
+        plot_growth(result, args.plot)
     _print_json(result) if args.json else print(format_bench(result))
     return 0
 
@@ -558,6 +567,25 @@ def _register_bench_mesh(bench_subparsers: Any) -> None:
         "--emulator-nodes", type=positive_int, default=1000, help="graph size of the emulator compute figure"
     )
     p.add_argument("--run", default=None, help="use this run's model (default: a fresh untrained quick-size model)")
+    p.add_argument(
+        "--graph",
+        choices=["sbm", "geometric"],
+        default="sbm",
+        help="the paper's SBM (default) or a geometric graph (links within radio range)",
+    )
+    p.add_argument(
+        "--mean-degree", type=positive_float, default=20.0, help="geometric: mean degree of the graph (default 20)"
+    )
+    p.add_argument("--nodes-per-process", type=positive_int, default=1, help="node agents per host process (default 1)")
+    p.add_argument("--emulators", type=positive_int, default=1, help="channel emulator shards (default 1)")
+    p.add_argument(
+        "--floor-max-nodes",
+        type=int,
+        default=100,
+        help="run the floor round (N more processes beside the mesh) up to this N, one process per node only "
+        "(default 100)",
+    )
+    p.add_argument("--plot", default=None, metavar="PNG", help="write a log-log plot of latency and memory against N")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_mesh)
 

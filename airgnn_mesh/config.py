@@ -36,7 +36,7 @@ DATA_CONFIGS = {
     "own-data": OwnDataConfig,  # a graph and node data from a file (tasks/own_data.py)
 }  # task -> its data section
 TASKS = tuple(DATA_CONFIGS)
-PRESETS = ("quick", "paper")
+PRESETS = ("quick", "paper", "geometric-1000")  # geometric-1000: source localization on a 1,000-node geometric graph
 LR_SCHEDULES = ("constant", "cosine")
 
 

@@ -276,13 +276,35 @@ class Graph:
         return got
 
     # ---- normalization -------------------------------------------------------------------
-    def lambda_max(self) -> float:
-        """Largest eigenvalue magnitude of S (symmetric: eigvalsh; else |eig|)."""
+    def lambda_max(self, sparse: bool = False) -> float:
+        """Largest eigenvalue magnitude of S (symmetric: eigvalsh; else |eig|).
+
+        ``sparse``: from the edge list with ARPACK (``scipy.sparse.linalg.eigsh``/``eigs``, one
+        eigenvalue, from the all-ones start vector so the result is reproducible), O(|E|) per
+        iteration and no (N, N) matrix: what a 10,000-node graph needs (the dense eigensolver
+        is O(N^3)); equal to the dense value to about 1e-12 relative."""
+        if sparse:
+            return self._lambda_max_sparse()
         m = self.to_dense()
         if np.allclose(m, m.T):
             vals = np.linalg.eigvalsh(m)
             return float(np.max(np.abs(vals)))
         return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+    def _lambda_max_sparse(self) -> float:
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import eigs, eigsh
+
+        if self.n_edges == 0:
+            return 0.0
+        n = self.n_nodes
+        s_op = csr_matrix((self.weights, self.senders, self.receiver_ptr()), shape=(n, n))
+        start = np.ones(n)
+        if self.n_nodes < 3:  # ARPACK needs k < N - 1 (eigs) / k < N (eigsh): tiny graphs go dense
+            return self.lambda_max()
+        if abs(s_op - s_op.T).max() <= 1e-12 * abs(s_op).max():
+            return float(np.abs(eigsh(s_op, k=1, which="LM", v0=start, return_eigenvectors=False)).max())
+        return float(np.abs(eigs(s_op, k=1, which="LM", v0=start, return_eigenvectors=False)).max())
 
     def spectral_norm_bounds(self, n_iter: int = 30) -> tuple[float, float]:
         """Bounds ``(lower, upper)`` on the spectral norm ``||S||_2`` (largest singular value),
@@ -320,9 +342,9 @@ class Graph:
             v /= norm_v
         return min(lower, upper), upper
 
-    def normalized(self) -> Graph:
-        """S / lambda_max(S) (paper Sec. VII-A: S = A / lambda_max(A))."""
-        lam = self.lambda_max()
+    def normalized(self, sparse: bool = False) -> Graph:
+        """S / lambda_max(S) (paper Sec. VII-A: S = A / lambda_max(A)); ``sparse``: see :meth:`lambda_max`."""
+        lam = self.lambda_max(sparse)
         if lam <= 0:
             raise ValueError("graph has no edges: lambda_max is 0")
         return Graph.from_edges(

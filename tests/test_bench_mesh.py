@@ -25,3 +25,60 @@ def test_raw_and_floor_rounds_measure_and_leave_no_process(tmp_path):
     # nodes out of step would make every round wait out the emulator's 1 s deadline
     assert floor < 500 and decoding < 500
     assert _children() <= before
+
+
+def test_raw_round_with_several_clients_per_process(tmp_path):
+    before = _children()
+    ms = raw_round_ms(5, 20, 200, per_process=2)  # three processes: ids 0-1, 2-3, 4
+    assert math.isfinite(ms) and 0 < ms < 500
+    assert _children() <= before
+
+
+def test_the_launcher_options_pass_what_the_spec_runs_and_refuse_the_rest(monkeypatch):
+    """--nodes-per-process / --emulators go to MeshSpec fields of those names, or are refused
+    with the flag named: never silently run as K = E = 1."""
+    import dataclasses
+
+    import pytest
+
+    from airgnn_mesh.mesh.apps import bench
+
+    @dataclasses.dataclass
+    class OneProcessPerNode:
+        run_dir: str = ""
+
+    @dataclasses.dataclass
+    class Hosts:
+        nodes_per_process: int = 1
+        emulators: int = 1
+
+    monkeypatch.setattr(bench, "MeshSpec", OneProcessPerNode)
+    assert bench.launcher_options(1, 1) == {}
+    with pytest.raises(ValueError, match="--nodes-per-process 50"):
+        bench.launcher_options(50, 1)
+    with pytest.raises(ValueError, match="--emulators 2"):
+        bench.launcher_options(1, 2)
+    monkeypatch.setattr(bench, "MeshSpec", Hosts)
+    assert bench.launcher_options(50, 2) == {"nodes_per_process": 50, "emulators": 2}
+    with pytest.raises(ValueError, match="--emulators must be >= 1"):
+        bench.launcher_options(1, 0)
+
+
+def test_growth_exponents_and_plot(tmp_path):
+    from airgnn_mesh.mesh.apps.growth_plot import fit_exponent, growth_exponents, plot_growth
+
+    assert abs(fit_exponent([100, 300, 1000], [5.0, 15.0, 50.0]) - 1.0) < 1e-12
+    assert math.isnan(fit_exponent([100], [1.0]))
+    ns = ["100", "1000"]  # keys as a JSON result has them
+    result = {
+        "latency_ms": dict(zip(ns, [10.0, 100.0])),
+        "emulator_cpu_ms_per_round": dict(zip(ns, [1.0, 10.0])),
+        "peak_rss_mb": {n: {"mesh_total": m, "driver": 300.0} for n, m in zip(ns, [50.0, 5000.0])},
+        "graph": "geometric",
+    }
+    exps = growth_exponents(result)
+    assert abs(exps["single-sample latency, ms"] - 1.0) < 1e-12
+    assert abs(exps["peak RSS, all mesh processes, MB"] - 2.0) < 1e-12
+    assert abs(exps["peak RSS, driver, MB"]) < 1e-12
+    png = plot_growth(result, str(tmp_path / "growth.png"))
+    assert (tmp_path / "growth.png").stat().st_size > 10_000 and png.endswith("growth.png")

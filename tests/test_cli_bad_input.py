@@ -143,6 +143,10 @@ CASES = [
     ("bench-mesh-blocks", C("bench", "mesh", "--nodes", "4", "--blocks", "0"), "--blocks"),
     ("bench-mesh-rounds", C("bench", "mesh", "--nodes", "4", "--rounds", "1"), "--rounds"),
     ("bench-mesh-repeats", C("bench", "mesh", "--nodes", "4", "--repeats", "0"), "--repeats"),
+    ("bench-mesh-graph", C("bench", "mesh", "--nodes", "4", "--graph", "grid"), "grid"),
+    ("bench-mesh-k", C("bench", "mesh", "--nodes", "4", "--nodes-per-process", "0"), "--nodes-per-process"),
+    ("bench-mesh-e", C("bench", "mesh", "--nodes", "4", "--emulators", "-1"), "--emulators"),
+    ("bench-mesh-degree", C("bench", "mesh", "--nodes", "4", "--graph", "geometric"), "data.mean_degree"),
     ("bench-mesh-missing", C("bench", "mesh", "--nodes", "4", "--run", "{missing}"), "no checkpoint"),
     ("bench-mesh-corrupt", C("bench", "mesh", "--nodes", "4", "--run", "{corrupt}"), "not a readable checkpoint"),
     # mesh up

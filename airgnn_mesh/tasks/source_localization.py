@@ -14,8 +14,16 @@ Choices where the paper is silent (all config fields):
 * ``normalize_input = true``: every node multiplies its raw value by one constant,
   1 / rms of the training inputs (raw values are ~1e-2 and train slowly otherwise). The
   constant is shipped with the weights; the operation is local to each node.
-* Node positions are uniform in a ``area_km x area_km`` square (paper: [-5 km, 5 km]^2); they
-  matter only when ``channel.path_loss = true``.
+* Node positions are uniform in a ``area_km x area_km`` square (paper: [-5 km, 5 km]^2); on
+  the SBM they matter only when ``channel.path_loss = true``.
+
+Graphs (``graph``): ``"sbm"``, the paper's (the default of every figure and preset), or
+``"geometric"``, a wireless network at scale (:mod:`airgnn_mesh.geometric`): the nodes
+uniform in the square, links within the radio range of the target ``mean_degree``, joined
+into one component, ``S = A / lambda_max(A)`` from a sparse eigensolver. Its classes are
+spatial regions: the ``n_communities`` k-means cells of the positions (of unequal sizes),
+the source of a cell its node nearest the cell's centroid. Optional path loss from the
+distances is the channel's own (``channel.path_loss = true``, distances in km).
 """
 
 from __future__ import annotations
@@ -24,7 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometric import geometric_graph, spatial_cells
 from ..graph import Graph, sbm_adjacency
+
+GRAPHS = ("sbm", "geometric")
 
 
 @dataclass(frozen=True)
@@ -43,13 +54,22 @@ class SourceLocalizationConfig:
     noise_std: float = 1e-3  # data noise (paper silent; see the module docstring)
     area_km: float = 10.0  # side of the square holding the nodes (paper: 10 km)
     normalize_input: bool = True  # scale inputs by 1 / rms(train inputs), a local constant
+    graph: str = "sbm"  # "sbm" (the paper's) | "geometric" (links within radio range; module doc)
+    mean_degree: float = 20.0  # geometric: the mean degree the radio range is chosen for
 
     def __post_init__(self) -> None:
+        if self.graph not in GRAPHS:
+            raise ValueError(f"data.graph must be one of {GRAPHS}, got {self.graph!r}")
         if self.n_nodes < 2 or self.n_communities < 2:
             raise ValueError(
                 f"data.n_nodes and data.n_communities must be >= 2, got {self.n_nodes}, {self.n_communities}"
             )
-        if self.n_nodes % self.n_communities:
+        if self.graph == "geometric":
+            if not 0 < self.mean_degree <= self.n_nodes - 1:
+                raise ValueError(f"data.mean_degree must be in (0, n_nodes - 1], got {self.mean_degree!r}")
+            if self.n_communities > self.n_nodes:
+                raise ValueError(f"data.n_communities={self.n_communities} cells need at least as many nodes")
+        elif self.n_nodes % self.n_communities:
             raise ValueError(
                 f"data.n_nodes={self.n_nodes} must be a multiple of data.n_communities={self.n_communities}"
             )
@@ -91,16 +111,46 @@ class SourceLocalizationData:
         return float(1.0 / np.sqrt(np.mean(self.x_train**2)))
 
 
-def diffusion_table(graph: Graph, sources: np.ndarray, tau_max: int) -> np.ndarray:
-    """``S^tau delta_c`` for every source c and tau = 1..tau_max: shape (C, tau_max, N)."""
-    s_dense = graph.to_dense()
+def diffusion_table(graph: Graph, sources: np.ndarray, tau_max: int, sparse: bool = False) -> np.ndarray:
+    """``S^tau delta_c`` for every source c and tau = 1..tau_max: shape (C, tau_max, N).
+
+    ``sparse``: products with the edge list (scipy CSR) instead of a dense (N, N) S (large graphs)."""
+    if sparse:
+        from scipy.sparse import csr_matrix
+
+        n = graph.n_nodes
+        s_op = csr_matrix((graph.weights, graph.senders, graph.receiver_ptr()), shape=(n, n))
+    else:
+        s_op = graph.to_dense()
     v = np.zeros((graph.n_nodes, sources.shape[0]))
     v[sources, np.arange(sources.shape[0])] = 1.0
     out = np.empty((sources.shape[0], tau_max, graph.n_nodes))
     for t in range(tau_max):
-        v = s_dense @ v  # (N, C)
+        v = s_op @ v  # (N, C)
         out[:, t, :] = v.T
     return out
+
+
+def make_graph(cfg: SourceLocalizationConfig, rng: np.random.Generator) -> tuple[Graph, np.ndarray, np.ndarray]:
+    """(graph S, class of each node (N,), source of each class (C,)) of ``cfg.graph``, drawn from ``rng``."""
+    if cfg.graph == "geometric":
+        geo = geometric_graph(rng, cfg.n_nodes, cfg.area_km, cfg.mean_degree)
+        graph = geo.graph.normalized(sparse=True)
+        community, centroids = spatial_cells(rng, graph.positions, cfg.n_communities)
+        sources = np.array(
+            [
+                (members := np.flatnonzero(community == c))[
+                    np.argmin(np.linalg.norm(graph.positions[members] - centroids[c], axis=1))
+                ]
+                for c in range(cfg.n_communities)
+            ]
+        )
+        return graph, community, sources
+    adj, community = sbm_adjacency(rng, cfg.n_nodes, cfg.n_communities, cfg.p_in, cfg.p_out)
+    positions = rng.uniform(-cfg.area_km / 2, cfg.area_km / 2, size=(cfg.n_nodes, 2))
+    graph = Graph.from_dense(adj, positions=positions).normalized()
+    sources = np.array([rng.choice(np.flatnonzero(community == c)) for c in range(cfg.n_communities)])
+    return graph, community, sources
 
 
 def make_data(cfg: SourceLocalizationConfig, seed: int) -> SourceLocalizationData:
@@ -109,11 +159,8 @@ def make_data(cfg: SourceLocalizationConfig, seed: int) -> SourceLocalizationDat
     Graph and data use ``default_rng([seed, 0])``: the same seed always gives the same task.
     """
     rng = np.random.default_rng([int(seed), 0])
-    adj, community = sbm_adjacency(rng, cfg.n_nodes, cfg.n_communities, cfg.p_in, cfg.p_out)
-    positions = rng.uniform(-cfg.area_km / 2, cfg.area_km / 2, size=(cfg.n_nodes, 2))
-    graph = Graph.from_dense(adj, positions=positions).normalized()
-    sources = np.array([rng.choice(np.flatnonzero(community == c)) for c in range(cfg.n_communities)])
-    table = diffusion_table(graph, sources, cfg.tau_max)  # (C, T, N)
+    graph, community, sources = make_graph(cfg, rng)
+    table = diffusion_table(graph, sources, cfg.tau_max, sparse=cfg.graph == "geometric")  # (C, T, N)
 
     def split(m: int) -> tuple[np.ndarray, np.ndarray]:
         label = rng.integers(0, cfg.n_communities, size=m)

@@ -1,11 +1,12 @@
-"""The bench's raw-Zenoh baseline: N client processes and one relay (the Zenoh router).
+"""The bench's raw-Zenoh baseline: N clients and one relay (the Zenoh router).
 
 Each round every client puts one frame of ``size`` bytes on ``rawbench/tx/<i>``; when the relay
 has all N it answers each on ``rawbench/rx/<i>``; a client waits for its answer, then puts the
 next. This is the mesh's round with no protocol, no channel math and no decoding: the
 per-message cost of Zenoh + Python on this machine, received the way the mesh's processes
 receive (callback -> queue -> main thread). The relay prints the per-round seconds
-(JSON) on stdout. ``python -m airgnn_mesh.mesh.apps.raw_round relay|client ...``.
+(JSON) on stdout. Clients run one per process, or K per process on one session
+(``--count``), as node hosts run K nodes. ``python -m airgnn_mesh.mesh.apps.raw_round relay|client ...``.
 
 ``node``: the *floor* of a mesh round -- a node agent that costs nothing, against the real
 ``channel_emulator``. It declares the node's liveliness token, waits until all N tokens are
@@ -61,25 +62,33 @@ def relay(endpoint: str, n: int, rounds: int, warmup: int) -> int:
     return 0
 
 
-def client(endpoint: str, i: int, n_rounds: int, size: int) -> int:
+def client(endpoint: str, i: int, n_rounds: int, size: int, count: int = 1) -> int:
     """Receives like a node agent: the callback queues the payload's bytes, the main thread
-    takes them (measured 7-17% faster than a client that waits on a ``threading.Event``)."""
+    takes them (measured 7-17% faster than a client that waits on a ``threading.Event``).
+    ``count`` > 1: clients ``i .. i + count - 1`` on one session, as a node host runs its nodes
+    (each round: every client's frame out, then every answer in)."""
     import zenoh
 
     q: queue.SimpleQueue = queue.SimpleQueue()
+    ids = range(i, i + count)
     with zenoh.open(build_config("client", connect=[endpoint])) as s:
-        sub = s.declare_subscriber(f"rawbench/rx/{i}", lambda smp: q.put(smp.payload.to_bytes()))
-        pub = s.declare_publisher(f"rawbench/tx/{i}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-        if not wait_matching(pub, 60.0):  # a put before the relay subscribes is lost
+        subs = [s.declare_subscriber(f"rawbench/rx/{j}", lambda smp: q.put(smp.payload.to_bytes())) for j in ids]
+        pubs = [
+            s.declare_publisher(f"rawbench/tx/{j}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            for j in ids
+        ]
+        if not all(wait_matching(pub, 60.0) for pub in pubs):  # a put before the relay subscribes is lost
             return 1
         payload = b"\x00" * size
         for _ in range(n_rounds):
-            pub.put(payload)
+            for pub in pubs:
+                pub.put(payload)
             try:
-                q.get(timeout=60)
+                for _ in ids:
+                    q.get(timeout=60)
             except queue.Empty:
                 return 1
-        del sub
+        del subs
     return 0
 
 
@@ -151,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--endpoint", required=True)
     p.add_argument("--n", type=int, default=1)
     p.add_argument("--id", type=int, default=0)
+    p.add_argument("--count", type=int, default=1, help="client: ids --id .. --id + count - 1 on one session")
     p.add_argument("--rounds", type=int, default=50)
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--size", type=int, default=300)
@@ -174,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     if a.role == "relay":
         return relay(a.endpoint, a.n, a.rounds, a.warmup)
-    return client(a.endpoint, a.id, a.rounds + a.warmup, a.size)
+    return client(a.endpoint, a.id, a.rounds + a.warmup, a.size, a.count)
 
 
 if __name__ == "__main__":
