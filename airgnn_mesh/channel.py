@@ -587,13 +587,27 @@ def receiver_edges(graph: Any, receivers: np.ndarray) -> np.ndarray:
 
 
 def _rows_csr(graph: Any, receivers: np.ndarray, n_blocks: int, e_r: int) -> tuple:
-    """(row pointers, columns, weights) of ``n_blocks`` diagonal copies of the rows ``receivers`` of S."""
+    """(row pointers, columns, weights) of ``n_blocks`` diagonal copies of the rows ``receivers`` of S.
+
+    int32 indices where they fit (scipy then checks no index's value, an O(nnz) scan); a
+    contiguous range of receivers in one block (a single-sample round's chunk) is kept with the graph."""
+    contiguous = receivers.shape[0] and int(receivers[-1]) - int(receivers[0]) + 1 == receivers.shape[0]
+    if n_blocks == 1 and contiguous:
+        key = ("rows_csr", int(receivers[0]), int(receivers[-1]) + 1)
+        got = graph._cache.get(key)
+        if got is None:
+            got = graph._cache[key] = _make_rows_csr(graph, receivers, 1)
+        return got
+    return _make_rows_csr(graph, receivers, n_blocks)
+
+
+def _make_rows_csr(graph: Any, receivers: np.ndarray, n_blocks: int) -> tuple:
     ptr = graph.receiver_ptr()
     counts = ptr[receivers + 1] - ptr[receivers]
     edges = receiver_edges(graph, receivers)
-    senders = graph.senders[edges]
-    row_ptr = np.r_[0, np.cumsum(np.tile(counts, n_blocks))].astype(np.int64)
-    cols = (senders[None, :] + graph.n_nodes * np.arange(n_blocks)[:, None]).reshape(-1)
+    index = np.int32 if n_blocks * max(graph.n_nodes, edges.shape[0]) < 2**31 - 1 else np.int64
+    row_ptr = np.r_[0, np.cumsum(np.tile(counts, n_blocks))].astype(index)
+    cols = (graph.senders[edges][None, :] + graph.n_nodes * np.arange(n_blocks)[:, None]).reshape(-1).astype(index)
     return row_ptr, cols, graph.weights[edges]
 
 

@@ -88,11 +88,11 @@ def blocks_of(nodes: Any) -> np.ndarray:
 def block_rng(seed: int, inference: int, layer: int, shift: int, block: int) -> np.random.Generator:
     """The keyed generator of one block of round (inference, layer, shift): block 0 uses the
     round's key (``channel.round_rng``), block b >= 1 ``default_rng([seed, inference, layer, shift, b])``."""
-    rng = ch.round_rng(seed, inference, layer, shift)  # validates the key
-    if int(block) < 0:
-        raise ValueError(f"round key block must be >= 0, got {block!r}")
-    if block == 0:
-        return rng
+    if int(block) == 0:
+        return ch.round_rng(seed, inference, layer, shift)
+    for name, value in (("seed", seed), ("inference", inference), ("layer", layer), ("shift", shift), ("block", block)):
+        if int(value) < 0:
+            raise ValueError(f"round key {name} must be >= 0, got {value!r}")
     return np.random.default_rng([int(seed), int(inference), int(layer), int(shift), int(block)])
 
 
@@ -289,21 +289,62 @@ def shift_rows(
         rms = rms_of(power_partials(x), n)
     scale_n = ch.noise_scale(graph, cfg)
     noisy = bool(np.any(scale_n > 0))
-    out = np.empty((receivers.shape[0], b, f))
+    out = np.empty((b, receivers.shape[0], f))  # (B, R, F) while computing; rows (R, B, F) at the end
     bounds = np.searchsorted(receivers, np.arange(n_blocks(n) + 1) * BLOCK_NODES)
-    for blk in blocks_of(receivers):
-        p0, p1 = int(bounds[blk]), int(bounds[blk + 1])
-        rows, blk = receivers[p0:p1], int(blk)
-        if drawn is not None:
-            if blk not in drawn:
-                raise ValueError(f"no draw of block {blk} among the draws given (blocks {sorted(drawn)})")
-            source: Any = _DrawnBlock(drawn[blk])
-        else:
-            source = _KeyedBlock(graph, cfg, key, blk, n_draws, f)
-        _signal_rows(out[p0:p1], x, graph, blk, rows, source, dense, n_draws, fg, max_values)
+    ptr = graph.receiver_ptr()
+    per_sample_values = {  # per-edge values of one sample of each block
+        int(blk): max(1, int(ptr[block_nodes(int(blk), n)[1]] - ptr[int(blk) * BLOCK_NODES]) * fg)
+        for blk in blocks_of(receivers)
+    }
+    for group in _groups(per_sample_values, max_values):
+        p0, p1 = int(bounds[group[0]]), int(bounds[group[-1] + 1])
+        parts = [_Part(graph, blk, receivers[int(bounds[blk]) : int(bounds[blk + 1])]) for blk in group]
+        for part in parts:
+            if drawn is None:
+                part.source = _KeyedBlock(graph, cfg, key, part.block, n_draws, f)
+            elif part.block in drawn:
+                part.source = _DrawnBlock(drawn[part.block])
+            else:
+                raise ValueError(f"no draw of block {part.block} among the draws given (blocks {sorted(drawn)})")
+        step = b if n_draws == 1 else max(1, int(max_values) // sum(per_sample_values[blk] for blk in group))
+        _signal_rows(out[:, p0:p1], x, graph, receivers[p0:p1], parts, dense, step)
         if noisy:
-            _noise_rows(out[p0:p1], graph, blk, rows, source, scale_n, rms, max_values)
-    return out
+            _noise_rows(out[:, p0:p1], receivers[p0:p1], parts, scale_n, rms, max_values)
+    return np.ascontiguousarray(out.transpose(1, 0, 2))
+
+
+@dataclass
+class _Part:
+    """The rows of one block that a call computes: ``rows`` (sorted ids), and the positions of
+    their in-edges among the block's (None: the whole block)."""
+
+    block: int
+    rows: np.ndarray
+    edges: np.ndarray | None
+    local: np.ndarray | None  # rows - the block's first node (None: the whole block)
+    source: Any = None
+
+    def __init__(self, graph: Any, block: int, rows: np.ndarray) -> None:
+        r0, r1 = block_nodes(block, graph.n_nodes)
+        self.block, self.rows, self.source = block, rows, None
+        whole = rows.shape[0] == r1 - r0
+        self.edges = None if whole else ch.receiver_edges(graph, rows) - int(graph.receiver_ptr()[r0])
+        self.local = None if whole else rows - r0
+
+
+def _groups(per_sample_values: dict[int, int], max_values: int) -> list[list[int]]:
+    """Consecutive blocks whose per-sample edge values fit ``max_values`` together (a block alone
+    always forms a group): one product per group and sample chunk."""
+    groups: list[list[int]] = []
+    size = 0
+    for blk in sorted(per_sample_values):
+        if groups and size + per_sample_values[blk] <= max_values:
+            groups[-1].append(blk)
+            size += per_sample_values[blk]
+        else:
+            groups.append([blk])
+            size = per_sample_values[blk]
+    return groups
 
 
 def _check_rows_args(x: Any, graph: Any, receivers: Any, max_values: int) -> tuple[np.ndarray, np.ndarray]:
@@ -322,52 +363,27 @@ def _check_rows_args(x: Any, graph: Any, receivers: Any, max_values: int) -> tup
     return x, rec
 
 
-def _signal_rows(
-    out: np.ndarray,
-    x: np.ndarray,
-    graph: Any,
-    block: int,
-    rows: np.ndarray,
-    source: Any,
-    dense: bool,
-    n_draws: int,
-    fg: int,
-    max_values: int,
-) -> None:
-    """``out[r] = [S_air x]_{rows[r]}`` (R, B, F) for the rows of one block, in sample chunks."""
+def _signal_rows(out: np.ndarray, x: np.ndarray, graph: Any, rows: np.ndarray, parts: list, dense: bool, step: int):
+    """``out[:, r] = [S_air x]_{rows[r]}`` (B, R, F) for the rows of a group of blocks, ``step`` samples at a time."""
     b = x.shape[0]
     if dense:  # a one-block graph, one draw block: the dense product of channel.apply, then the rows
-        out[:] = ch.dense_signal(x, source.gains(0, 1), graph)[:, rows, :].transpose(1, 0, 2)
+        out[:] = ch.dense_signal(x, parts[0].source.gains(0, 1), graph)[:, rows, :]
         return
-    r0, r1 = block_nodes(block, graph.n_nodes)
-    ptr = graph.receiver_ptr()
-    e0, e_b = int(ptr[r0]), int(ptr[r1] - ptr[r0])
-    sel = None if rows.shape[0] == r1 - r0 else ch.receiver_edges(graph, rows) - e0
-    step = b if n_draws == 1 else max(1, int(max_values) // max(1, e_b * fg))
     for d0 in range(0, b, step):
         d1 = min(b, d0 + step)
-        gains = source.gains(d0, d1)
-        gains = gains if sel is None else gains[:, sel, :]
-        out[:, d0:d1, :] = ch.superpose(x[d0:d1], gains, graph, rows).transpose(1, 0, 2)
+        gains = [p.source.gains(d0, d1) for p in parts]  # each block's stream, in sample order
+        gains = [g if p.edges is None else g[:, p.edges, :] for g, p in zip(gains, parts)]
+        joined = gains[0] if len(gains) == 1 else np.concatenate(gains, axis=1)
+        out[d0:d1] = ch.superpose(x[d0:d1], joined, graph, rows)
 
 
-def _noise_rows(
-    out: np.ndarray,
-    graph: Any,
-    block: int,
-    rows: np.ndarray,
-    source: Any,
-    scale_n: np.ndarray,
-    rms: np.ndarray,
-    max_values: int,
-) -> None:
-    """``out[r] += n_{rows[r]}`` (eq. 5's noise, channel.received_noise) for one block's rows."""
-    b, f = out.shape[1], out.shape[2]
-    r0, r1 = block_nodes(block, graph.n_nodes)
-    local = None if rows.shape[0] == r1 - r0 else rows - r0
-    step = max(1, int(max_values) // max(1, (r1 - r0) * f))
+def _noise_rows(out: np.ndarray, rows: np.ndarray, parts: list, scale_n: np.ndarray, rms: np.ndarray, max_values: int):
+    """``out[:, r] += n_{rows[r]}`` (eq. 5's noise, channel.received_noise) for the rows of a group of blocks."""
+    b, f = out.shape[0], out.shape[2]
+    step = max(1, int(max_values) // max(1, BLOCK_NODES * len(parts) * f))
     for d0 in range(0, b, step):
         d1 = min(b, d0 + step)
-        z = source.noise(d0, d1)
-        z = z if local is None else z[:, local, :]
-        out[:, d0:d1, :] += ch.received_noise(scale_n[rows], rms[d0:d1], z).transpose(1, 0, 2)
+        z = [p.source.noise(d0, d1) for p in parts]
+        z = [zz if p.local is None else zz[:, p.local, :] for zz, p in zip(z, parts)]
+        joined = z[0] if len(z) == 1 else np.concatenate(z, axis=1)
+        out[d0:d1] += ch.received_noise(scale_n[rows], rms[d0:d1], joined)
