@@ -3,8 +3,10 @@
 Measured in one run per mesh size N (each figure keyed by N; medians; docs/benchmarks.md):
 
 * ``raw_round_ms[N]``: one synchronized round of N clients through one relay
-  (:mod:`airgnn_mesh.mesh.apps.raw_round`; K clients per process on one session with
-  ``--nodes-per-process K``), frames the size of the mesh's single-sample tx frame.
+  (:mod:`airgnn_mesh.mesh.apps.raw_round`), frames the size of the mesh's single-sample tx
+  frame; ``raw_clients_per_process[N]`` clients on each process's one session: the mesh's K
+  (``--nodes-per-process``), or more where N / K would exceed :data:`RAW_MAX_PROCESSES`
+  processes (they run while the mesh's own processes stay up).
 * ``latency_ms[N]``: single-sample inference on an N-node mesh; ``latency_to_raw_ratio[N]`` =
   latency / (L x K raw rounds). Raw rounds and mesh inferences alternate in ``pairs`` blocks
   (the mesh stays up, idle, while a raw block runs); each block gives a ratio of figures
@@ -12,7 +14,9 @@ Measured in one run per mesh size N (each figure keyed by N; medians; docs/bench
   (``latency_to_raw_ratio_blocks`` keeps each block's), so a slower spell of a shared machine
   moves both sides of a ratio rather than one.
 * ``emulator_cpu_ms_per_round[N]``: CPU time (user + system) of the busiest emulator process
-  over the single-sample blocks per round (``_by_process``: each emulator process's).
+  over the single-sample blocks per round (``_by_process``: each emulator process's; the
+  emulator is also the Zenoh router of its nodes, so this includes routing their frames);
+  ``node_cpu_ms_per_node_round[N]``: the node processes' CPU over the same blocks per node and round.
 * ``samples_per_s_by_n[N]`` / ``node_samples_per_s[N]`` (= N x samples/s): B samples per
   frame, ``fading_block`` frame, inferences two in flight; at the largest N also
   ``samples_per_s`` / ``centralized_samples_per_s`` / ``throughput_ratio`` per ``fading_block``,
@@ -243,6 +247,8 @@ def _node_rss_mb(pids) -> float:
     return float(max(rss, default=float("nan")))
 
 
+RAW_MAX_PROCESSES = 100  # the raw baseline's client processes at most (42 MB each; N = 300 alone would be 12 GB)
+
 PER_N = (
     "raw_round_ms",
     "latency_ms",
@@ -407,10 +413,12 @@ def _latency_blocks(
         drv.infer(r, x1, timeout_s=60)
     raws, lats, ratios, floors, inf = [], [], [], [], 3
     cpu_s: dict = {}
+    raw_per_process = max(per_process, -(-n // RAW_MAX_PROCESSES))
+    res.setdefault("raw_clients_per_process", {})[n] = raw_per_process
     per_block = max(1, repeats // pairs)
     air = [layer for layer in w.layers if layer.n_shifts]  # layers that use the air
     for _ in range(pairs):
-        raws.append(raw_round_ms(n, rounds, size, per_process))
+        raws.append(raw_round_ms(n, rounds, size, raw_per_process))
         if floor and air and len({layer.n_shifts for layer in air}) == 1 and "floor_error" not in res:
             # the emulator with nodes that cost nothing, frames as large as the raw
             # round's, next to it: what the emulator's work adds to a raw round
@@ -419,7 +427,7 @@ def _latency_blocks(
             except Exception as exc:  # noqa: BLE001 - a reference figure: keep the others
                 res["floor_error"] = f"{type(exc).__name__}: {exc}"
         block, results = [], []
-        cpu0 = measure.emulator_cpu(lm.procs.procs)
+        cpu0, node0 = measure.emulator_cpu(lm.procs.procs), measure.node_cpu_total(lm.procs.procs)
         for _ in range(per_block):
             t0 = time.perf_counter()
             results.append(drv.collect_result(inf, 1, drv.submit(inf, x1), 60.0))
@@ -427,6 +435,7 @@ def _latency_blocks(
             inf += 1
         for name, s1 in measure.emulator_cpu(lm.procs.procs).items():
             cpu_s[name] = cpu_s.get(name, 0.0) + s1 - cpu0.get(name, float("nan"))
+        cpu_s["nodes"] = cpu_s.get("nodes", 0.0) + measure.node_cpu_total(lm.procs.procs) - node0
         for result in results:  # judged after the block: the judge's work is not timed
             judged.add(result, x1)
         lats.append(float(np.median(block) * 1e3))
@@ -454,9 +463,11 @@ def _latency_figures(
     res["latency_ms"][n] = float(np.median(lats))
     res["latency_to_raw_ratio"][n] = float(np.median(ratios))
     res.setdefault("latency_to_raw_ratio_blocks", {})[n] = ratios
+    node_s = cpu_s.pop("nodes", float("nan"))
     by_process = {name: 1e3 * s / n_rounds for name, s in sorted(cpu_s.items())}
     res["emulator_cpu_ms_per_round"][n] = max(by_process.values(), default=float("nan"))
     res.setdefault("emulator_cpu_ms_per_round_by_process", {})[n] = by_process
+    res.setdefault("node_cpu_ms_per_node_round", {})[n] = 1e3 * node_s / (n * n_rounds)
 
 
 def _throughput(

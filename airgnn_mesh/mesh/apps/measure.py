@@ -88,3 +88,13 @@ def driver_peak_mb() -> tuple[float, bool]:
 def emulator_cpu(procs: Mapping[str, Any]) -> dict[str, float]:
     """CPU seconds so far of each emulator process, by name."""
     return {name: cpu_seconds(p.pid) for name, p in procs.items() if role_of(name) == "emulators"}
+
+
+def node_cpu_total(procs: Mapping[str, Any]) -> float:
+    """CPU seconds so far of all node processes together (those gone count as 0)."""
+    total = 0.0
+    for name, p in procs.items():
+        if role_of(name) == "nodes":
+            s = cpu_seconds(p.pid)
+            total += 0.0 if s != s else s  # NaN: gone
+    return total
