@@ -44,7 +44,9 @@ from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
 
 MAX_OPEN_ROUNDS = 4096
 PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)
-PREFETCH_MAX_BYTES = 512 * 2**20  # realizations drawn ahead and not yet used, at most
+PREFETCH_MAX_BYTES = (
+    128 * 2**20
+)  # realizations drawn ahead and not yet used, at most (a larger round: at close, in chunks)
 LAYOUT_MAX = 1024  # (layer, shift) -> shape entries RoundDraws remembers (bogus round ids cannot grow it)
 CLOSED_MEMORY = 65536
 UNHEARD_ROUNDS = 64  # closed rounds whose rx rows are kept for nodes they were not sent to
