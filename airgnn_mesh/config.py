@@ -36,7 +36,9 @@ DATA_CONFIGS = {
     "own-data": OwnDataConfig,  # a graph and node data from a file (tasks/own_data.py)
 }  # task -> its data section
 TASKS = tuple(DATA_CONFIGS)
-PRESETS = ("quick", "paper", "geometric-1000")  # geometric-1000: source localization on a 1,000-node geometric graph
+PRESETS = ("quick", "paper")  # the scales every task has
+# presets of one task: source localization on a 1,000-node geometric graph (data.graph = "geometric")
+TASK_PRESETS = {"source-localization": ("geometric-1000",)}
 LR_SCHEDULES = ("constant", "cosine")
 
 
@@ -323,8 +325,9 @@ def parse_set(items: list[str]) -> dict[str, dict[str, str]]:
 
 def load_preset(task: str, preset: str) -> dict[str, dict[str, Any]]:
     """The override sections of a packaged preset (``presets/<task>-<preset>.toml``)."""
-    if preset not in PRESETS:
-        raise ConfigError(f"preset must be one of {PRESETS}, got {preset!r}")
+    every = PRESETS + tuple(p for names in TASK_PRESETS.values() for p in names)
+    if preset not in every:
+        raise ConfigError(f"preset must be one of {every}, got {preset!r}")
     name = f"{task}-{preset}.toml"
     try:
         text = resources.files("airgnn_mesh.presets").joinpath(name).read_text()
