@@ -25,17 +25,33 @@ where ``w_e`` is the graph-shift weight ``[S]_ij`` (e.g. ``1/lambda_max``) and `
   sampling RES(G, rho) with ``rho = exp(-gamma/(2 b^2))`` (eq. 14, Def. 1).
 
 Noise (``snr_db``): the received signal power at unit gain and full power budget over the
-noise power, where the signal power is measured on the values the transmitting nodes hold
-in that channel use: ``rms(x)`` over the nodes of the graph (per sample and per feature,
-before any edge weight; a silent node counts as 0). Hence
+noise power. What "the signal" is, the paper does not say; ``noise_reference`` picks one of
+two conventions. Both use the per-receiver factor
 
-    noise_std = noise_scale_i * rms(x),   noise_scale_i = 10^(-snr_db/20) * sqrt(P / P0_i)
+    noise_scale_i = 10^(-snr_db/20) * sqrt(P / P0_i)
 
 with ``P0_i = P`` (``sqrt(P/P0) = 1``) without CSI and, with truncated inversion,
 ``P0 = P * 2 b^2 / E1(gamma / (2 b^2))`` (eq. 12-13). With per-link scales (path loss) a
 receiver can only normalize one common amplitude, so it uses ``P0_i = min_e P0_e`` over its
 incoming links: every transmitter then meets its long-term budget ``E[p^2] <= P`` (eq. 8).
-``snr_db = inf`` means no noise. ``rms(x)`` is a constant for gradients (detached).
+``snr_db = inf`` means no noise.
+
+* ``"signal"`` (default): the signal power is measured on the values the transmitting nodes
+  hold in that channel use, ``rms(x)`` over the nodes of the graph (per sample and per
+  feature, before any edge weight; a silent node counts as 0), so
+  ``noise_std_i = noise_scale_i * rms(x)``: a gain control that keeps the SNR of every
+  channel use at ``snr_db`` whatever the size of x. ``rms(x)`` is a constant for gradients
+  (detached).
+* ``"budget"``: the signal power is the transmit power budget. A node sends its value x as
+  the symbol ``p x`` (``p = sqrt(P)`` without CSI, ``p(h) = sqrt(P0) / h`` with truncated
+  inversion, eq. 11) with ``|x| <= 1``: its amplifier clips a value beyond +-1 to +-1, so
+  every channel use meets ``p^2 x^2 <= p^2`` and the budget ``E[p^2 x^2] <= P`` of eq. 8
+  holds for any signal. The receiver noise power is ``P / 10^(snr_db/10)`` (the SNR of a
+  full-amplitude value at unit gain and full power), and after the receiver divides by the
+  nominal amplitude (``sqrt(P)``, resp. ``sqrt(P0_i)``, eq. 3 and 16)
+  ``noise_std_i = noise_scale_i``: a constant, in the units of x. A model can then gain SNR
+  only by transmitting values closer to the +-1 limit, and loses information to the clip
+  beyond it. ``P`` itself cancels in both conventions.
 
 Draws
 -----
@@ -66,6 +82,8 @@ warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta"
 
 FADINGS = ("ideal", "rayleigh", "gaussian")
 FADING_BLOCKS = ("frame", "feature")
+NOISE_REFERENCES = ("signal", "budget")  # what snr_db is relative to (module doc)
+BUDGET_AMPLITUDE = 1.0  # "budget": the largest |x| a node transmits (the value sent at full power)
 DENSE_MAX_NODES = 256  # apply() on numpy with one draw block: dense (N, N) product up to this N
 
 
@@ -88,8 +106,13 @@ class ChannelConfig:
     path_loss_exponent: float = 2.0  # xi
     fading_block: str = "frame"  # "frame": one h per frame; "feature": one h per value
     reciprocal: bool = False  # h_ij = h_ji (symmetric fading)
+    # "signal": noise std relative to the rms of the transmitted values; "budget": relative to
+    # the transmit power budget, values clipped to +-1 (module doc)
+    noise_reference: str = "signal"
 
     def __post_init__(self) -> None:
+        if self.noise_reference not in NOISE_REFERENCES:
+            raise ValueError(f"channel.noise_reference must be one of {NOISE_REFERENCES}, got {self.noise_reference!r}")
         if self.fading not in FADINGS:
             raise ValueError(f"channel.fading must be one of {FADINGS}, got {self.fading!r}")
         if self.fading_block not in FADING_BLOCKS:
@@ -124,6 +147,8 @@ class ChannelConfig:
         if self.csi:
             parts.append(f"csi(gamma={self.gamma:g})")
         parts.append("noiseless" if math.isinf(self.snr_db) else f"snr={self.snr_db:g}dB")
+        if self.noise_reference != "signal":
+            parts.append(f"noise re {self.noise_reference}")
         return " ".join(parts)
 
 
@@ -210,12 +235,13 @@ def _link_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
 
 
 def noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
-    """Per-receiver factor of rms(x) giving the normalized noise std, shape (N,) (cached)."""
+    """Per-receiver ``noise_scale_i``, shape (N,) (cached): the normalized noise std is this
+    times rms(x) (``noise_reference = "signal"``) or this itself (``"budget"``)."""
     return _per_graph(graph, "noise_scale", cfg, lambda: _noise_scale(graph, cfg))
 
 
 def _noise_scale(graph: Any, cfg: ChannelConfig) -> np.ndarray:
-    """Per-receiver factor of rms(x) giving the normalized noise std, shape (N,).
+    """Per-receiver ``noise_scale_i``, shape (N,) (see :func:`noise_scale`).
 
     ``10^(-snr_db/20)`` without CSI; ``10^(-snr_db/20) * sqrt(P / P0_i)`` with truncated
     inversion, ``P0_i = min`` of :func:`power_scale` over receiver i's incoming links.
@@ -278,12 +304,16 @@ class Realization:
             (one draw shared by the batch) or D = B (per sample), Fg = 1 (``frame``) or F
             (``feature``). numpy array or torch tensor.
         noise: standard-normal draws z, shape (B, N, F), or None when noiseless.
-        noise_scale: per-receiver factor of rms(x), shape (N,) (see :func:`noise_scale`).
+        noise_scale: per-receiver ``noise_scale_i``, shape (N,) (see :func:`noise_scale`).
+        noise_reference: the channel's ``noise_reference``: ``"signal"`` (noise std
+            ``noise_scale_i * rms(x)``) or ``"budget"`` (values clipped to +-1, noise std
+            ``noise_scale_i``).
     """
 
     edge_gain: Any
     noise: Any
     noise_scale: Any = field(default=None)
+    noise_reference: str = "signal"
 
 
 def round_rng(seed: int, inference: int, layer: int, shift: int) -> np.random.Generator:
@@ -342,7 +372,9 @@ def draw_realization(
     noise = None
     if np.any(scale_n > 0):
         noise = rng.standard_normal(size=(batch, graph.n_nodes, n_features)).astype(dtype, copy=False)
-    return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n.astype(dtype))
+    return Realization(
+        edge_gain=gain, noise=noise, noise_scale=scale_n.astype(dtype), noise_reference=cfg.noise_reference
+    )
 
 
 def draw_realization_torch(
@@ -380,7 +412,7 @@ def draw_realization_torch(
     noise = None
     if np.any(noise_scale(graph, cfg) > 0):  # numpy (cached): no device sync
         noise = torch.randn((batch, graph.n_nodes, n_features), **kw)
-    return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n)
+    return Realization(edge_gain=gain, noise=noise, noise_scale=scale_n, noise_reference=cfg.noise_reference)
 
 
 # --------------------------------------------------------------------------------------------
@@ -471,10 +503,14 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
         tx_mask: optional (N,) 0/1 array, 0 for a node that does not transmit (dead or late
             in the mesh); its values then contribute nothing, including to rms(x).
     Returns:
-        y, shape (B, N, F), same type, dtype and device as ``signal``.
+        y, shape (B, N, F), same type, dtype and device as ``signal``. With the realization's
+        ``noise_reference = "budget"`` the transmitted values are ``clip(x, -1, 1)``
+        (:func:`transmitted`).
     """
     torch_mode = _is_torch(signal)
     x = signal if tx_mask is None else signal * tx_mask[None, :, None]
+    if realization.noise_reference == "budget":
+        x = transmitted(x)
     b, n, f = x.shape
     d, _, fg = realization.edge_gain.shape
     if d not in (1, b) or fg not in (1, f):
@@ -507,8 +543,19 @@ def apply(signal: Any, realization: Realization, graph: Any, tx_mask: Any = None
     return _add_noise(out, x, realization, graph, torch_mode)
 
 
+def transmitted(x: Any) -> Any:
+    """The values a node sends under ``noise_reference = "budget"``: ``clip(x, -1, 1)`` (numpy or
+    torch; the gradient is 1 inside the limit and 0 beyond it), so that ``p^2 x^2 <= p^2``."""
+    if _is_torch(x):
+        return x.clamp(-BUDGET_AMPLITUDE, BUDGET_AMPLITUDE)
+    return np.clip(x, -BUDGET_AMPLITUDE, BUDGET_AMPLITUDE)
+
+
 def _add_noise(out: Any, x: Any, realization: Realization, graph: Any, torch_mode: bool) -> Any:
-    """``out + noise_scale_i * rms(x) * z`` (eq. 5's n; rms detached for gradients)."""
+    """``out + noise_scale_i * rms(x) * z`` (eq. 5's n; rms detached for gradients), or
+    ``out + noise_scale_i * z`` with ``noise_reference = "budget"``."""
+    if realization.noise is not None and realization.noise_reference == "budget":
+        return out + realization.noise_scale[None, :, None] * realization.noise
     if realization.noise is not None:
         rms = signal_rms(x.detach() if torch_mode else x, graph)  # (B, G, F), constant for gradients
         if graph.n_groups > 1:

@@ -8,6 +8,12 @@ alpha_k^{fg} z_g^(k) + b_f``, ``x_f = sigma(u_f)`` (eq. 6-7). With truncated inv
 same code is the noisy stochastic GNN over RES(G, rho) (eq. 22-24), since the realization's
 gains are then 0/1.
 
+Bias (``model.bias``). Eq. 7 has no bias: ``x_f = sigma(sum_g H_fg x_g)``. By default every
+filter bank and the readout carry one (``b_f``), a departure from the paper; with
+``model.bias = false`` the layers and the readout have no bias parameter (a constant zero
+buffer stands in its place, so the exported weights carry zero biases and node agents run
+them unchanged).
+
 Preconditioning by channel statistics (``tap_gain``; an optimization device, not a model
 change). Over a channel whose links have mean effective gain ``c = E[g]``
 (:func:`airgnn_mesh.channel.mean_effective_gain`: ``beta sqrt(pi/2)`` for Rayleigh without CSI,
@@ -54,6 +60,7 @@ class ModelConfig:
     readout: int | None = 10  # C: per-node readout outputs (classes); None = last layer is output
     output_nonlinearity: str = "identity"  # after the readout
     dtype: str = "float32"  # "float32" | "float64"
+    bias: bool = True  # a bias per filter bank and readout output; false = eq. 7's bias-free layers
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -84,7 +91,7 @@ class ModelConfig:
 def realization_to_torch(real: ch.Realization, device: Any, dtype: torch.dtype) -> ch.Realization:
     """A numpy realization (e.g. the mesh's keyed draw) as torch tensors."""
     conv = lambda a: None if a is None else torch.as_tensor(np.asarray(a), device=device, dtype=dtype)  # noqa: E731
-    return ch.Realization(conv(real.edge_gain), conv(real.noise), conv(real.noise_scale))
+    return ch.Realization(conv(real.edge_gain), conv(real.noise), conv(real.noise_scale), real.noise_reference)
 
 
 def precondition_gain(train_channel: ch.ChannelConfig, precondition: bool = True, graph: Graph | None = None) -> float:
@@ -111,6 +118,7 @@ class AirGF(nn.Module):
         in_features: F_in. out_features: F_out. n_shifts: K. nonlinearity: "relu" | "tanh" | "identity".
         tap_gain: c > 0, the training channel's mean effective gain; the trained parameter
             ``taps`` is theta and the filter uses ``alpha_k = theta_k / c^k`` (module doc).
+        bias: False for eq. 7's bias-free bank (``bias`` is then a zero buffer, no parameter).
     Shapes:
         input (B, N, F_in) -> output (B, N, F_out); taps (K+1, F_in, F_out); bias (F_out,).
     """
@@ -123,6 +131,7 @@ class AirGF(nn.Module):
         nonlinearity: str = "relu",
         dtype: torch.dtype = torch.float32,
         tap_gain: float = 1.0,
+        bias: bool = True,
     ) -> None:
         super().__init__()
         self.nonlinearity = nonlinearity
@@ -130,7 +139,7 @@ class AirGF(nn.Module):
         self.taps = nn.Parameter(
             torch.empty(n_shifts + 1, in_features, out_features, dtype=dtype).uniform_(-bound, bound)
         )
-        self.bias = nn.Parameter(torch.zeros(out_features, dtype=dtype))
+        _bias(self, "bias", out_features, dtype, bias)
         self.tap_gain = float(tap_gain)
         self.register_buffer(
             "tap_divisor",
@@ -214,12 +223,13 @@ class AirGNN(nn.Module):
         dt = cfg.torch_dtype
         sizes = [cfg.in_features, *cfg.hidden]
         self.layers = nn.ModuleList(
-            AirGF(sizes[i], sizes[i + 1], cfg.n_shifts, cfg.nonlinearity, dt, tap_gain) for i in range(len(cfg.hidden))
+            AirGF(sizes[i], sizes[i + 1], cfg.n_shifts, cfg.nonlinearity, dt, tap_gain, cfg.bias)
+            for i in range(len(cfg.hidden))
         )
         if cfg.readout is not None:
             bound = 1.0 / np.sqrt(sizes[-1])
             self.readout_weight = nn.Parameter(torch.empty(sizes[-1], cfg.readout, dtype=dt).uniform_(-bound, bound))
-            self.readout_bias = nn.Parameter(torch.zeros(cfg.readout, dtype=dt))
+            _bias(self, "readout_bias", cfg.readout, dt, cfg.bias)
         else:
             self.readout_weight = None
             self.readout_bias = None
@@ -304,6 +314,15 @@ class AirGNN(nn.Module):
         return self.cfg.output_nonlinearity
 
 
+def _bias(module: nn.Module, name: str, size: int, dtype: torch.dtype, trained: bool) -> None:
+    """``module.<name>``: a trained zero-initialized bias (F,), or a constant zero buffer (no parameter)."""
+    zeros = torch.zeros(size, dtype=dtype)
+    if trained:
+        setattr(module, name, nn.Parameter(zeros))
+    else:
+        module.register_buffer(name, zeros, persistent=False)
+
+
 def ideal_realizations(
     cfg: ModelConfig, graph: Graph, batch: int, device: Any, dtype: torch.dtype
 ) -> list[list[ch.Realization]]:
@@ -343,8 +362,13 @@ def model_from_weights(cfg: ModelConfig, weights: local.ModelWeights, tap_gain: 
     """Rebuild an :class:`AirGNN` from exported numpy weights (checkpoint or weights blob).
 
     ``tap_gain``: the preconditioning of the rebuilt model (for training on from the
-    weights); its effective taps equal the weights' taps whatever the value.
+    weights); its effective taps equal the weights' taps whatever the value. A bias-free
+    ``cfg`` (``bias = false``) refuses weights with a nonzero bias.
     """
+    if not cfg.bias:
+        biases = [lw.bias for lw in weights.layers] + [weights.readout_bias]
+        if any(b is not None and np.any(np.asarray(b) != 0) for b in biases):
+            raise ValueError("weights carry a nonzero bias but model.bias=false (a bias-free model)")
     model = AirGNN(cfg, weights.input_scale, weights.output_scale, tap_gain)
     with torch.no_grad():
         for layer, lw in zip(model.layers, weights.layers):

@@ -83,8 +83,10 @@ def register(sub: Any, bench_sub: Any) -> None:
         "--variant",
         default=F.DEFAULT_VARIANT,
         choices=tuple(F.VARIANTS),
-        help="preconditioned (the project's training, default) or published (the paper's Algs. 2-3 and "
-        "optimizer settings as stated in Sec. VII); a variant's outputs belong in their own DIR",
+        help="preconditioned (the reference: the project's training, default); published (the paper's "
+        "Algs. 2-3 and Sec. VII optimizer), noise-budget (SNR relative to the power budget), beta-0.8 (the SNR "
+        "sweeps at beta = 0.8), bias-free (eq. 7's layers), flocking-paper-data (400/25/25 trajectories); a "
+        "variant's outputs belong in their own DIR, by convention REFERENCE_DIR/VARIANT (docs/reproduce.md)",
     )
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda for the trainings")
     p.add_argument("--out", required=True, type=Path, help="output directory (cache in DIR/units)")

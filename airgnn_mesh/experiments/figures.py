@@ -21,6 +21,9 @@ import numpy as np
 
 from ..config import resolve
 from .units import Unit
+from .variants import DEFAULT_VARIANT, VARIANTS, Variant, with_variant
+
+__all__ = ["DEFAULT_VARIANT", "VARIANTS", "Variant", "with_variant"]  # re-exported: the CLI's --variant
 
 SL = "source-localization"
 FL = "flocking"
@@ -194,37 +197,6 @@ SCALES |= {
 }
 
 
-# Variants: named override sets applied to every training of a sweep, on top of the scale's. The
-# default variant ("preconditioned", no overrides) is the committed reference results; the others
-# answer "does a verdict depend on this choice of the project?". A variant's outputs go to their own
-# directory (its units differ: each key hashes the fully resolved config).
-VARIANTS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
-    "preconditioned": {"sl": {}, "fl": {}},
-    # The method as published (Sec. VII, Algs. 2 and 3): no preconditioning, Adam (0.9, 0.999) at the
-    # paper's constant learning rate (1e-3 source localization, 5e-4 flocking) and batch size (50, 20).
-    # Silent in the paper and kept from the scale: the number of epochs, the data sizes, the
-    # initialization (torch's default), the validation-best model selection.
-    "published": {
-        "sl": {"train": {"precondition": False, "lr": 1e-3, "lr_schedule": "constant", "batch_size": 50}},
-        "fl": {"train": {"precondition": False, "lr": 5e-4, "lr_schedule": "constant", "batch_size": 20}},
-    },
-}
-DEFAULT_VARIANT = "preconditioned"
-
-
-def with_variant(scale: Scale, variant: str) -> tuple[dict, dict]:
-    """The (sl, fl) training overrides of ``scale`` with ``variant``'s merged in, section by section."""
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r} (have {', '.join(VARIANTS)})")
-    out = []
-    for base, extra in ((scale.sl, VARIANTS[variant]["sl"]), (scale.fl, VARIANTS[variant]["fl"])):
-        merged = copy.deepcopy(base)
-        for section, values in extra.items():
-            merged.setdefault(section, {}).update(values)
-        out.append(merged)
-    return out[0], out[1]
-
-
 @dataclass(frozen=True)
 class Point:
     """One value of a figure: read ``metric`` from the result of unit ``key``.
@@ -244,7 +216,13 @@ class Point:
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """What a figure shows. ``panels``: (panel name, x label); ``higher_is_better`` for claims."""
+    """What a figure shows. ``panels``: (panel name, x label).
+
+    ``paper``: the paper's figure and panel it reproduces (the paper numbers its experiment figures
+    2-5 with panels a-d), or "added" for a figure the paper does not have. ``fixed``: the channel
+    parameters the figure holds fixed (each panel states them, :func:`figure_setting`), and
+    ``why``: where those values come from.
+    """
 
     name: str
     slug: str
@@ -255,6 +233,9 @@ class FigureSpec:
     loglog: bool = False
     xlog: tuple = ()  # panels with a log x axis
     ylog: bool = False  # log y axis (flocking: a diverging controller is 100x the others)
+    paper: str = "added"
+    fixed: tuple = ()
+    why: str = ""
 
 
 FIGURES = {
@@ -265,6 +246,9 @@ FIGURES = {
         SL,
         (("train cost", "iteration t"), ("validation cost", "iteration t"), ("validation accuracy", "iteration t")),
         "cost / accuracy",
+        paper="Fig. 2a",
+        fixed=("beta", "snr_db", "gamma"),
+        why="beta = 1 as the paper states for its Fig. 2a; SNR 40 dB and gamma = 0.5 as in Sec. VII-A",
     ),
     "fig2": FigureSpec(
         "fig2",
@@ -273,9 +257,21 @@ FIGURES = {
         SL,
         (("beta", "Rayleigh scale beta"),),
         "accuracy",
+        paper="Fig. 2b",
+        fixed=("snr_db", "gamma"),
+        why="SNR 40 dB and gamma = 0.5 as the paper states (Sec. VII-A)",
     ),
     "fig3": FigureSpec(
-        "fig3", "fig3_accuracy_vs_snr", "Source localization vs SNR", SL, (("snr_db", "SNR (dB)"),), "accuracy"
+        "fig3",
+        "fig3_accuracy_vs_snr",
+        "Source localization vs SNR",
+        SL,
+        (("snr_db", "SNR (dB)"),),
+        "accuracy",
+        paper="Fig. 2c",
+        fixed=("beta", "gamma"),
+        why="the paper does not state the beta of its Fig. 2c; beta = 1 is the one it states for Fig. 2a (there "
+        "the GNN trained ideal is at chance at every SNR; the beta-0.8 variant repeats the figure where it works)",
     ),
     "fig4": FigureSpec(
         "fig4",
@@ -284,6 +280,9 @@ FIGURES = {
         SL,
         (("gamma", "cut-off threshold gamma"),),
         "accuracy",
+        paper="Fig. 3a",
+        fixed=("snr_db",),
+        why="SNR 40 dB as in Sec. VII-A; beta = 0.5, 1, 1.5 (one line each) as the paper's",
     ),
     "fig5": FigureSpec(
         "fig5",
@@ -293,9 +292,20 @@ FIGURES = {
         (("F", "filters per layer F"),),
         "accuracy",
         xlog=("F",),
+        paper="Fig. 3b",
+        fixed=("beta", "snr_db", "gamma"),
+        why="the paper does not state the channel of its Fig. 3b; the setting of its Fig. 2a",
     ),
     "fig6": FigureSpec(
-        "fig6", "fig6_accuracy_vs_nodes", "AirGNN vs number of nodes n", SL, (("n", "nodes n"),), "accuracy"
+        "fig6",
+        "fig6_accuracy_vs_nodes",
+        "AirGNN vs number of nodes n",
+        SL,
+        (("n", "nodes n"),),
+        "accuracy",
+        paper="Fig. 3c",
+        fixed=("beta", "snr_db", "gamma"),
+        why="the paper does not state the channel of its Fig. 3c; the setting of its Fig. 2a",
     ),
     "fig7": FigureSpec(
         "fig7",
@@ -305,6 +315,9 @@ FIGURES = {
         (("beta", "Rayleigh scale beta"),),
         "velocity variance (m^2/s^2)",
         ylog=True,
+        paper="Fig. 4a",
+        fixed=("snr_db", "gamma"),
+        why="the paper does not state the SNR of its Fig. 4a; 40 dB as for source localization; gamma = 0.5",
     ),
     "fig8": FigureSpec(
         "fig8",
@@ -314,6 +327,10 @@ FIGURES = {
         (("snr_db", "SNR (dB)"),),
         "velocity variance (m^2/s^2)",
         ylog=True,
+        paper="Fig. 4b",
+        fixed=("beta", "gamma"),
+        why="the paper does not state the beta of its Fig. 4b; beta = 1 as in its Fig. 2a (the beta-0.8 variant "
+        "repeats the figure where the mean gain of the channel is the ideal one)",
     ),
     "fig9": FigureSpec(
         "fig9",
@@ -323,6 +340,9 @@ FIGURES = {
         (("gamma", "cut-off threshold gamma"),),
         "velocity variance (m^2/s^2)",
         ylog=True,
+        paper="Fig. 4c-d",
+        fixed=("snr_db",),
+        why="the paper does not state the SNR of its Fig. 4c-d; 40 dB; beta = 0.5, 1, 1.5 as the paper's",
     ),
     "fig10": FigureSpec(
         "fig10",
@@ -331,6 +351,8 @@ FIGURES = {
         SL,
         (("mu", "fading mean mu"), ("delta", "fading std delta"), ("snr_db", "SNR (dB)")),
         "accuracy",
+        paper="Fig. 5a-c",
+        why="mu = 0.9, delta = 0.1, SNR 50 dB and n = 50 as Sec. VII-C states (each panel sweeps one)",
     ),
     "fig11": FigureSpec(
         "fig11",
@@ -340,10 +362,31 @@ FIGURES = {
         (("mu", "1 - mu"), ("delta", "delta"), ("noise", "noise std eps (relative)")),
         "output deviation",
         loglog=True,
+        why="a check of Theorem 1 (Sec. III); the paper has no such figure",
     ),
 }
 FIGURE_NAMES = tuple(FIGURES)
 ENTROPY_SUFFIX = ":entropy"
+# channel values a figure sets for all its trainings (the others come from the preset and the variant)
+FIGURE_CHANNEL = {"fig1": {"beta": 1.0}, "fig5": {"beta": 1.0}, "fig6": {"beta": 1.0}}
+_SETTING_FORMAT = {"beta": "beta = {:g}", "snr_db": "SNR {:g} dB", "gamma": "gamma = {:g}"}
+
+
+def figure_setting(name: str, scale: str, variant: str = DEFAULT_VARIANT) -> str:
+    """The fixed channel values of figure ``name`` at ``scale`` under ``variant``, e.g. ``"beta = 1,
+    gamma = 0.5"`` (its :attr:`FigureSpec.fixed` parameters, resolved as its trainings resolve them;
+    the noise convention when it is not the default). "" for a figure with none or an unknown scale."""
+    spec = FIGURES[name]
+    if not spec.fixed or scale not in SCALES or variant not in VARIANTS:
+        return ""
+    sl, fl = with_variant(SCALES[scale], variant)
+    ov = fl if spec.task == FL else sl
+    ov.setdefault("channel", {}).update(FIGURE_CHANNEL.get(name, {}))
+    channel = resolve(spec.task, "airgnn-csi", SCALES[scale].preset, 0, ov).channel
+    parts = [_SETTING_FORMAT[k].format(getattr(channel, k)) for k in spec.fixed]
+    if channel.noise_reference != "signal":
+        parts.append(f"noise relative to the {'power budget' if channel.noise_reference == 'budget' else 'signal'}")
+    return ", ".join(parts)
 
 
 def entropy_panel(panel: str) -> str:
@@ -393,9 +436,15 @@ class Builder:
         model: dict | None = None,
         data: dict | None = None,
     ) -> str:
-        """The key of a training unit (the ideal GNN ignores ``channel``)."""
+        """The key of a training unit (the ideal GNN ignores ``channel``, a variant's included: it
+        trains as the reference's, and the variant's channel goes to its re-evaluations)."""
         sl, fl = with_variant(self.scale, self.variant)
         ov: dict[str, dict[str, Any]] = sl if task == SL else fl
+        if mode == "ideal":
+            base = copy.deepcopy((self.scale.sl if task == SL else self.scale.fl).get("channel"))
+            ov.pop("channel", None)
+            if base:
+                ov["channel"] = base
         for section, extra in (("model", model), ("data", data), ("channel", None if mode == "ideal" else channel)):
             if extra:
                 ov.setdefault(section, {}).update(extra)
@@ -415,7 +464,10 @@ class Builder:
         return self._add(Unit("train", spec, label=label.strip()))
 
     def evaluate(self, task: str, train_key: str, channel: dict, test_channel: str = "nocsi") -> str:
-        spec = {"task": task, "train": train_key, "channel": dict(channel), "test_channel": test_channel}
+        """The key of a re-evaluation of training ``train_key`` over ``channel`` (on top of the
+        variant's channel overrides)."""
+        channel = {**VARIANTS[self.variant].channel(task == FL), **channel}
+        spec = {"task": task, "train": train_key, "channel": channel, "test_channel": test_channel}
         label = f"eval {task} {train_key[:6]} {test_channel} " + " ".join(f"{k}={v}" for k, v in channel.items())
         return self._add(Unit("eval", spec, deps=(train_key,), label=label))
 
@@ -462,7 +514,7 @@ class Builder:
         if fig == "fig1":
             for s in self.seeds:
                 for mode in ("airgnn-nocsi", "airgnn-csi"):
-                    key = self.train(SL, mode, s, {"beta": 1.0})
+                    key = self.train(SL, mode, s, FIGURE_CHANNEL[fig])
                     self.point(fig, "train cost", 0, mode, s, key, "series:train_cost")
                     self.point(fig, "validation cost", 0, mode, s, key, "series:val_cost")
                     self.point(fig, "validation accuracy", 0, mode, s, key, "series:val_accuracy")
@@ -478,7 +530,7 @@ class Builder:
                 for v in grid:
                     kw = {"model": {"hidden": [int(v), int(v)]}} if fig == "fig5" else {"data": {"n_nodes": int(v)}}
                     for mode in ("airgnn-nocsi", "airgnn-csi"):
-                        self.point(fig, panel, v, mode, s, self.train(SL, mode, s, {"beta": 1.0}, **kw))
+                        self.point(fig, panel, v, mode, s, self.train(SL, mode, s, FIGURE_CHANNEL[fig], **kw))
         elif fig == "fig7":
             self.four_methods(fig, FL, "beta", "beta", sc.fl_betas)
         elif fig == "fig8":

@@ -60,8 +60,26 @@ class Unit:
         return unit_key(self.kind, self.spec)
 
 
+# Config fields added after unit caches were first written: a training's key hashes them only when
+# they differ from these defaults, so a unit computed before the field existed (and hence with the
+# default behaviour) keeps its key and its cache stays valid.
+KEY_NEUTRAL_DEFAULTS = {"model": {"bias": True}, "channel": {"noise_reference": "signal"}}
+
+
 def unit_key(kind: str, spec: dict) -> str:
-    """First 16 hex digits of SHA-256 over the canonical JSON of (kind, spec)."""
+    """First 16 hex digits of SHA-256 over the canonical JSON of (kind, spec) (a training's config
+    without the fields of :data:`KEY_NEUTRAL_DEFAULTS` that hold their default)."""
+    config = spec.get("config") if kind == "train" else None
+    if isinstance(config, dict):
+        config = {
+            section: (
+                {k: v for k, v in values.items() if KEY_NEUTRAL_DEFAULTS[section].get(k, object()) != v}
+                if section in KEY_NEUTRAL_DEFAULTS and isinstance(values, dict)
+                else values
+            )
+            for section, values in config.items()
+        }
+        spec = {**spec, "config": config}
     text = json.dumps({"kind": kind, "spec": spec}, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
