@@ -44,11 +44,11 @@ incoming links: every transmitter then meets its long-term budget ``E[p^2] <= P`
   (detached).
 * ``"budget"``: the signal power is the transmit power budget. A node sends its value x as
   the symbol ``p x`` (``p = sqrt(P)`` without CSI, ``p(h) = sqrt(P0) / h`` with truncated
-  inversion, eq. 11) with ``|x| <= 1``: its amplifier clips a value beyond +-1 to +-1, so
+  inversion, Alg. 1) with ``|x| <= 1``: its amplifier clips a value beyond +-1 to +-1, so
   every channel use meets ``p^2 x^2 <= p^2`` and the budget ``E[p^2 x^2] <= P`` of eq. 8
   holds for any signal. The receiver noise power is ``P / 10^(snr_db/10)`` (the SNR of a
   full-amplitude value at unit gain and full power), and after the receiver divides by the
-  nominal amplitude (``sqrt(P)``, resp. ``sqrt(P0_i)``, eq. 3 and 16)
+  nominal amplitude (``sqrt(P)``, resp. ``sqrt(P0_i)``: eq. 3 and Sec. IV-B)
   ``noise_std_i = noise_scale_i``: a constant, in the units of x. A model can then gain SNR
   only by transmitting values closer to the +-1 limit, and loses information to the clip
   beyond it. ``P`` itself cancels in both conventions.

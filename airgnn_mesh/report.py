@@ -42,10 +42,16 @@ def format_run(metrics: dict, out_dir: Path) -> str:
         )
     if metrics.get("convergence", {}).get("best") is not None:
         c = metrics["convergence"]
-        lines.append(
-            f"  converged: {'yes' if c['converged'] else 'no'} (validation accuracy over the last "
-            f"{c['window']:.0%} of the steps at most {c['gap']:.4f} below its best; criterion {c['tol']:g})"
-        )
+        if c.get("judged", True):
+            lines.append(
+                f"  converged: {'yes' if c['converged'] else 'no'} (validation accuracy over the last "
+                f"{c['window']:.0%} of the steps at most {c['gap']:.4f} below its best; criterion {c['tol']:g})"
+            )
+        else:
+            lines.append(
+                f"  converged: too short to judge ({c['late_points']} validation point(s) in the last "
+                f"{c['window']:.0%} of the steps; the criterion needs {c['min_late_points']})"
+            )
     if metrics.get("tap_gain", 1.0) != 1.0:
         lines.append(f"  preconditioned: tap k trained as alpha_k * {metrics['tap_gain']:.4g}^k (train.precondition)")
     for key in ("velocity_variance", "velocity_variance_expert", "min_distance"):

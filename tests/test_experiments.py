@@ -167,15 +167,19 @@ def test_better_holds_fails_inconclusive():
 
 
 def test_trend_and_peak():
-    up = table({"m": {0.3: [0.5, 0.52], 0.5: [0.6, 0.61], 0.7: [0.7, 0.69]}}, "gamma")
+    up = table({"m": {0.3: [0.5, 0.52, 0.51, 0.5], 0.5: [0.6, 0.61, 0.6, 0.62], 0.7: [0.7, 0.69, 0.71, 0.7]}}, "gamma")
     assert C.trend(up, "gamma", "m", +1).status == C.HOLDS
     assert C.trend(up, "gamma", "m", -1).status == C.FAILS
     assert C.peak(up, "gamma", "m").status == C.FAILS  # monotone: best at the end, beyond the spread
-    hump = table({"m": {4: [0.5, 0.52], 16: [0.8, 0.79], 64: [0.6, 0.61]}}, "F")
+    hump = table({"m": {4: [0.5, 0.52, 0.51, 0.5], 16: [0.8, 0.79, 0.81, 0.8], 64: [0.6, 0.61, 0.6, 0.62]}}, "F")
     assert C.peak(hump, "F", "m").status == C.HOLDS
     assert C.peak(hump, "F", "m", higher=False).status == C.FAILS  # as a minimum it is at an end
     flat = table({"m": {4: [0.5, 0.7], 16: [0.6, 0.62], 64: [0.5, 0.7]}}, "F")
     assert C.peak(flat, "F", "m").status == C.INCONCLUSIVE
+    # two seeds: the t quantile with 1 degree of freedom is 12.7, so a clear-looking rise is not a mark
+    assert C.trend(table({"m": {0.3: [0.5, 0.52], 0.7: [0.7, 0.69]}}, "gamma"), "gamma", "m", +1).status == (
+        C.INCONCLUSIVE
+    )
 
 
 def test_slope_claim_and_close():
@@ -188,7 +192,7 @@ def test_slope_claim_and_close():
 
 
 def test_worst_point_against_a_level():
-    s = table({"m": {0.5: [0.50, 0.52], 1.0: [0.40, 0.41], 2.0: [0.09, 0.10]}})
+    s = table({"m": {0.5: [0.50, 0.52, 0.51], 1.0: [0.40, 0.41, 0.42], 2.0: [0.09, 0.10, 0.10]}})
     assert C.worst_vs(s, "beta", "m", 0.2, above=True).status == C.FAILS  # falls to chance at beta = 2
     assert C.worst_vs(s, "beta", "m", 0.15, above=False).status == C.HOLDS
     good = table({"m": {0.5: [0.50, 0.52], 1.0: [0.40, 0.41]}})
@@ -281,8 +285,10 @@ def test_every_claim_names_its_source_and_the_paper_claims_quote_it():
     assert {c.source for c in cs} == {"paper", "added"}
     assert all(c.quote for c in cs)
     added = [c for c in cs if c.source == "added"]
-    assert len(added) == 6  # convergence audit, two mild-channel stability checks, three slope checks
+    # convergence audit, two mild-channel stability checks, the Theorem 1 check and three slope checks
+    assert len(added) == 7
     assert all(c.figure in ("fig1", "fig10", "fig11") for c in added)
+    assert all(c.source == "added" for c in cs if c.figure == "fig11")  # the paper has no Fig. 11 experiment
 
 
 def test_bound_claim_compares_measured_with_bound():
@@ -343,11 +349,27 @@ def test_convergence_criterion_and_prediction_entropy():
     assert not falling["converged"] and falling["gap"] == pytest.approx(0.06)
     rising = convergence({"val_iteration": its, "val_accuracy": [0.1 * k for k in range(10)]})
     assert not rising["converged"]
+    assert flat["judged"] and flat["verdict"] == "converged" and rising["verdict"] == "not converged"
+    # 3 epochs, validated once each: one point in the last 20%, which cannot show that the curve stays
+    short = convergence({"val_iteration": [200, 400, 600], "val_accuracy": [0.5, 0.6, 0.61]})
+    assert short["late_points"] == 1 and not short["judged"] and not short["converged"]
+    assert short["verdict"] == "too short to judge" and short["gap"] == pytest.approx(0.0)
+    assert convergence({"val_iteration": [], "val_accuracy": []})["verdict"] == "too short to judge"
     one_class = np.zeros((5, 4, 10))
     one_class[..., 3] = 1.0
     assert prediction_entropy(one_class) == 0.0
     uniform = np.eye(10)[np.arange(40) % 10].reshape(4, 10, 10)
     assert prediction_entropy(uniform) == pytest.approx(1.0)
+
+
+def test_a_three_epoch_training_says_too_short_to_judge(tmp_path, capsys):
+    tiny = ["data.n_nodes=20", "data.n_communities=2", "data.n_train=100", "data.n_val=40", "data.n_test=40"]
+    tiny += ["model.hidden=[4]", "model.n_shifts=1", "train.epochs=3", "train.batch_size=20"]
+    sets = [a for kv in tiny for a in ("--set", kv)]
+    assert main(["train", "--mode", "airgnn-nocsi", "--out", str(tmp_path / "r"), "--quiet", *sets]) == 0
+    out = capsys.readouterr().out
+    assert "converged: too short to judge (1 validation point(s) in the last 20% of the steps" in out
+    assert "converged: yes" not in out
 
 
 def test_evaluate_claims_marks_missing_figures_not_run():

@@ -6,10 +6,11 @@ untestable / not run.
 
 Decision rule (stated in REPORT.md). Every test reduces to per-seed paired differences d_s
 (the methods of one seed share its data, graph and test draws), oriented so that d > 0 is
-what the claim says. With mean m and standard error se = std(d, ddof=1) / sqrt(S):
+what the claim says, and is a two-sided Student t test of mean(d) with S - 1 degrees of freedom
+at 5%, Holm-corrected over the tests of one claim (:mod:`.stats`):
 
-* ``+`` (supports) when m > Z se with Z = 2, ``-`` (contradicts) when m < -Z se, ``~`` otherwise;
-  with one seed se is unknown and every comparison is ``~``.
+* ``+`` (supports) when the mean is significantly above 0, ``-`` (contradicts) when significantly
+  below, ``~`` otherwise; with one seed there is no spread and every comparison is ``~``.
 * "consistently" claims hold when every point is ``+``, do not hold when any point is ``-``;
   "in most cases" claims hold when more than half of the points are ``+`` and do not hold when
   at least half are ``-``; trends compare the two ends of the grid; "first increases then
@@ -31,12 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..convergence import CONVERGED_TOL, CONVERGED_WINDOW
+from ..convergence import CONVERGED_TOL, CONVERGED_WINDOW, MIN_LATE_POINTS
 from .figures import entropy_panel
+from .stats import Family, mark, paired_test
 from .tables import series
 from .theory import fit_loglog_slope
 
-Z = 2.0
 CHANCE = 0.1  # source localization: 10 communities
 GOOD_MARGIN = 0.1  # "maintains a good performance": worst point at least this far above chance
 NEAR_CHANCE = 0.05  # "close to a random classifier": within this of chance
@@ -47,17 +48,18 @@ STATUSES = (HOLDS, FAILS, INCONCLUSIVE, UNTESTABLE, NOT_RUN)
 
 @dataclass
 class Verdict:
+    """A claim's verdict; ``tests``: the t tests of its family (set by :func:`evaluate_claims`)."""
+
     status: str
     evidence: str
+    tests: int = 0
 
 
-def paired(d: np.ndarray) -> tuple[float, float, int]:
-    """(mean, standard error, sign) of per-seed differences (sign: +1, -1 or 0; see module doc)."""
-    d = np.asarray(d, dtype=float).ravel()
-    m = float(d.mean())
-    se = float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.inf
-    sign = 1 if m > Z * se else -1 if m < -Z * se else 0
-    return m, se, sign
+def paired(d: np.ndarray, null: float = 0.0) -> tuple[float, float, int]:
+    """(mean, standard error, mark) of per-seed differences against ``null``: the mark is +1, -1 or 0
+    by a two-sided t test at ``ALPHA`` (Holm-corrected within the claim being evaluated; module doc)."""
+    test = paired_test(d, null)
+    return test.mean, test.se, mark(test, null)
 
 
 def _mark(sign: int) -> str:
@@ -115,11 +117,13 @@ def point_signs(summary: list[dict], panel: str, a: str, b: str, higher: bool = 
     ent_b = mean_entropy(summary, panel, b)
     out = []
     for i, x in enumerate(xs):
-        mark: int | str = paired(orient * (ya[i] - yb[i]))[2]
+        mark: int | str
         if classify and ent_b.get(x, 1.0) < DEGENERATE_ENTROPY:
-            mark = "d"
+            mark = "d"  # not counted, so not tested (no place in the claim's family)
         elif classify and at_chance(ya[i]) and at_chance(yb[i]):
             mark = "c"
+        else:
+            mark = paired(orient * (ya[i] - yb[i]))[2]
         out.append((x, mark, ya[i], yb[i]))
     return out
 
@@ -158,22 +162,21 @@ def trend(summary: list[dict], panel: str, method: str, direction: int) -> Verdi
     x, y, seeds = series(summary, panel, method)
     if x.size < 2 or not seeds:
         return Verdict(NOT_RUN, f"{method}: fewer than two points in panel {panel}")
-    m, se, sign = paired(direction * (y[-1] - y[0]))
-    status = {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign]
     curve = ", ".join(f"{xi:g}: {_ms(yi)}" for xi, yi in zip(x, y))
-    note = ""
     if is_classification(summary, panel):
         good = -1 if direction > 0 else 0  # the end the claim says is better
         if at_chance(y[good]) or mean_entropy(summary, panel, method).get(x[good], 1.0) < DEGENERATE_ENTROPY:
-            status = UNTESTABLE
-            note = (
-                f" (at the end the claim says is better, {panel}={x[good]:g}, {method} is "
-                f"{'at chance' if at_chance(y[good]) else 'degenerate'}: nothing to degrade)"
+            return Verdict(  # nothing to test (no place in the claim's family)
+                UNTESTABLE,
+                f"{method} over {panel} [{curve}]; last - first = {_ms(y[-1] - y[0])}, not tested: "
+                f"at the end the claim says is better, {panel}={x[good]:g}, {method} is "
+                f"{'at chance' if at_chance(y[good]) else 'degenerate'} (nothing to degrade)",
             )
+    m, se, sign = paired(direction * (y[-1] - y[0]))
     return Verdict(
-        status,
+        {1: HOLDS, -1: FAILS, 0: INCONCLUSIVE}[sign],
         f"{method} over {panel} [{curve}]; last - first = {_diff(direction * m, se)} "
-        f"in the claimed direction [{_mark(sign)}]{note}",
+        f"in the claimed direction [{_mark(sign)}]",
     )
 
 
@@ -229,10 +232,11 @@ def close_at(summary: list[dict], panel: str, x: float, a: str, ref: str, tol: f
     if x not in xs.tolist():
         return Verdict(NOT_RUN, f"no point {panel}={x:g}")
     i = xs.tolist().index(x)
-    m, se, _ = paired(yr[i] - ya[i])
+    test = paired_test(yr[i] - ya[i], null=tol)
+    m, se = test.mean, test.se
     if m <= tol:
-        status = HOLDS
-    elif math.isfinite(se) and m > tol + Z * se:
+        status = HOLDS  # within the tolerance: no test
+    elif mark(test, tol) == 1:  # the gap significantly above the tolerance
         status = FAILS
     else:
         status = INCONCLUSIVE
@@ -246,7 +250,7 @@ def slope_near(slopes: list[float], target: float, tol: float, what: str) -> Ver
     s = np.asarray(slopes, dtype=float)
     if s.size == 0:
         return Verdict(NOT_RUN, f"no {what} slopes")
-    m, se, _ = paired(s - target)
+    m = float(np.mean(s - target))
     status = HOLDS if abs(m) <= tol else FAILS if np.all(np.abs(s - target) > tol) else INCONCLUSIVE
     return Verdict(
         status, f"{what}: fitted slope {_ms(s)} over {s.size} seed(s) (Theorem 1: {target:g}, tolerance ±{tol:g})"
@@ -330,13 +334,20 @@ def _cost_decreases(summary: list[dict]) -> Verdict:
 
 def _trainings_converged(summary: list[dict]) -> Verdict:
     """Every Fig. 1 training meets ``train.convergence`` (the validation accuracy of the last
-    20% of the steps within 1 point of the run's best), read from its validation curve."""
+    20% of the steps within 1 point of the run's best), read from its validation curve; a
+    window with fewer than ``MIN_LATE_POINTS`` validation points is too short to judge."""
     parts, n_ok, n_all = [], 0, 0
     for method in ("airgnn-nocsi", "airgnn-csi"):
         x, y, seeds = series(summary, "validation accuracy", method)
         if x.size == 0:
             return Verdict(NOT_RUN, "no validation accuracy history")
         late = x > (1.0 - CONVERGED_WINDOW) * x.max()
+        if int(late.sum()) < MIN_LATE_POINTS:
+            return Verdict(
+                UNTESTABLE,
+                f"too short to judge: {int(late.sum())} validation point(s) in the last {CONVERGED_WINDOW:.0%} of "
+                f"the steps, the criterion needs {MIN_LATE_POINTS}",
+            )
         gaps = y.max(axis=0) - y[late].min(axis=0)  # (S,)
         n_ok += int(np.sum(gaps <= CONVERGED_TOL))
         n_all += gaps.size
@@ -417,6 +428,19 @@ Q_THM1 = (
 
 
 def claims() -> list[Claim]:
+    """Every claim, in the order of REPORT.md's numbering."""
+    return [
+        *_fig1_claims(),
+        *_channel_claims(),
+        *_source_claims(),
+        *_flocking_claims(),
+        *_stability_claims(),
+        *_theory_claims(),
+    ]
+
+
+def _fig1_claims() -> list[Claim]:
+    """Fig. 1 (the paper's Fig. 2a): convergence."""
     out = [
         Claim(
             "fig1",
@@ -441,6 +465,12 @@ def claims() -> list[Claim]:
             quote="an audit of this reproduction: a verdict on undertrained models says nothing about the paper",
         ),
     ]
+    return out
+
+
+def _channel_claims() -> list[Claim]:
+    """Figs. 2 and 3 (the paper's Fig. 2b-c): the four methods over beta and over the SNR."""
+    out: list[Claim] = []
     for fig, panel, what in (("fig2", "beta", "Rayleigh scale"), ("fig3", "snr_db", "SNR")):
         out += [
             Claim(
@@ -471,7 +501,12 @@ def claims() -> list[Claim]:
                 quote=Q_CSI,
             ),
         ]
-    out += [
+    return out
+
+
+def _source_claims() -> list[Claim]:
+    """Figs. 2-6 (the paper's Figs. 2b-c, 3a-c): robustness, SNR, thresholds, filters, nodes."""
+    return [
         Claim(
             "fig2",
             f"The AirGNN (with and without CSI) maintains a good performance over all beta: its worst "
@@ -540,6 +575,11 @@ def claims() -> list[Claim]:
             quote="the classification accuracy decreases with the number of nodes n",
         ),
     ]
+
+
+def _flocking_claims() -> list[Claim]:
+    """Figs. 7-9 (the paper's Fig. 4a-d): flocking."""
+    out: list[Claim] = []
     for fig, panel, what in (("fig7", "beta", "Rayleigh scale"), ("fig8", "snr_db", "SNR")):
         out += [
             Claim(
@@ -590,6 +630,13 @@ def claims() -> list[Claim]:
             lambda s: peak(s, "gamma", "airgnn-csi beta=1.5", higher=False),
             quote=Q_FL_THR,
         ),
+    ]
+    return out
+
+
+def _stability_claims() -> list[Claim]:
+    """Fig. 10 (the paper's Fig. 5a-c): the GNN trained ideal over Gaussian fading."""
+    return [
         Claim(
             "fig10",
             "Stability: at the mildest point of each sweep (largest mu, smallest delta, largest SNR; the other "
@@ -635,12 +682,20 @@ def claims() -> list[Claim]:
             source="added",
             quote="as above",
         ),
+    ]
+
+
+def _theory_claims() -> list[Claim]:
+    """Fig. 11 (added: the paper has no such figure): Theorem 1's bound and the simulation's slopes."""
+    out = [
         Claim(
             "fig11",
             "Theorem 1: the measured E||H_air x - H x||^2 is below the bound's leading terms with the paper's "
             "constants C1, C2, C3 (a filter with |f| <= 1 on [-1, 1]^K, symmetric fading; theory.py).",
             _bound_holds,
-            quote=Q_THM1,
+            source="added",
+            quote="the paper proves Theorem 1 but reports no experiment on its bound; this checks it on measured "
+            "deviations. " + Q_THM1,
         ),
     ]
     for panel, what in THEORY_PANELS:
@@ -687,14 +742,23 @@ def _csi_worse_small_beta(summary: list[dict]) -> Verdict:
 
 
 def evaluate_claims(summaries: dict[str, list[dict]]) -> list[tuple[Claim, Verdict]]:
-    """Every claim with its verdict (``not run`` when its figure has no summary)."""
+    """Every claim with its verdict (``not run`` when its figure has no summary).
+
+    Each check runs twice (:class:`.stats.Family`): first recording the p-values of its t tests,
+    then marking each with its Holm-adjusted p-value; the verdict is the second pass's."""
     out = []
     for c in claims():
         if c.figure not in summaries:
             out.append((c, Verdict(NOT_RUN, f"{c.figure} was not run")))
             continue
+        family = Family()
         try:
-            out.append((c, c.check(summaries[c.figure])))
+            with family.recording():
+                c.check(summaries[c.figure])
+            with family.adjusting():
+                verdict = c.check(summaries[c.figure])
         except (ValueError, IndexError, KeyError) as exc:  # a partial figure (missing points)
-            out.append((c, Verdict(INCONCLUSIVE, f"could not evaluate: {exc}")))
+            verdict = Verdict(INCONCLUSIVE, f"could not evaluate: {exc}")
+        verdict.tests = family.size
+        out.append((c, verdict))
     return out

@@ -22,7 +22,7 @@ from .bench import register_bench
 from .executors import EXECUTORS, RAY_EXTRA, ray_available
 from .merge import merge_dirs
 from .plots import write_figure
-from .report_md import CALLS_NAME, write_report
+from .report_md import CALLS_NAME, portable_command, write_report
 from .runner import kind_of, prior_seconds, run_sweep
 from .tables import collect, summarize
 from .units import is_done, read_result
@@ -127,12 +127,14 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 
 def command_line() -> str:
-    """The reproduce command as typed (``airgnn-mesh reproduce ...``)."""
-    return (
+    """The reproduce command as typed (``airgnn-mesh reproduce ...``), an absolute path relative to the
+    repository (or by its name outside it: :func:`.report_md.portable_command`)."""
+    typed = (
         " ".join(["airgnn-mesh", *sys.argv[1:]])
         if sys.argv and sys.argv[0].endswith("airgnn-mesh")
         else " ".join(["airgnn-mesh", "reproduce", *(a for a in sys.argv[1:] if a != "reproduce")])
     )
+    return portable_command(typed)
 
 
 def code_revision() -> str:

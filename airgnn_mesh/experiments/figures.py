@@ -372,6 +372,12 @@ FIGURE_CHANNEL = {"fig1": {"beta": 1.0}, "fig5": {"beta": 1.0}, "fig6": {"beta":
 _SETTING_FORMAT = {"beta": "beta = {:g}", "snr_db": "SNR {:g} dB", "gamma": "gamma = {:g}"}
 
 
+def paper_label(name: str) -> str:
+    """``"paper Fig. 2c"`` for a figure that reproduces one of the paper's, ``"added"`` otherwise."""
+    paper = FIGURES[name].paper
+    return "added" if paper == "added" else f"paper {paper}"
+
+
 def figure_setting(name: str, scale: str, variant: str = DEFAULT_VARIANT) -> str:
     """The fixed channel values of figure ``name`` at ``scale`` under ``variant``, e.g. ``"beta = 1,
     gamma = 0.5"`` (its :attr:`FigureSpec.fixed` parameters, resolved as its trainings resolve them;

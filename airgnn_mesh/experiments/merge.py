@@ -8,7 +8,9 @@ CSV, JSON, PNG of every figure and ``REPORT.md`` into ``DIR``, as ``reproduce`` 
 
 It refuses, naming the figure and the value, to join figures of different scales or grids, or a seed
 whose value differs between two sources (the same seed computed twice must agree exactly). Joining a
-directory with itself, or re-joining into one of the sources, changes nothing.
+directory with itself, or re-joining into one of the sources, changes nothing. Recorded commands are
+written with their output directories relative to the repository (or by name outside it), so the
+joined outputs name no absolute path of the machines they ran on.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 from ..config import ConfigError
 from .figures import DEFAULT_VARIANT, FIGURE_NAMES, FIGURES
 from .plots import write_figure
-from .report_md import CALLS_NAME, write_report
+from .report_md import CALLS_NAME, portable_command, write_report
 from .tables import read_summary_json, summarize
 
 PART_TOTALS = ("units", "units_done", "compute_seconds")
@@ -28,9 +30,11 @@ PART_TOTALS = ("units", "units_done", "compute_seconds")
 def _parts(meta: dict, seeds: list[int]) -> list[dict]:
     """The reproduce calls behind one figure JSON: its own meta, or the parts of an earlier merge."""
     if "parts" in meta:
-        return list(meta["parts"])
-    part = {k: meta.get(k) for k in ("scale", "command", "revision", "device", "trainings_converged", *PART_TOTALS)}
-    return [{**part, "seeds": sorted(meta.get("seeds") or seeds)}]
+        parts = list(meta["parts"])
+    else:
+        keys = ("scale", "command", "revision", "device", "trainings_converged", *PART_TOTALS)
+        parts = [{**{k: meta.get(k) for k in keys}, "seeds": sorted(meta.get("seeds") or seeds)}]
+    return [{**p, "command": portable_command(str(p.get("command")))} if p.get("command") else p for p in parts]
 
 
 def _seeds_of(rows: list[dict]) -> list[int]:
@@ -128,7 +132,8 @@ def _merged_calls(sources: list[Path]) -> list[dict]:
             key = (c.get("started"), c.get("command"))
             if key not in calls or calls[key].get("status") == "running":
                 calls[key] = c
-    return sorted(calls.values(), key=lambda c: str(c.get("started", "")))
+    out = sorted(calls.values(), key=lambda c: str(c.get("started", "")))
+    return [{**c, "command": portable_command(str(c["command"]))} if "command" in c else c for c in out]
 
 
 def merge_dirs(sources: list[Path], out: Path) -> Path:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .figures import FIGURES, METHOD_LABELS, FigureSpec
+from .figures import DEFAULT_VARIANT, FIGURES, METHOD_LABELS, FigureSpec, figure_setting, paper_label
 from .tables import write_csv, write_summary_json
 from .theory import PREDICTED_SLOPE, fit_loglog_slope
 
@@ -44,7 +44,9 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
     import matplotlib.pyplot as plt
 
     panels = [p for p in spec.panels if any(r["panel"] == p[0] for r in summary)]
-    fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(4.6 * max(1, len(panels)), 3.6), squeeze=False)
+    n_lines = 1 + subtitle.count("\n") + bool(subtitle)  # title lines above the panels
+    height = 3.6 + 0.15 * max(0, n_lines - 2)
+    fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(max(5.4, 4.6 * len(panels)), height), squeeze=False)
     for ax, (panel, xlabel) in zip(axes[0], panels):
         rows = [r for r in summary if r["panel"] == panel]
         methods = list(dict.fromkeys(r["method"] for r in sorted(rows, key=lambda r: r["method"])))
@@ -75,8 +77,11 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
         ax.set_title(panel, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6.5)
-    fig.suptitle(f"{spec.name}: {spec.title}" + (f"\n{subtitle}" if subtitle else ""), fontsize=9)
-    fig.subplots_adjust(left=0.08 if len(panels) > 1 else 0.15, right=0.98, bottom=0.15, top=0.82, wspace=0.3)
+    fig.suptitle(
+        f"{spec.name} ({paper_label(spec.name)}): {spec.title}" + (f"\n{subtitle}" if subtitle else ""), fontsize=9
+    )
+    top = 0.82 - 0.05 * max(0, n_lines - 2)
+    fig.subplots_adjust(left=0.08 if len(panels) > 1 else 0.13, right=0.98, bottom=0.15, top=top, wspace=0.3)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -84,13 +89,12 @@ def plot_figure(path: Path, spec: FigureSpec, summary: list[dict], subtitle: str
 
 def write_figure(out: Path, name: str, summary: list[dict], meta: dict) -> None:
     """A figure's three outputs in ``out``: ``<slug>.csv`` (per seed, mean, std), ``<slug>.json``
-    (the summary and ``meta``) and ``<slug>.png`` (subtitled with ``meta``'s scale and seed count)."""
+    (the summary and ``meta``) and ``<slug>.png`` (titled with the paper figure it reproduces,
+    subtitled with ``meta``'s scale, variant and seed count and the figure's fixed channel)."""
     spec = FIGURES[name]
     write_csv(out / f"{spec.slug}.csv", name, summary)
     write_summary_json(out / f"{spec.slug}.json", name, summary, meta)
-    plot_figure(
-        out / f"{spec.slug}.png",
-        spec,
-        summary,
-        subtitle=f"scale {meta['scale']}, {meta['n_seeds']} seed(s), mean ± std (shaded)",
-    )
+    variant = meta.get("variant", DEFAULT_VARIANT)
+    setting = figure_setting(name, str(meta["scale"]), variant)
+    subtitle = f"scale {meta['scale']}, {meta['n_seeds']} seed(s), variant {variant}; mean ± std (shaded)"
+    plot_figure(out / f"{spec.slug}.png", spec, summary, subtitle=subtitle + (f"\n{setting}" if setting else ""))

@@ -15,8 +15,10 @@ import sys
 from pathlib import Path
 
 from .claims import STATUSES, evaluate_claims
-from .figures import METHOD_LABELS
+from .figures import METHOD_LABELS, figure_setting, paper_label
 from .report_md import load_summaries
+from .variant_report import load_variant
+from .variants import DEFAULT_VARIANT, VARIANTS
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 FLOCKING_BEGIN, FLOCKING_END = "<!-- flocking-table:begin -->", "<!-- flocking-table:end -->"
@@ -30,11 +32,11 @@ FLOCKING_ROWS = (  # (figure, panel, x, row label) of docs/flocking.md's table
 )
 CHANNEL_FREE = ("expert", "ideal")  # the same at every test channel: shown in the first row only
 METHODS = ("ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
-TABLES = (  # (figure, panel, x label, the fixed setting)
-    ("fig2", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
-    ("fig3", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5"),
-    ("fig7", "beta", "beta", "SNR 40 dB, gamma = 0.5"),
-    ("fig8", "snr_db", "SNR (dB)", "Rayleigh beta = 1, gamma = 0.5"),
+TABLES = (  # (figure, panel, x label); the fixed channel is the figure's (figures.figure_setting)
+    ("fig2", "beta", "beta"),
+    ("fig3", "snr_db", "SNR (dB)"),
+    ("fig7", "beta", "beta"),
+    ("fig8", "snr_db", "SNR (dB)"),
 )
 
 
@@ -57,15 +59,53 @@ def _fmt(row: dict) -> str:
     return f"{row['mean']:.3f} ± {row['std']:.3f}"
 
 
+def _variant_of(meta: dict) -> str:
+    name = meta.get("variant", DEFAULT_VARIANT)
+    return f"variant {name}" + (" (the reference)" if name == DEFAULT_VARIANT else "")
+
+
+def _variant_lines(report_dir: Path, link: str) -> list[str]:
+    """One line per variant found in ``report_dir/<variant>/``: its figures, seeds and how many verdicts move."""
+    from .variant_report import restrict
+
+    summaries, _ = load_summaries(Path(report_dir))
+    lines = []
+    for name, variant in VARIANTS.items():
+        if name == DEFAULT_VARIANT:
+            continue
+        var, var_metas = load_variant(Path(report_dir), variant)
+        var = {f: rows for f, rows in var.items() if f in variant.figures}
+        if not var:
+            continue
+        seeds = sorted({int(s) for f, m in var_metas.items() if f in var for s in m.get("seeds", [])})
+        ref = evaluate_claims({f: restrict(summaries[f], set(seeds)) for f in var if f in summaries})
+        got = evaluate_claims(var)
+        pairs = [(a, b) for (c, a), (_, b) in zip(ref, got) if c.figure in var]
+        moved = sum(a.status != b.status for a, b in pairs)
+        figs = ", ".join(f"{f} ({paper_label(f)})" for f in var)
+        lines.append(
+            f"* variant {name} ({variant.title.lower()}): {figs}, {len(seeds)} seeds; {moved} of {len(pairs)} "
+            f'verdicts move against the reference on the same seeds ([REPORT.md]({link}), "Verdicts under the '
+            f'variants").'
+        )
+    return (
+        ["", "The same claims under the variants (each changes one choice of the reference):", "", *lines]
+        if lines
+        else []
+    )
+
+
 def results_block(report_dir: Path, link: str) -> str:
     """Markdown: per-node test accuracy vs beta (Fig. 2) and vs SNR (Fig. 3), flocking's velocity
-    variance vs beta and SNR (Figs. 7, 8) where they were run, and the verdict counts."""
+    variance vs beta and SNR (Figs. 7, 8) where they were run, and the verdict counts; each table
+    names its variant and fixed channel, and each variant computed next to the reference gets a line."""
     summaries, metas = load_summaries(Path(report_dir))
     lines = [BEGIN]
-    for fig, panel, xlabel, setting in TABLES:
+    for fig, panel, xlabel in TABLES:
         if fig not in summaries:
             continue
         m = metas[fig]
+        setting = figure_setting(fig, str(m.get("scale")), m.get("variant", DEFAULT_VARIANT))
         what, extra, methods = (
             (
                 "Flocking, velocity variance in m^2/s^2, lower is better",
@@ -75,7 +115,12 @@ def results_block(report_dir: Path, link: str) -> str:
             if fig in ("fig7", "fig8")
             else ("Source localization, per-node test accuracy", "chance is 0.1", METHODS)
         )
-        lines += ["", f"{what} (mean ± std over {m['n_seeds']} seeds, {m['scale']} scale; {setting}; {extra}):", ""]
+        lines += [
+            "",
+            f"{what}, {fig} ({paper_label(fig)}; mean ± std over {m['n_seeds']} seeds, {m['scale']} "
+            f"scale, {_variant_of(m)}; {setting}; {extra}):",
+            "",
+        ]
         lines += _curve_table(summaries[fig], panel, xlabel, methods)
     verdicts = evaluate_claims(summaries)
     paper = [v for c, v in verdicts if c.source == "paper"]
@@ -85,6 +130,7 @@ def results_block(report_dir: Path, link: str) -> str:
         "",
         f"The paper's {len(paper)} claims of Sec. VII on these outputs: {counts} "
         f"([REPORT.md]({link}), generated with the figures).",
+        *_variant_lines(Path(report_dir), link),
         "",
         END,
     ]
@@ -103,7 +149,8 @@ def flocking_table(report_dir: Path) -> str:
     methods = ("expert", "ideal", "gnn-air", "airgnn-nocsi", "airgnn-csi")
     lines = [
         FLOCKING_BEGIN,
-        f"Mean ± std over {' / '.join(map(str, seeds))} seeds ({metas['fig7']['scale']} scale):",
+        f"Mean ± std over {' / '.join(map(str, seeds))} seeds ({metas['fig7']['scale']} scale, "
+        f"{_variant_of(metas['fig7'])}; Figs. 7 and 8 are the paper's Fig. 4a-b):",
         "",
         "| test channel | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
         "|---" * (len(methods) + 1) + "|",

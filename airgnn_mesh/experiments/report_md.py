@@ -1,12 +1,17 @@
 """DIR/REPORT.md: what ran, the figures, and every Sec. VII claim with its numbers and verdict.
 
 Built from the ``figN.json`` summaries and ``calls.json`` found in DIR, so figures reproduced
-by separate ``reproduce`` calls into one DIR all appear in one report.
+by separate ``reproduce`` calls into one DIR all appear in one report; a variant's outputs in
+``DIR/<variant>/`` get their verdicts beside the reference's (:mod:`.variant_report`).
+Commands are shown with their output directories relative to the repository, or by their name
+when outside it (:func:`portable_command`): a report names no absolute path of the machine.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -21,15 +26,43 @@ from .claims import (
     STATUSES,
     THEORY_PANELS,
     UNTESTABLE,
-    Z,
     bound_ratios,
     evaluate_claims,
     theory_slopes,
 )
-from .figures import FIGURE_NAMES, FIGURES
+from .figures import FIGURE_NAMES, FIGURES, figure_setting, paper_label
+from .stats import ALPHA, t_quantile
 from .tables import read_summary_json
+from .variant_report import variant_sections
+from .variants import DEFAULT_VARIANT, VARIANTS
 
 CALLS_NAME = "calls.json"
+
+
+@functools.lru_cache(maxsize=1)
+def _repository_root() -> Path:
+    """The git work tree of the current directory (the directory itself outside git)."""
+    try:
+        r = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return Path.cwd().resolve()
+    return Path(r.stdout.strip()).resolve() if r.returncode == 0 and r.stdout.strip() else Path.cwd().resolve()
+
+
+def portable_command(command: str, root: Path | None = None) -> str:
+    """``command`` with every absolute path made relative to the repository ``root`` (default: the
+    git work tree of the current directory), or, outside it, replaced by its last component."""
+    base = Path(root).resolve() if root is not None else _repository_root()
+    words = []
+    for word in command.split(" "):
+        if word.startswith("/"):
+            path = Path(word)
+            try:
+                word = path.resolve().relative_to(base).as_posix() or "."
+            except ValueError:
+                word = path.name or word
+        words.append(word)
+    return " ".join(words)
 
 
 def _cell(text: str) -> str:
@@ -145,13 +178,105 @@ def _calls_section(out: Path) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for c in calls:
-        wall = c.get("wall_seconds")
+        wall, command = c.get("wall_seconds"), _cell(portable_command(c.get("command", "?")))
         lines.append(
-            f"| {c.get('started', '?')} | `{_cell(c.get('command', '?'))}` | {c.get('revision', '?')} "
+            f"| {c.get('started', '?')} | `{command}` | {c.get('revision', '?')} "
             f"| {c.get('units_computed', '-')} | {'-' if wall is None else f'{wall / 60:.1f} min'} "
             f"| {c.get('status', '?')} |"
         )
     return lines + [""]
+
+
+def _figures_section(metas: dict[str, dict]) -> list[str]:
+    """The table of figures (with the paper figure and panel each reproduces and its fixed channel),
+    the provenance of those fixed values, and the PNGs."""
+    lines = [
+        "## Figures",
+        "",
+        "| figure | paper | fixed channel | scale | seeds | units | trainings converged | compute s (sum over its "
+        "units) | last command | revision | CSV | PNG |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in FIGURE_NAMES:
+        spec = FIGURES[name]
+        if name not in metas:
+            lines.append(
+                f"| {name}: {_cell(spec.title)} | {spec.paper} | - | - | - | - | - | - | - | - | - | not run |"
+            )
+            continue
+        m = metas[name]
+        conv = m.get("trainings_converged")
+        conv_s = f"{conv[0]} of {conv[1]}" if conv and conv[1] else "-"
+        setting = figure_setting(name, str(m.get("scale")), m.get("variant", DEFAULT_VARIANT)) or "-"
+        lines.append(
+            f"| {name}: {_cell(spec.title)} | {spec.paper} | {setting} | {m.get('scale')} | {m.get('n_seeds')} "
+            f"| {m.get('units')} | {conv_s} | {m.get('compute_seconds', 0):.0f} "
+            f"| `{_cell(portable_command(str(m.get('command', '-'))))}` | {m.get('revision', '-')} "
+            f"| [{spec.slug}.csv]({spec.slug}.csv) | [{spec.slug}.png]({spec.slug}.png) |"
+        )
+    lines += ["", "Where the fixed values come from (the paper numbers its experiment figures 2-5, with panels):", ""]
+    lines += [f"* {name} ({paper_label(name)}): {FIGURES[name].why}" for name in FIGURE_NAMES if name in metas]
+    lines += ["", *[f"![{name}]({FIGURES[name].slug}.png)" for name in FIGURE_NAMES if name in metas], ""]
+    return lines
+
+
+def rule_text() -> str:
+    """The decision rule of the marks and verdicts, as REPORT.md states it."""
+    return (
+        "Rule: per seed, the paired difference that the claim predicts to be positive (the methods of one seed share "
+        f"its data, graph and test draws); a two-sided Student t test of its mean over the n seeds, n - 1 degrees of "
+        f"freedom, at {ALPHA:g}: `+` when the mean is significantly above 0, `-` when significantly below, `~` "
+        f"otherwise (one seed: always `~`). With 10 seeds a mark needs |mean| > {t_quantile(10):.3f} standard errors, "
+        f"with 5 seeds {t_quantile(5):.3f}, with 2 seeds {t_quantile(2):.1f}. The family of comparisons is one claim: "
+        "its marks are Holm-corrected over the tests behind its verdict (column *tests*), so the chance that any mark "
+        f"of a verdict is wrong is at most {ALPHA:g} whatever the dependence between its points; claims are not "
+        "corrected against each other (each is a statement of its own, and no conclusion here combines several). "
+        "A 'consistently' claim holds when all points are `+` and does not hold when any is `-`; 'in most cases' "
+        "needs more than half `+`; trends compare the ends of the grid; 'first increases then decreases' needs an "
+        "interior optimum `+` against both ends. Source localization: a point whose baseline is degenerate "
+        f"(normalized entropy of its predicted classes below {DEGENERATE_ENTROPY:.2f}: fewer than two effective "
+        f"classes of ten) is marked `d`, one where both sides are within {NEAR_CHANCE:g} of chance `c`; neither is "
+        "tested or counted (a win there only shows that a model beats chance), and a claim with no point left, a "
+        "trend whose better end (by the claim) is at chance or degenerate, or an optimum of a curve at chance "
+        "everywhere is **untestable**. Values are mean±std over seeds. *Source*: `paper` claims quote Sec. VII (the "
+        "sentence is under Evidence); `added` checks are this project's (including the Theorem 1 check: the paper "
+        "proves the theorem but reports no experiment on it)."
+    )
+
+
+def _claims_section(verdicts: list) -> list[str]:
+    lines = [
+        "## Claims",
+        "",
+        rule_text(),
+        "",
+        "| # | figure | source | claim | tests | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for i, (c, v) in enumerate(verdicts, 1):
+        lines.append(
+            f"| {i} | {c.figure} ({paper_label(c.figure)}) | {c.source} | {_cell(c.text)} | {v.tests} "
+            f"| **{v.status}** |"
+        )
+    lines += ["", "### Evidence", ""]
+    for i, (c, v) in enumerate(verdicts, 1):
+        why = "the paper: " if c.source == "paper" else "added: "
+        lines += [
+            f"{i}. **{v.status}** ({c.figure}, {c.source}) {c.text}",
+            f'   - {why}"{c.quote}"' if c.source == "paper" else f"   - {why}{c.quote}",
+            f"   - {v.evidence}",
+            "",
+        ]
+    return lines
+
+
+def _variant_line(metas: dict[str, dict]) -> list[str]:
+    """For a variant's own report: which variant, and what it changes."""
+    names = {m.get("variant", DEFAULT_VARIANT) for m in metas.values()}
+    if names == {DEFAULT_VARIANT} or len(names) != 1:
+        return []
+    v = VARIANTS.get(names.pop())
+    return [f"Variant **{v.name}** ({v.title}): {v.changes}.", ""] if v else []
 
 
 def write_report(out: Path) -> Path:
@@ -164,63 +289,17 @@ def write_report(out: Path) -> Path:
         "Generated by `airgnn-mesh reproduce`; numbers from the CSVs next to this file. Scales, grids, timings and "
         "a discussion of the verdicts (why a claim does not hold): `docs/reproduce.md` in the repository.",
         "",
+        *_variant_line(metas),
         f"The paper's claims: {_counts(verdicts, 'paper')}. Added checks: {_counts(verdicts, 'added')}.",
         "",
-        "## Figures",
-        "",
-        "| figure | scale | seeds | units | trainings converged | compute s (sum over its units) | last command "
-        "| revision | CSV | PNG |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        *_figures_section(metas),
+        *_calls_section(out),
     ]
-    for name in FIGURE_NAMES:
-        spec = FIGURES[name]
-        if name in metas:
-            m = metas[name]
-            conv = m.get("trainings_converged")
-            conv_s = f"{conv[0]} of {conv[1]}" if conv and conv[1] else "-"
-            lines.append(
-                f"| {name}: {_cell(spec.title)} | {m.get('scale')} | {m.get('n_seeds')} | {m.get('units')} "
-                f"| {conv_s} | {m.get('compute_seconds', 0):.0f} | `{_cell(str(m.get('command', '-')))}` "
-                f"| {m.get('revision', '-')} | [{spec.slug}.csv]({spec.slug}.csv) "
-                f"| [{spec.slug}.png]({spec.slug}.png) |"
-            )
-        else:
-            lines.append(f"| {name}: {_cell(spec.title)} | - | - | - | - | - | - | - | - | not run |")
-    lines += ["", *[f"![{name}]({FIGURES[name].slug}.png)" for name in FIGURE_NAMES if name in metas], ""]
-    lines += _calls_section(out)
     if "fig11" in summaries:
         lines += _theory_section(summaries["fig11"], metas.get("fig11", {}))
     lines += _expert_section(summaries)
-    lines += [
-        "## Claims",
-        "",
-        f"Rule: per seed, the paired difference that the claim predicts to be positive; `+` when its mean over "
-        f"seeds exceeds {Z:g} standard errors, `-` when it is below -{Z:g} standard errors, `~` otherwise (one seed: "
-        "always `~`). A 'consistently' claim holds when all points are `+` and does not hold when any is `-`; "
-        "'in most cases' needs more than half `+`; trends compare the ends of the grid; 'first increases then "
-        "decreases' needs an interior optimum `+` against both ends. Source localization: a point whose baseline is "
-        f"degenerate (normalized entropy of its predicted classes below {DEGENERATE_ENTROPY:.2f}: fewer than two "
-        f"effective classes of ten) is marked `d`, one where both sides are within {NEAR_CHANCE:g} of chance `c`; "
-        "neither counts (a win there only shows that a model beats chance), and a claim with no point left, a trend "
-        "whose better end (by the claim) is at chance or degenerate, or an optimum of a curve at chance everywhere "
-        "is **untestable**. Values are "
-        "mean±std over seeds. *Source*: `paper` claims quote Sec. VII (the sentence is under Evidence); `added` "
-        "checks are this project's.",
-        "",
-        "| # | figure | source | claim | verdict |",
-        "|---|---|---|---|---|",
-    ]
-    for i, (c, v) in enumerate(verdicts, 1):
-        lines.append(f"| {i} | {c.figure} | {c.source} | {_cell(c.text)} | **{v.status}** |")
-    lines += ["", "### Evidence", ""]
-    for i, (c, v) in enumerate(verdicts, 1):
-        why = "the paper: " if c.source == "paper" else "added: "
-        lines += [
-            f"{i}. **{v.status}** ({c.figure}, {c.source}) {c.text}",
-            f'   - {why}"{c.quote}"' if c.source == "paper" else f"   - {why}{c.quote}",
-            f"   - {v.evidence}",
-            "",
-        ]
+    lines += _claims_section(verdicts)
+    lines += variant_sections(out, summaries, metas, verdicts)
     path = out / "REPORT.md"
     path.write_text("\n".join(lines))
     return path
