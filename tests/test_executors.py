@@ -180,3 +180,40 @@ def test_sigterm_stops_a_sweep_its_workers_and_logs_the_call_as_interrupted(tmp_
     calls = json.loads((out / "calls.json").read_text())
     assert calls[-1]["status"] == "interrupted" and calls[-1]["wall_seconds"] < 60
     assert not list((out / "units").glob(f"*/{RESULT_NAME}"))  # nothing half-done counts as done
+
+
+LOST_CLUSTER_SCRIPT = """
+import sys
+from types import SimpleNamespace
+from airgnn_mesh.cli import main
+from airgnn_mesh.experiments import figures as F
+from airgnn_mesh.experiments.units import Unit
+first = Unit("synthetic", {"value": 1.0})
+killer = Unit("synthetic", {"value": 2.0, "kill_raylet_once": sys.argv[3], "sleep_s": 60.0})
+last = Unit("synthetic", {"value": 3.0})
+F.build = lambda *a, **k: SimpleNamespace(units={u.key: u for u in (first, killer, last)}, points=[])
+sys.exit(main(["reproduce", "fig1", "--scale", "tiny", "--jobs", "1", "--executor", sys.argv[2], "--out", sys.argv[1]]))
+"""
+
+
+@needs_ray
+def test_a_lost_ray_cluster_is_one_line_of_ours_with_how_to_resume_and_a_nonzero_exit(tmp_path):
+    """The sweep's local Ray node dies mid-unit (a unit SIGKILLs its raylet): Ray would end the driver on
+    its next call, so the sweep stops without one, says so in one line and exits 1; the rerun resumes."""
+    import subprocess
+    import sys
+
+    out, flag = tmp_path / "o", tmp_path / "raylet-killed"
+    argv = [sys.executable, "-c", LOST_CLUSTER_SCRIPT, str(out)]
+    r = subprocess.run([*argv, "ray", str(flag)], capture_output=True, text=True, timeout=240)
+    assert flag.is_file(), r.stderr[-2000:]  # the raylet was killed mid-unit
+    ours = [line for line in r.stderr.splitlines() if line.startswith("reproduce: ")]
+    assert r.returncode == 1 and len(ours) == 1, r.stderr[-2000:]
+    assert "lost the Ray cluster" in ours[0] and "rerun the same command to resume" in ours[0]
+    assert "Traceback" not in r.stderr
+    calls = json.loads((out / "calls.json").read_text())
+    assert calls[-1]["status"] == "cluster lost"
+    done = [d for d in (out / "units").iterdir() if (d / RESULT_NAME).is_file()]
+    assert len(done) == 1  # the unit before the loss is cached; none after it ran
+    r2 = subprocess.run([*argv, "local", str(flag)], capture_output=True, text=True, timeout=240)
+    assert r2.returncode == 0 and "2 units computed, 1 cached" in r2.stdout, r2.stderr[-2000:]

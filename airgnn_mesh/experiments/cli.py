@@ -19,7 +19,7 @@ from typing import Any
 from ..config import ConfigError
 from . import figures as F
 from .bench import register_bench
-from .executors import EXECUTORS, RAY_EXTRA, ray_available
+from .executors import EXECUTORS, RAY_EXTRA, ClusterLost, ray_available
 from .merge import merge_dirs
 from .plots import write_figure
 from .report_md import CALLS_NAME, portable_command, write_report
@@ -159,7 +159,8 @@ def merge_handler(args: Any) -> int:
     return 0
 
 
-def handler(args: Any) -> int:
+def _checked(args: Any) -> tuple[list[str], F.Scale, list[int]]:
+    """(figures, scale, seeds) of a reproduce call; ConfigError (exit 2) naming a bad flag value."""
     figures = F.resolve_figures(list(args.figures))
     scale = F.SCALES[args.scale]
     n_seeds = scale.seeds if args.seeds is None else args.seeds
@@ -180,55 +181,42 @@ def handler(args: Any) -> int:
 
         if not torch.cuda.is_available():
             raise ConfigError(f"--device {args.device} but no CUDA device is available")
-    out: Path = args.out
-    if not args.dry_run:  # a dry run writes nothing
-        out.mkdir(parents=True, exist_ok=True)
+    return figures, scale, list(range(args.first_seed, args.first_seed + n_seeds))
 
-    seeds = list(range(args.first_seed, args.first_seed + n_seeds))
-    b = F.build(figures, scale, seeds, args.device, args.variant)
-    if args.dry_run:
-        kinds: dict[str, list[int]] = {}
-        for k, u in b.units.items():
-            c = kinds.setdefault(f"{u.kind} {u.spec.get('task', '')}".strip(), [0, 0])
-            c[0 if is_done(out, k) else 1] += 1
+
+def _dry_run(b: F.Builder, out: Path, figures: list[str], scale: F.Scale, seeds: list[int]) -> int:
+    """List the units (cached / to run) per kind and the compute estimated from cached units."""
+    kinds: dict[str, list[int]] = {}
+    for k, u in b.units.items():
+        c = kinds.setdefault(f"{u.kind} {u.spec.get('task', '')}".strip(), [0, 0])
+        c[0 if is_done(out, k) else 1] += 1
+    print(
+        f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {len(seeds)} seeds "
+        f"({seeds[0]}..{seeds[-1]}):"
+    )
+    for k, (done, todo) in sorted(kinds.items()):
+        print(f"  {k}: {done} cached, {todo} to run")
+    prior = prior_seconds(b.units, out)  # measured seconds of cached units, per timing class
+    todo_by_class: dict[str, int] = {}
+    for k, u in b.units.items():
+        if not is_done(out, k):
+            todo_by_class[kind_of(u)] = todo_by_class.get(kind_of(u), 0) + 1
+    known = sum(n * sum(prior[c]) / len(prior[c]) for c, n in todo_by_class.items() if c in prior)
+    unknown = sorted(c for c in todo_by_class if c not in prior)
+    if unknown and not known:
+        print(f"no estimate: no cached unit of {', '.join(unknown)} to time (run a few units first)")
+    else:
         print(
-            f"{len(b.units)} units for {', '.join(figures)} at scale {scale.name}, {n_seeds} seeds "
-            f"({seeds[0]}..{seeds[-1]}):"
+            f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
+            + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else "")
         )
-        for k, (done, todo) in sorted(kinds.items()):
-            print(f"  {k}: {done} cached, {todo} to run")
-        prior = prior_seconds(b.units, out)  # measured seconds of cached units, per timing class
-        todo_by_class: dict[str, int] = {}
-        for k, u in b.units.items():
-            if not is_done(out, k):
-                todo_by_class[kind_of(u)] = todo_by_class.get(kind_of(u), 0) + 1
-        known = sum(n * sum(prior[c]) / len(prior[c]) for c, n in todo_by_class.items() if c in prior)
-        unknown = sorted(c for c in todo_by_class if c not in prior)
-        if unknown and not known:
-            print(f"no estimate: no cached unit of {', '.join(unknown)} to time (run a few units first)")
-        else:
-            print(
-                f"estimated compute from cached units of the same class: {known / 60:.1f} min with --jobs 1"
-                + (f" (plus {', '.join(unknown)}: no cached unit to time)" if unknown else "")
-            )
-        return 0
-    if args.jobs == 1 and args.executor == "local":
-        import torch
+    return 0
 
-        torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
-    call = {
-        "command": command_line(),
-        "revision": code_revision(),
-        "figures": figures,
-        "scale": scale.name,
-        **({"variant": args.variant} if args.variant != F.DEFAULT_VARIANT else {}),
-        "seeds": n_seeds,
-        "first_seed": args.first_seed,
-        "jobs": args.jobs,
-        "executor": args.executor,
-        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "status": "running",
-    }
+
+def _sweep(args: Any, b: F.Builder, out: Path, call: dict) -> tuple[Any, float]:
+    """Run the sweep, logging the call (running, then finished / failed / interrupted / cluster lost).
+
+    Returns (SweepResult, wall seconds); raises ClusterLost after logging it."""
     index = log_call(out, call)
     t0 = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the sweep like Ctrl-C
@@ -236,6 +224,9 @@ def handler(args: Any) -> int:
         res = run_sweep(
             b.units, out, jobs=args.jobs, executor=args.executor, ray_address=args.ray_address, device=args.device
         )
+    except ClusterLost:
+        log_call(out, {**call, "status": "cluster lost", "wall_seconds": time.perf_counter() - t0}, index)
+        raise
     except BaseException:
         log_call(out, {**call, "status": "interrupted", "wall_seconds": time.perf_counter() - t0}, index)
         raise
@@ -254,6 +245,11 @@ def handler(args: Any) -> int:
         },
         index,
     )
+    return res, wall
+
+
+def _write_figures(b: F.Builder, figures: list[str], out: Path, args: Any, call: dict, seeds: list[int]) -> None:
+    """Every figure's CSV, JSON and PNG from the units done in ``out`` (a figure without any: a note)."""
     for fig in figures:
         pts = [p for p in b.points if p.figure == fig]
         keys = {p.key for p in pts}
@@ -262,17 +258,15 @@ def handler(args: Any) -> int:
         if not rows:
             print(f"reproduce: {fig} has no finished units; no CSV/PNG", file=sys.stderr)
             continue
-        summary = summarize(rows)
         done = [read_result(out, k) for k in keys if is_done(out, k)]
-        compute = sum(r.get("seconds", 0.0) for r in done)
         trainings = [r for r in done if "convergence" in r]
         meta = {
-            "scale": scale.name,
+            "scale": call["scale"],
             **({"variant": args.variant} if args.variant != F.DEFAULT_VARIANT else {}),
-            "n_seeds": n_seeds,
+            "n_seeds": len(seeds),
             "seeds": seeds,
             "units": len(keys),
-            "compute_seconds": compute,
+            "compute_seconds": sum(r.get("seconds", 0.0) for r in done),
             "units_done": len(done),
             "device": args.device,
             "command": call["command"],
@@ -283,7 +277,44 @@ def handler(args: Any) -> int:
         if theory:
             unique = {json.dumps(r["constants"], sort_keys=True) for r in theory}  # one per seed (its graph)
             meta["theory_constants"] = [json.loads(c) for c in sorted(unique)]
-        write_figure(out, fig, summary, meta)
+        write_figure(out, fig, summarize(rows), meta)
+
+
+def handler(args: Any) -> int:
+    figures, scale, seeds = _checked(args)
+    out: Path = args.out
+    b = F.build(figures, scale, seeds, args.device, args.variant)
+    if args.dry_run:  # a dry run writes nothing
+        return _dry_run(b, out, figures, scale, seeds)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.jobs == 1 and args.executor == "local":
+        import torch
+
+        torch.set_num_threads(1)  # the inline worker (cores are shared; workers of --jobs > 1 do the same)
+    call = {
+        "command": command_line(),
+        "revision": code_revision(),
+        "figures": figures,
+        "scale": scale.name,
+        **({"variant": args.variant} if args.variant != F.DEFAULT_VARIANT else {}),
+        "seeds": len(seeds),
+        "first_seed": args.first_seed,
+        "jobs": args.jobs,
+        "executor": args.executor,
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "status": "running",
+    }
+    try:
+        res, wall = _sweep(args, b, out, call)
+    except ClusterLost as exc:
+        done = sum(is_done(out, k) for k in b.units)
+        print(
+            f"reproduce: lost the Ray cluster ({exc}); {done} of {len(b.units)} units are done and cached in "
+            f"{out}: rerun the same command to resume once the cluster is back (or with --executor local)",
+            file=sys.stderr,
+        )
+        return 1
+    _write_figures(b, figures, out, args, call, seeds)
     report = write_report(out)
     print(
         f"reproduce: {len(figures)} figure(s), {res.computed} units computed, {res.cached} cached, "

@@ -14,6 +14,10 @@ Both pools have one interface for :func:`airgnn_mesh.experiments.runner.run_swee
   ``result.json`` last, so the cache is exactly what the local pool writes. A worker that dies
   mid-unit (killed, node lost) is retried by Ray (:data:`RAY_MAX_RETRIES`); units are
   deterministic, so the result is the same. An exception raised by a unit is not retried.
+  When the driver's own Ray node dies (its raylet or agent killed), no unit can run any more, and
+  Ray ends the driver process on its next Ray call: the pool recognizes that error
+  (:meth:`RayPool.lost`) and the sweep stops with :class:`ClusterLost` without another Ray call
+  (``ray.shutdown`` is safe); done units stay cached, so the same command resumes.
 """
 
 from __future__ import annotations
@@ -34,6 +38,14 @@ from .units import RESULT_NAME, WORKER_ENV, Unit, run_unit, unit_dir
 EXECUTORS = ("local", "ray")
 RAY_EXTRA = "pip install 'airgnn-mesh[cluster]'"
 RAY_MAX_RETRIES = 3  # re-executions of a unit whose worker died (not of a unit that raised)
+RAY_LOST_ERRORS = ("LocalRayletDiedError", "RaySystemError")  # the driver's cluster is gone
+
+
+class ClusterLost(RuntimeError):
+    """The Ray cluster of a sweep is gone (the driver's node died): no unit can run. The message is
+    the error that showed it, in one line."""
+
+
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
@@ -79,6 +91,10 @@ class LocalPool:
 
     def land(self, key: str, outcome: dict) -> dict:
         return outcome
+
+    def lost(self, exc: BaseException) -> bool:
+        """A local pool has no cluster to lose."""
+        return False
 
 
 # --------------------------------------------------------------------------------------------
@@ -180,6 +196,11 @@ class RayPool:
         if not (unit_dir(self.root, key) / RESULT_NAME).is_file():
             unpack_unit(self.root, key, files)
         return outcome
+
+    def lost(self, exc: BaseException) -> bool:
+        """True when a unit's error says the driver's Ray node is gone (:data:`RAY_LOST_ERRORS`),
+        not that the unit failed: the sweep must stop and make no further Ray call."""
+        return any(cls.__name__ in RAY_LOST_ERRORS for cls in type(exc).__mro__)
 
 
 def error_line(exc: BaseException) -> str:

@@ -4,7 +4,8 @@ Units whose ``result.json`` exists are skipped. The rest run in waves (a unit ru
 its ``deps`` are done): inline for ``jobs = 1``, else on a pool of :mod:`.executors` (local
 spawned processes or Ray tasks, one torch thread each). A failing unit is reported and
 the sweep goes on with every unit that does not depend on it; the failures are returned, and
-a rerun computes exactly the units that are not done (resume).
+a rerun computes exactly the units that are not done (resume). A lost Ray cluster stops the sweep
+with :class:`.executors.ClusterLost` (its done units stay cached).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from .executors import EXECUTORS, error_line, open_pool
+from .executors import EXECUTORS, ClusterLost, error_line, open_pool
 from .units import Unit, is_done, read_result, run_unit
 
 
@@ -116,17 +117,24 @@ def run_sweep(
     executor: str = "local",
     ray_address: str | None = None,
     device: str = "cpu",
+    supervised: bool = True,
 ) -> SweepResult:
     """Compute every unit of ``units`` (key -> Unit) that is not done under ``root``.
 
     ``executor``: ``local`` (inline for ``jobs = 1``, else a pool of ``jobs`` processes) or
-    ``ray`` (Ray tasks, at most ``jobs`` in flight; see :mod:`.executors`). ``submit`` computes
-    one unit (``run_unit``; tests pass their own).
+    ``ray`` (Ray tasks, at most ``jobs`` in flight; see :mod:`.executors`), whose driver runs in a
+    child process unless ``supervised`` is False (:mod:`.ray_driver`: a lost cluster is then
+    :class:`.executors.ClusterLost`, not the end of this process; its progress lines go to the
+    child's stderr). ``submit`` computes one unit (``run_unit``; tests pass their own).
     """
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     if executor not in EXECUTORS:
         raise ValueError(f"--executor must be one of {EXECUTORS}, got {executor!r}")
+    if executor == "ray" and supervised:
+        from .ray_driver import supervised_ray_sweep
+
+        return supervised_ray_sweep(run_sweep, units, Path(root), jobs, stream is not None, submit, ray_address, device)
     root = Path(root)
     t0 = time.perf_counter()
     todo = sorted((k for k in units if not is_done(root, k)), key=lambda k: units[k].kind == "eval")  # deps first
@@ -183,12 +191,18 @@ def run_sweep(
                         pending.clear()
                     continue
                 done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                lost = None
                 for fut in done:
                     k = running.pop(fut)
                     try:
                         record(k, pool.land(k, fut.result()), None)
                     except Exception as exc:  # noqa: BLE001
-                        record(k, None, error_line(exc))
+                        if pool.lost(exc):  # not the unit's failure: the cluster is gone
+                            lost = lost or exc
+                        else:
+                            record(k, None, error_line(exc))
+                if lost is not None:  # stop before any further Ray call (Ray would end this process)
+                    raise ClusterLost(error_line(lost))
     res.seconds = time.perf_counter() - t0
     if stream is not None:
         stream.write(

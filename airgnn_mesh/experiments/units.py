@@ -213,10 +213,16 @@ def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
     """Tests only: the constant ``spec["value"]`` after ``spec["sleep_s"]`` seconds; raises while
     ``spec["fail_if_exists"]`` exists;
     the first run with ``spec["sigkill_once"]`` (a flag path) creates the flag and SIGKILLs its own
-    process (a worker that dies mid-unit)."""
+    process (a worker that dies mid-unit); the first run with ``spec["kill_raylet_once"]`` (a flag
+    path) in a Ray worker creates the flag and SIGKILLs the worker's raylet (``RAY_RAYLET_PID``: the
+    local Ray node dies mid-unit), then works ``sleep_s``."""
     flag = spec.get("fail_if_exists")
     if flag and Path(flag).exists():
         raise RuntimeError(f"synthetic failure ({flag} exists)")
+    raylet_flag = spec.get("kill_raylet_once")
+    if raylet_flag and not Path(raylet_flag).exists() and os.environ.get("RAY_RAYLET_PID"):
+        Path(raylet_flag).write_text(os.environ["RAY_RAYLET_PID"])
+        os.kill(int(os.environ["RAY_RAYLET_PID"]), signal.SIGKILL)
     if spec.get("sleep_s"):  # a unit that takes time (tests of interruption)
         time.sleep(float(spec["sleep_s"]))
     kill_flag = spec.get("sigkill_once")
