@@ -134,8 +134,11 @@ class ChannelConfig:
 
     @property
     def is_ideal(self) -> bool:
-        """True when the channel is the identity (no fading, no noise, no truncation)."""
-        return self.fading == "ideal" and math.isinf(self.snr_db) and self.snr_db > 0
+        """True when the channel is the identity (no fading, no noise, no truncation; not the power
+        limit's clip of ``noise_reference = "budget"``)."""
+        return (
+            self.fading == "ideal" and math.isinf(self.snr_db) and self.snr_db > 0 and self.noise_reference == "signal"
+        )
 
     def describe(self) -> str:
         """A short human label, e.g. ``rayleigh(beta=1) csi(gamma=0.5) snr=40dB``."""

@@ -106,6 +106,7 @@ def test_budget_transmits_values_clipped_to_the_power_limit_in_numpy_and_torch(f
     np.testing.assert_allclose(yt.detach().numpy()[0, :, 0], want, rtol=1e-15)
     yt.sum().backward()
     assert xt.grad[0, 0, 0] == 0 and xt.grad[0, 1, 0] == 0 and xt.grad[0, 2, 0] != 0  # nothing passes the clip
+    assert not cfg.is_ideal and dataclasses.replace(cfg, noise_reference="signal").is_ideal  # the clip is no identity
     signal = dataclasses.replace(real, noise_reference="signal")
     np.testing.assert_allclose(ch.apply(x, signal, g)[0, :, 0], g.to_dense() @ x[0, :, 0])  # no clip by default
 
