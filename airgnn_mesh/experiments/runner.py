@@ -16,7 +16,7 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from .executors import EXECUTORS, ClusterLost, error_line, open_pool
 from .units import Unit, is_done, read_result, run_unit
@@ -108,6 +108,23 @@ def _fmt(seconds: float) -> str:
     return f"{m}m{s:02d}s" if m else f"{s}s"
 
 
+def _land(done: set, running: dict, pool: Any, record: Callable) -> None:
+    """Record the unit of every finished future; then raise ClusterLost if one of them said that the
+    cluster is gone (not the unit's failure), before any further Ray call (Ray would end this process)."""
+    lost = None
+    for fut in done:
+        k = running.pop(fut)
+        try:
+            record(k, pool.land(k, fut.result()), None)
+        except Exception as exc:  # noqa: BLE001 - a failed unit must not stop the sweep
+            if pool.lost(exc):
+                lost = lost or exc
+            else:
+                record(k, None, error_line(exc))
+    if lost is not None:
+        raise ClusterLost(error_line(lost))
+
+
 def run_sweep(
     units: dict[str, Unit],
     root: Path,
@@ -191,18 +208,7 @@ def run_sweep(
                         pending.clear()
                     continue
                 done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-                lost = None
-                for fut in done:
-                    k = running.pop(fut)
-                    try:
-                        record(k, pool.land(k, fut.result()), None)
-                    except Exception as exc:  # noqa: BLE001
-                        if pool.lost(exc):  # not the unit's failure: the cluster is gone
-                            lost = lost or exc
-                        else:
-                            record(k, None, error_line(exc))
-                if lost is not None:  # stop before any further Ray call (Ray would end this process)
-                    raise ClusterLost(error_line(lost))
+                _land(done, running, pool, record)
     res.seconds = time.perf_counter() - t0
     if stream is not None:
         stream.write(
