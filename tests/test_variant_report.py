@@ -87,3 +87,37 @@ def test_a_variant_is_not_joined_with_the_reference(reference_with_a_variant, tm
     ref = reference_with_a_variant
     assert main(["reproduce-merge", str(ref), str(ref / "bias-free"), "--out", str(tmp_path / "x")]) == 2
     assert "cannot merge variants" in capsys.readouterr().err
+
+
+def _flocking(values: dict[str, list[float]]) -> list[dict]:
+    """Fig. 7 rows: per method the per-seed values at beta = 0.5 and 1 (a small per-seed jitter)."""
+    rows = [
+        {"panel": "beta", "x": x, "method": m, "seed": s, "value": v + 0.001 * ((s * 7 + i) % 3)}
+        for m, vals in values.items()
+        for i, x in enumerate((0.5, 1.0))
+        for s, v in enumerate(vals)
+    ]
+    return summarize(rows)
+
+
+def test_a_variant_is_judged_on_its_own_seeds_of_the_reference_and_shows_the_expert_gap():
+    from airgnn_mesh.experiments.variant_report import variant_section
+    from airgnn_mesh.experiments.variants import VARIANTS
+
+    common = {"ideal": [0.25] * 5, "gnn-air": [0.30] * 5, "airgnn-csi": [0.28] * 5, "expert": [0.20] * 5}
+    ref = _flocking({**common, "airgnn-nocsi": [0.25, 0.25, 0.25, 0.40, 0.40]})  # seeds 3, 4 turn it round
+    var = _flocking({**{k: v[:3] for k, v in common.items()}, "ideal": [0.22] * 3, "airgnn-nocsi": [0.35] * 3})
+    ref_summaries, var_summaries = {"fig7": ref}, {"fig7": var}
+    meta = {"scale": "standard", "seeds": [0, 1, 2]}
+    lines = variant_section(
+        VARIANTS["flocking-paper-data"],
+        (ref_summaries, {"fig7": {"scale": "standard"}}, C.evaluate_claims(ref_summaries)),
+        (var_summaries, {"fig7": meta}),
+    )
+    row = next(line for line in lines if line.startswith("| 23 |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[3:] == ["inconclusive", "holds", "**does not hold**", "**yes**"], cells
+    moved = sum(line.startswith("| ") and line.endswith("| **yes** |") for line in lines)
+    assert moved >= 1 and f"{moved} verdict(s) move with the variant on the same seeds." in lines
+    expert = next(line for line in lines if line.startswith("Flocking, the GNN trained and tested ideal"))
+    assert "(mean 1.249); variant learned 0.2210, expert 0.2010" in expert and expert.endswith("(mean 1.100).")

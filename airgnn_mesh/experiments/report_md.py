@@ -14,8 +14,6 @@ import json
 import subprocess
 from pathlib import Path
 
-import numpy as np
-
 from .claims import (
     DEGENERATE_ENTROPY,
     FAILS,
@@ -32,7 +30,7 @@ from .claims import (
 )
 from .figures import FIGURE_NAMES, FIGURES, figure_setting, paper_label
 from .stats import ALPHA, t_quantile
-from .tables import read_summary_json
+from .tables import expert_gap, read_summary_json
 from .variant_report import variant_sections
 from .variants import DEFAULT_VARIANT, VARIANTS
 
@@ -136,18 +134,10 @@ def _expert_section(summaries: dict[str, list[dict]]) -> list[str]:
     Both are rolled out from the same test states; the expert uses every robot's velocity (global
     information), the controller only its K-hop neighbourhood, so a gap remains by construction.
     """
-    rows = next((summaries[f] for f in ("fig7", "fig8") if f in summaries), None)
-    if not rows:
+    gap = expert_gap(summaries)
+    if gap is None:
         return []
-    by_method = {}
-    for r in rows:  # the same per-seed values at every x: take the first point of each
-        by_method.setdefault(r["method"], r["values"])
-    learned, expert = by_method.get("ideal"), by_method.get("expert")
-    if not learned or not expert:
-        return []
-    seeds = sorted(set(learned) & set(expert))
-    ratio = np.array([learned[s] / expert[s] for s in seeds])
-    lv, ev = np.array([learned[s] for s in seeds]), np.array([expert[s] for s in seeds])
+    seeds, lv, ev, ratio = gap["seeds"], gap["learned"], gap["expert"], gap["ratio"]
     return [
         "## Flocking: the learned controller against the expert",
         "",

@@ -109,3 +109,23 @@ def series(summary: list[dict], panel: str, method: str) -> tuple[np.ndarray, np
         np.array([[r["values"][s] for s in seeds] for r in rows]).reshape(len(rows), len(seeds)),
         seeds,
     )
+
+
+def expert_gap(summaries: dict[str, list[dict]]) -> dict | None:
+    """Flocking: the ideal-trained controller on the ideal channel against the expert, per seed.
+
+    Returns ``{"seeds", "learned", "expert", "ratio"}`` (arrays over the seeds both have, read from
+    Fig. 7 or else Fig. 8: the same per-seed values at every x) or None without both methods.
+    """
+    rows = next((summaries[f] for f in ("fig7", "fig8") if f in summaries), None)
+    if not rows:
+        return None
+    by_method: dict[str, dict] = {}
+    for r in rows:  # the same per-seed values at every x: take the first point of each
+        by_method.setdefault(r["method"], r["values"])
+    learned, expert = by_method.get("ideal"), by_method.get("expert")
+    if not learned or not expert:
+        return None
+    seeds = sorted(set(learned) & set(expert))
+    lv, ev = np.array([learned[s] for s in seeds]), np.array([expert[s] for s in seeds])
+    return {"seeds": seeds, "learned": lv, "expert": ev, "ratio": lv / ev}

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .claims import Claim, Verdict, evaluate_claims
 from .figures import FIGURES, figure_setting, paper_label
-from .tables import read_summary_json, summarize
+from .tables import expert_gap, read_summary_json, summarize
 from .variants import DEFAULT_VARIANT, VARIANTS, Variant
 
 
@@ -99,13 +99,30 @@ def variant_section(
             f"   - {variant.name}: **{var_v.status}**: {var_v.evidence}",
             "",
         ]
-    lines += [
-        "",
-        f"{moved} verdict(s) move with the variant on the same seeds. The numbers behind both:",
-        "",
-        *evidence,
-    ]
+    lines += ["", f"{moved} verdict(s) move with the variant on the same seeds.", ""]
+    lines += _expert_lines(same, var_summaries, seeds)
+    lines += ["The numbers behind both:", "", *evidence]
     return lines
+
+
+def _expert_lines(ref_same: dict[str, list[dict]], var_summaries: dict[str, list[dict]], seeds: list[int]) -> list[str]:
+    """Flocking: the learned controller against the expert, under the reference and the variant."""
+    ref, var = expert_gap(ref_same), expert_gap(var_summaries)
+    if ref is None or var is None:
+        return []
+
+    def fmt(g: dict) -> str:
+        ratios = ", ".join(f"{v:.3f}" for v in g["ratio"])
+        return (
+            f"learned {g['learned'].mean():.4f}, expert {g['expert'].mean():.4f}, learned / expert {ratios} "
+            f"(mean {g['ratio'].mean():.3f})"
+        )
+
+    return [
+        f"Flocking, the GNN trained and tested ideal against the expert (velocity variance, m^2/s^2; "
+        f"{_seed_text(seeds)}): reference {fmt(ref)}; variant {fmt(var)}.",
+        "",
+    ]
 
 
 def variant_sections(
