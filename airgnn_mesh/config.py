@@ -59,6 +59,7 @@ class ModelConfig:
             default): no readout, the last layer's F_L features are the output.
         output_nonlinearity: after the readout.
         dtype: the parameters' dtype at construction ("float32" | "float64"); ``.to()`` changes it.
+        bias: a bias per filter bank and readout output (default); False: eq. 7's bias-free layers.
 
     Example:
         >>> ModelConfig(in_features=3, hidden=(16,), n_shifts=2, readout=4).feature_sizes()
@@ -72,6 +73,7 @@ class ModelConfig:
     readout: int | None = None  # C: per-node readout outputs; None = last layer is output (tasks set theirs)
     output_nonlinearity: str = "identity"  # after the readout
     dtype: str = "float32"  # "float32" | "float64": the parameters' dtype at construction
+    bias: bool = True  # a bias per filter bank and readout output; false = eq. 7's bias-free layers
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
