@@ -4,7 +4,9 @@ This package's top level imports neither torch nor zenoh, so node agents stay li
 exports the torch-free pieces directly (:class:`Graph`, :class:`ChannelConfig`, :data:`IDEAL`,
 the numpy channel draws) and the torch API of ``airgnn_mesh.nn`` (``AirGSO``, ``AirGF``,
 ``AirGNN``, ``ModelConfig``, ``ChannelDraw``, ``load_run``, ``export_program``, ...) on first
-use, which imports torch only then. docs/api.md shows the API on one page.
+use, which imports torch only then; and :class:`Mesh` (``airgnn_mesh.mesh.apps.session``: start
+or attach to a mesh of a trained run, ``infer(x)``), whose module imports neither. docs/api.md
+shows the API on one page.
 """
 
 from __future__ import annotations
@@ -31,7 +33,19 @@ _TORCH_API = (
     "load_run",
 )
 
-__all__ = ["IDEAL", "ChannelConfig", "Graph", "Realization", "apply", "draw_realization", "round_rng", *_TORCH_API]
+_MESH_API = ("Mesh", "MeshOutputs")  # served lazily from airgnn_mesh.mesh.apps.session
+
+__all__ = [
+    "IDEAL",
+    "ChannelConfig",
+    "Graph",
+    "Realization",
+    "apply",
+    "draw_realization",
+    "round_rng",
+    *_TORCH_API,
+    *_MESH_API,
+]
 
 
 def __getattr__(name: str) -> Any:
@@ -39,8 +53,12 @@ def __getattr__(name: str) -> Any:
         from . import nn
 
         return getattr(nn, name)
+    if name in _MESH_API:
+        from .mesh.apps import session
+
+        return getattr(session, name)
     raise AttributeError(f"module 'airgnn_mesh' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *_TORCH_API])
+    return sorted([*globals(), *_TORCH_API, *_MESH_API])

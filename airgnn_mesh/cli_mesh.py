@@ -242,7 +242,16 @@ def cmd_mesh_infer(args: Any) -> int:
     address = find_mesh(args.run, args.connect, args.mesh, args.zenoh_config)
     try:
         report = infer_running_mesh(
-            args.run, address, args.samples, args.batch, args.window, args.seed, args.nodes, args.timeout
+            args.run,
+            address,
+            args.samples,
+            args.batch,
+            args.window,
+            args.seed,
+            args.nodes,
+            args.timeout,
+            inputs=args.inputs,
+            out=args.out,
         )
     except _mesh_errors() as exc:
         return _fail(str(exc))
@@ -453,9 +462,18 @@ def _register_mesh_certs(msub: Any) -> None:
 
 
 def _register_mesh_infer(msub: Any) -> None:
-    p = msub.add_parser("infer", help="decentralized inference on the test set vs the centralized model")
+    p = msub.add_parser("infer", help="decentralized inference on the test set (or --inputs) vs the centralized model")
     _add_mesh_flags(p)
-    p.add_argument("--samples", type=positive_int, default=None, help="test samples (default: all)")
+    p.add_argument(
+        "--inputs",
+        default=None,
+        metavar="X.npy",
+        help="your own inputs instead of the run's test set: a numpy.save file of shape (S, N, F) float",
+    )
+    p.add_argument(
+        "--out", default=None, metavar="Y.npy", help="write the mesh's outputs (S, N, C) float64 to this .npy file"
+    )
+    p.add_argument("--samples", type=positive_int, default=None, help="samples (default: all)")
     p.add_argument("--batch", type=positive_int, default=100, help="samples per inference frame (default 100)")
     p.add_argument("--window", type=int, default=2, help="inferences in flight (default 2)")
     p.add_argument("--seed", type=int, default=None, help="channel seed (default: the mesh's)")

@@ -2,7 +2,7 @@
 
 :func:`ensure_demo_model` trains the quick model of a task once (reused afterwards; one torch
 thread, so the seeded training gives the same checkpoint everywhere). :func:`run_demo` starts
-the mesh of a source-localization run on this host, judges its test set against the
+the mesh of a run (source localization or own data) on this host, judges its test set against the
 centralized model and stops the mesh; the flocking demo is
 :func:`airgnn_mesh.mesh.apps.flocking_demo.run_flocking_demo`.
 """
@@ -14,12 +14,11 @@ from typing import Any
 
 from ...checkpoint import CHECKPOINT_NAME, load_checkpoint
 from ...config import resolve
-from ...tasks.source_localization import per_node_accuracy
 from ..deploy.launch import launch
 from ..deploy.procs import MeshSpec
 from ..transport.runinfo import channel_seed, run_test_channel
 from .evaluate import run_test_set
-from .infer import load_test_set
+from .inputs import scored_test_set
 
 DEFAULT_RUNS = {"source-localization": Path("runs") / "demo-quick", "flocking": Path("runs") / "demo-flocking"}
 
@@ -60,11 +59,12 @@ def run_demo(
     timeout_s: float = 60.0,
     log: Any = None,
 ) -> dict:
-    """The mesh of source-localization run ``run_dir`` (``nodes`` node agents, default every
-    node) on this host: its test set judged (:func:`run_test_set`), then the mesh stopped.
+    """The mesh of run ``run_dir`` (``nodes`` node agents, default every node) on this host: its
+    test set judged (:func:`run_test_set`; source-localization and own-data runs), then the mesh
+    stopped.
     Returns the report with ``ready_seconds``."""
     ckpt = load_checkpoint(run_dir)
-    x, y = load_test_set(ckpt, samples)
+    ts = scored_test_set(ckpt, samples)
     spec = MeshSpec(Path(run_dir), ckpt.graph.n_nodes if nodes is None else nodes, mesh=mesh)
     with launch(spec, ready_timeout_s=timeout_s) as lm:
         print(
@@ -78,12 +78,13 @@ def run_demo(
             ckpt,
             run_test_channel(ckpt),
             channel_seed(ckpt),
-            x,
-            y,
+            ts.x,
+            ts.y,
             batch,
             window,
             timeout_s,
-            accuracy=per_node_accuracy,
+            accuracy=ts.score,
+            metric=ts.metric,
         )
     report["ready_seconds"] = lm.ready_s
     return report
