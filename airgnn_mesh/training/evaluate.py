@@ -14,6 +14,7 @@ from ..dead_nodes import alive_mask, check_fraction, dead_count, dead_set, survi
 from ..device import resolve_device
 from ..runs import channel_record, load_run
 from ..tasks import source_localization as sl
+from ..tasks.own_data import load_own_data
 from .predict import predict, prediction_entropy
 from .registry import task_class
 from .seeded import make_generator
@@ -56,7 +57,7 @@ def evaluate_dead_nodes(
     4)``), so the healthy row equals the run's ``test_accuracy``.
 
     Args:
-        run_dir: a source-localization run directory (``train``'s output).
+        run_dir: a source-localization run or an own-data classification run (``train``'s output).
         fractions: fractions of dead nodes, each in [0, 1) (0: the healthy network).
         n_sets: random dead sets per fraction > 0 (fraction 0 has one, the empty set).
         seed: seed of the dead sets (the channel draws are the run's test draws).
@@ -73,12 +74,9 @@ def evaluate_dead_nodes(
     for fraction in fractions:
         check_fraction(fraction)  # before any loading
     run_cfg, c, model = load_run(run_dir)
-    if run_cfg.task != "source-localization":
-        raise ConfigError(f"dead-node evaluation supports source-localization runs, {run_dir} is {run_cfg.task!r}")
+    x_test, y_test = _dead_node_test_set(run_dir, run_cfg, c.graph)
     device = resolve_device(run_cfg.train.device)
     model = model.to(device)
-    data = sl.make_data(run_cfg.data, run_cfg.seed)
-    check_graph(run_dir, data.graph, c.graph)
     n = c.graph.n_nodes
     channel = channels_for_mode(run_cfg)[1]
     tcfg = run_cfg.train
@@ -87,10 +85,8 @@ def evaluate_dead_nodes(
         """(accuracy, prediction entropy) of the surviving nodes with ``dead`` silenced."""
         gen = make_generator(device, run_cfg.seed, 4)  # the run's test draws, whatever the dead set
         mask = alive_mask(n, dead, device, model.dtype)
-        logits = predict(
-            model, c.graph, data.x_test, channel, gen, tcfg.eval_batch_size, tcfg.eval_draws == "sample", mask
-        )
-        return surviving_accuracy(logits, data.y_test, dead), prediction_entropy(surviving(logits, dead))
+        logits = predict(model, c.graph, x_test, channel, gen, tcfg.eval_batch_size, tcfg.eval_draws == "sample", mask)
+        return surviving_accuracy(logits, y_test, dead), prediction_entropy(surviving(logits, dead))
 
     rows = []
     for fraction in fractions:
@@ -123,3 +119,24 @@ def evaluate_dead_nodes(
         "test_channel": channel_record(channel),
         "rows": rows,
     }
+
+
+def _dead_node_test_set(run_dir: Path | str, run_cfg: Any, graph: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The test inputs (M, N, F) and labels ((M,) per sample or (M, N) per node) of a run the
+    dead-node evaluation scores by accuracy; ConfigError naming the run otherwise."""
+    if run_cfg.task == "source-localization":
+        data = sl.make_data(run_cfg.data, run_cfg.seed)
+        check_graph(run_dir, data.graph, graph)
+        return data.x_test, data.y_test
+    if run_cfg.task == "own-data":
+        own = load_own_data(run_cfg.data, run_cfg.seed)  # refuses a file that changed (sha256)
+        if own.kind != "classification":
+            raise ConfigError(
+                f"dead-node evaluation scores accuracy; {run_dir} is an own-data regression run (no accuracy)"
+            )
+        check_graph(run_dir, own.graph, graph)
+        return own.part("test")
+    raise ConfigError(
+        f"dead-node evaluation supports source-localization and own-data classification runs, {run_dir} is "
+        f"{run_cfg.task!r}"
+    )
