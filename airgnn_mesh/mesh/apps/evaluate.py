@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -46,13 +46,13 @@ class JudgedRun:
     outputs: np.ndarray
     centralized: np.ndarray
     correct: np.ndarray
-    verdicts: list[dict]
-    latency_s: list[float]
-    missing: set
-    wall_s: float
     base: int
     batch: int
-    weights_version: int
+    verdicts: list[dict] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+    missing: set = field(default_factory=set)
+    wall_s: float = 0.0
+    weights_version: int = 0
 
     def counts(self) -> dict:
         """Inferences per outcome: ``{"correct": k, "failed_clean": k, "wrong": k}``."""
@@ -82,6 +82,8 @@ def judge_inputs(
     (0-based) is judged."""
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
+    if window < 1:
+        raise ValueError(f"--window must be >= 1, got {window}")
     rounds = RoundLog(driver.session, driver.mesh) if rounds is None else rounds
     served = driver.pin_weights()  # the version the mesh serves now, for every batch
     weights = ckpt.weights if served is None else served
@@ -92,9 +94,7 @@ def judge_inputs(
     m = x.shape[0]
     starts = list(range(0, m, batch))
     shape = (m, int(ckpt.graph.n_nodes), int(weights.n_outputs))
-    judged = JudgedRun(
-        np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(m, dtype=bool), [], [], set(), 0.0, base, batch, 0
-    )
+    judged = JudgedRun(np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(m, dtype=bool), base, batch)
     t0 = time.perf_counter()
     jobs = ((base + j, x[s : s + batch]) for j, s in enumerate(starts))
     stream = driver.run_results(jobs, window=window, timeout_s=timeout_s)

@@ -93,15 +93,25 @@ class Mesh:
     waited for), ``driver`` (the :class:`~airgnn_mesh.mesh.transport.driver.ZenohDriver`),
     ``host`` (the processes this object started; None when attached)."""
 
-    def __init__(self, run_dir: Path, ckpt: Checkpoint, address: MeshAddress, driver: Any, rounds: Any, **kw) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        ckpt: Checkpoint,
+        address: MeshAddress,
+        driver: Any,
+        rounds: Any,
+        *,
+        seed: int,
+        n_nodes: int,
+        timeout_s: float,
+        batch: int,
+        window: int,
+    ) -> None:
         self.run_dir, self.ckpt, self.address, self.driver, self._rounds = run_dir, ckpt, address, driver, rounds
-        self.seed: int = kw["seed"]
-        self.n_nodes: int = kw["n_nodes"]
-        self.timeout_s: float = kw["timeout_s"]
-        self.batch: int = kw["batch"]
-        self.window: int = kw["window"]
+        self.seed, self.n_nodes, self.timeout_s = int(seed), int(n_nodes), float(timeout_s)
+        self.batch, self.window = int(batch), int(window)  # the defaults of infer
         self.channel = run_test_channel(ckpt)
-        self.host: Any = None
+        self.host: Any = None  # the HostMesh of start (None when attached)
         self._next_inference = 0  # above every id this object used (the mesh's own count is asked too)
 
     # ---- opening ------------------------------------------------------------------------------
@@ -147,11 +157,11 @@ class Mesh:
                 address,
                 driver,
                 rounds,
-                seed=int(seed),
+                seed=seed,
                 n_nodes=n_nodes,
-                timeout_s=float(timeout_s),
-                batch=int(batch),
-                window=int(window),
+                timeout_s=timeout_s,
+                batch=batch,
+                window=window,
             )
 
     @classmethod
