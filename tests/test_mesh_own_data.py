@@ -177,3 +177,21 @@ def test_evaluate_dead_nodes_of_own_data_runs(tmp_path, capsys):
     assert main(["evaluate-dead-nodes", "--run", str(reg)]) == 2
     err = capsys.readouterr().err
     assert "own-data regression run (no accuracy)" in err and err.count("\n") == 1
+
+
+def test_a_flocking_run_has_no_test_set_for_mesh_infer_but_takes_inputs(tmp_path, capsys):
+    small = ["--set", "data.n_robots=6", "--set", "data.n_steps=5", "--set", "data.n_train=2", "--set",
+             "data.n_val=1", "--set", "data.n_test=1", "--set", "data.eval_trajectories=1", "--set",
+             "model.hidden=[4]", "--set", "model.n_shifts=1", "--set", "train.epochs=1"]  # fmt: skip
+    run = tmp_path / "run"
+    assert main(["train", "--task", "flocking", "--mode", "ideal", *small, "--out", str(run), "--quiet"]) == 0
+    capsys.readouterr()
+    write_state(run, {"endpoint": "tcp/127.0.0.1:9", "mesh": "none"})
+    assert main(["mesh", "infer", "--run", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "runs the test set of source-localization and own-data runs, the run is 'flocking'" in err
+    assert "--inputs X.npy" in err and err.count("\n") == 1
+    ckpt = load_checkpoint(run)
+    np.save(tmp_path / "x.npy", np.zeros((2, ckpt.graph.n_nodes, ckpt.weights.n_inputs)))
+    assert main(["mesh", "infer", "--run", str(run), "--inputs", str(tmp_path / "x.npy")]) == 2
+    assert "cannot open a Zenoh session to tcp/127.0.0.1:9" in capsys.readouterr().err  # past the checks

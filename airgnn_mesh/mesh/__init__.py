@@ -6,8 +6,9 @@
   the weights codec, client and service, the observer of ``mesh status`` (no torch).
 * ``deploy``: running a mesh on a host -- spawning, pacing and supervising its processes,
   the run's state file, certificates and access control (no torch).
-* ``apps``: what runs on the mesh -- test sets judged against the centralized reference,
-  closed-loop flocking, the demos, ``bench mesh``, ``train --publish-to`` (torch allowed).
+* ``apps``: what runs on the mesh -- test sets and own inputs judged against the centralized
+  reference, the Python API (``airgnn_mesh.Mesh``), closed-loop flocking, the demos,
+  ``bench mesh``, ``train --publish-to`` (torch allowed).
 
 Importing this package imports nothing heavy; the node agent imports only ``core`` and
 ``transport`` modules.
