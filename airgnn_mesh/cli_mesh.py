@@ -32,6 +32,7 @@ from .mesh.deploy.launch import stop_on_signals
 from .mesh.deploy.procs import ROLES, endpoint_port
 from .mesh.deploy.supervise import HostMesh, plan_host, supervise
 from .mesh.transport.driver import MeshNodeError, MeshTimeoutError
+from .mesh.transport.entry import node_ids_arg
 from .mesh.transport.run_state import find_mesh
 from .mesh.transport.serve_weights import serving
 from .mesh.transport.status import observe, status_table
@@ -95,21 +96,6 @@ def roles_arg(text: str) -> tuple:
     if not roles or any(r not in ROLES for r in roles):
         raise argparse.ArgumentTypeError(f"must be a comma list of {', '.join(ROLES)}, got {text!r}")
     return roles
-
-
-def node_ids_arg(text: str) -> tuple:
-    """An argparse type: ``0-5``, ``0,2,7``, ``0-3,8-11`` -> node ids (sorted, unique)."""
-    ids: set = set()
-    try:
-        for part in text.split(","):
-            lo, _, hi = part.strip().partition("-")
-            a, b = int(lo), int(hi) if hi else int(lo)
-            if a < 0 or b < a:
-                raise ValueError
-            ids.update(range(a, b + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must look like 0-5 or 0,2,7, got {text!r}") from None
-    return tuple(sorted(ids))
 
 
 # ---- helpers --------------------------------------------------------------------------------
@@ -176,6 +162,7 @@ def cmd_mesh_up(args: Any) -> int:
         connect=args.connect,
         secure_ca=args.secure,
         certs=args.certs,
+        nodes_per_process=args.nodes_per_process,
     )
     code = 0
     with stop_on_signals() as stop:
@@ -200,16 +187,18 @@ def cmd_mesh_up(args: Any) -> int:
 def _print_ready(host: HostMesh) -> None:
     spec = host.spec
     how = " over mutual TLS with access control" if spec.secure_dir is not None else ""
+    n_procs = len(host.procs.node_processes())
+    hosts = f" in {n_procs} processes" if n_procs != len(spec.nodes()) else ""
     if set(ROLES) <= set(spec.roles):
         print(
-            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(spec.nodes())} node agents, channel emulator "
-            f"(router) and weights service{how}; listening on {spec.endpoint}",
+            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(spec.nodes())} node agents{hosts}, channel "
+            f"emulator (router) and weights service{how}; listening on {spec.endpoint}",
             flush=True,
         )
         return
     ids = spec.nodes()
     part = [r for r in ("emulator", "weights") if r in spec.roles]
-    part += [f"{len(ids)} node agents ({host.node_ids_text})"] if ids else []
+    part += [f"{len(ids)} node agents ({host.node_ids_text}){hosts}"] if ids else []
     where = f"listening on {spec.listen_endpoint}" if "emulator" in spec.roles else f"router {spec.endpoint}"
     print(
         f"mesh '{spec.mesh}' part ready in {host.ready_s:.1f} s on this host: {', '.join(part)}{how}; {where}",
@@ -382,6 +371,13 @@ def _register_mesh_up(msub: Any) -> None:
     p.add_argument("--rx-timeout", type=float, default=5.0, help="a node's wait for one round, s (default 5)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="wait for readiness, s (default 60)")
     p.add_argument("--restart-crashed", action="store_true", help="restart node agents that die")
+    p.add_argument(
+        "--nodes-per-process",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="node hosts: up to K node agents per process on one Zenoh session (default 1: one process per node)",
+    )
     p.add_argument(
         "--lease-ms",
         type=lease_ms_arg,

@@ -142,7 +142,7 @@ def test_pinned_version_waits_for_new_weights_then_runs_it():
 
 
 # ---- end to end -------------------------------------------------------------------------------
-def _chaos(nodes: int, inferences: int, timeout: int) -> dict:
+def _chaos(nodes: int, inferences: int, timeout: int, extra: tuple = ()) -> dict:
     proc = subprocess.run(
         [
             sys.executable,
@@ -154,6 +154,7 @@ def _chaos(nodes: int, inferences: int, timeout: int) -> dict:
             "--inferences",
             str(inferences),
             "--json",
+            *extra,
         ],
         capture_output=True,
         text=True,
@@ -199,6 +200,22 @@ def _check_report(rep: dict, nodes: int) -> None:
 @pytest.mark.faults
 def test_chaos_12_nodes_no_wrong_no_hung():
     _check_report(_chaos(12, 6, timeout=400), 12)
+
+
+@pytest.mark.mesh
+@pytest.mark.faults
+def test_chaos_on_node_hosts_hits_whole_hosts_no_wrong_no_hung():
+    """With 3 node hosts of 4 nodes, a fault aimed at a node hits its host: the kill and the
+    SIGSTOP take 4 nodes each, the faulty node runs alone while its host's 3 others go on."""
+    rep = _chaos(12, 6, timeout=400, extra=("--nodes-per-process", "4"))
+    _check_report(rep, 12)
+    sc = rep["scenarios"]
+    kill = sc["kill9-nodes"]["notes"]
+    assert len(kill["victims"]) == 4 * len(kill["victim_processes"]) and kill["victim_processes"][0].startswith(
+        "nodes-"
+    )
+    assert sc["sigstop-node"]["notes"]["victim_process"].startswith("nodes-")
+    assert sum(sc["hostile-frames"]["notes"]["faulty_node_injected"].values()) > 0
 
 
 @pytest.mark.mesh

@@ -24,6 +24,13 @@ def register(sub: Any) -> None:
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma list of: {', '.join(SCENARIOS)}")
     p.add_argument("--batch", type=int, default=1, help="samples per inference")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault schedule and the inputs")
+    p.add_argument(
+        "--nodes-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="node hosts of up to K nodes per process (a fault aimed at a node then hits its host; default 1)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_chaos)
 
@@ -43,6 +50,8 @@ def cmd_chaos(args: Any) -> int:
         raise ValueError(f"--inferences must be >= 6, got {args.inferences}")
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
+    if args.nodes_per_process < 1:
+        raise ValueError(f"--nodes-per-process must be >= 1, got {args.nodes_per_process}")
     with tempfile.TemporaryDirectory(prefix="airgnn-chaos-") as tmp:
         if args.run is None:
             if not 2 <= args.nodes <= 1000:
@@ -56,7 +65,13 @@ def cmd_chaos(args: Any) -> int:
             args.nodes = n_graph
         log = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
         with ChaosMesh(
-            run_dir, args.nodes, batch=args.batch, seed=args.seed, log_dir=Path(tmp) / "logs", work_dir=Path(tmp)
+            run_dir,
+            args.nodes,
+            batch=args.batch,
+            seed=args.seed,
+            log_dir=Path(tmp) / "logs",
+            work_dir=Path(tmp),
+            nodes_per_process=args.nodes_per_process,
         ) as cm:  # nothing is written into a --run directory
             log(
                 f"chaos: {args.nodes}-node mesh ready in {cm.ready_s:.1f} s; {len(names)} scenarios x "
@@ -71,6 +86,7 @@ def cmd_chaos(args: Any) -> int:
         "inferences_per_scenario": args.inferences,
         "batch": args.batch,
         "seed": args.seed,
+        "nodes_per_process": args.nodes_per_process,
         "scenarios": scenarios,
         "total": total,
         "scenario_errors": errors,

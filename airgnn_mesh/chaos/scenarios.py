@@ -87,6 +87,7 @@ class ChaosMesh:
         seed: int = 0,
         log_dir: Path | None = None,
         work_dir: Path | None = None,
+        nodes_per_process: int = 1,
     ) -> None:
 
         self.ckpt = load_checkpoint(run_dir)
@@ -102,6 +103,7 @@ class ChaosMesh:
             lease_ms=lease_ms,
             log_dir=log_dir,
             weights_state_dir=Path(work_dir or Path(run_dir) / "mesh") / f"weights-{mesh}",
+            nodes_per_process=nodes_per_process,
         )
         self.rng = random.Random(seed)
         self.np_rng = np.random.default_rng(seed)
@@ -188,6 +190,11 @@ class ChaosMesh:
     def alive_nodes(self) -> set:
         return self.driver.alive_nodes()
 
+    def host(self, node: int) -> str:
+        """The process that runs node ``node`` (``node-<i>``, or its node host ``nodes-<a>-<b>``):
+        a fault aimed at a node hits its whole host."""
+        return self.procs.process_of(node)
+
     def signal(self, name: str, sig: int) -> None:
         os.kill(self.procs.procs[name].pid, sig)
 
@@ -204,19 +211,22 @@ def baseline(cm: ChaosMesh, n: int, t: Tally) -> Tally:
 
 
 def kill9_nodes(cm: ChaosMesh, n: int, t: Tally) -> Tally:
-    """kill -9 of 10% of the node agents, inferences go on without them, then they restart;
+    """kill -9 of 10% of the node agents (with node hosts: of the hosts of 10% of the nodes, so
+    every node of those hosts), inferences go on without them, then they restart;
     ``rejoin_s``: restart -> its liveliness token back (weights fetched), per node (max)."""
-    victims = sorted(cm.rng.sample(range(cm.n), max(1, cm.n // 10)))
+    hosts = sorted({cm.host(v) for v in cm.rng.sample(range(cm.n), max(1, cm.n // 10))})
+    victims = sorted(i for h in hosts for i in cm.procs.nodes_of(h))
     t.notes["victims"] = victims
+    t.notes["victim_processes"] = hosts
     cm.run(t, n // 3)
-    for v in victims:
-        cm.kill(f"node-{v}")
+    for h in hosts:
+        cm.kill(h)
     cm.wait_for(lambda: not (cm.alive_nodes() & set(victims)), 10, "the killed nodes' tokens to vanish")
     cm.run(t, n // 3)
     starts = {}
-    for v in victims:
-        cm.procs.restart(f"node-{v}")
-        starts[v] = time.monotonic()
+    for h in hosts:
+        cm.procs.restart(h)
+        starts.update({v: time.monotonic() for v in cm.procs.nodes_of(h)})
     back: dict = {}
 
     def rejoined() -> bool:
@@ -241,13 +251,16 @@ def kill9_nodes(cm: ChaosMesh, n: int, t: Tally) -> Tally:
 
 
 def sigstop_node(cm: ChaosMesh, n: int, t: Tally) -> Tally:
-    """SIGSTOP of a node (hung), inferences go on, SIGCONT. ``detected_s``: stop -> first
-    inference that completes without it; ``token_dropped_s``: stop -> its lease expired."""
+    """SIGSTOP of a node (hung; with node hosts, its host), inferences go on, SIGCONT.
+    ``detected_s``: stop -> first inference that completes without it; ``token_dropped_s``:
+    stop -> its lease expired."""
     victim = cm.rng.randrange(cm.n)
+    host = cm.host(victim)
     t.notes["victim"] = victim
+    t.notes["victim_process"] = host
     cm.run(t, n // 3)
     t0 = time.monotonic()
-    cm.signal(f"node-{victim}", signal.SIGSTOP)
+    cm.signal(host, signal.SIGSTOP)
     try:
         first = cm.infer(t)
         t.notes["detected_s"] = round(time.monotonic() - t0, 3)
@@ -259,7 +272,7 @@ def sigstop_node(cm: ChaosMesh, n: int, t: Tally) -> Tally:
         except TimeoutError as exc:
             t.notes["token_dropped_s"] = str(exc)
     finally:
-        cm.signal(f"node-{victim}", signal.SIGCONT)
+        cm.signal(host, signal.SIGCONT)
     try:
         t.notes["rejoin_after_cont_s"] = round(
             cm.wait_for(lambda: victim in cm.alive_nodes(), 20, "the resumed node's token"), 3
@@ -277,9 +290,11 @@ def hostile_frames(cm: ChaosMesh, n: int, t: Tally) -> Tally:
 
     faulty = cm.rng.randrange(cm.n)
     cm.spec.inject[faulty] = NODE_FAULTS.format(seed=cm.rng.randrange(1 << 16))
-    cm.kill(f"node-{faulty}")
-    cm.procs.restart(f"node-{faulty}")
-    cm.wait_for(lambda: faulty in cm.alive_nodes(), 30, "the faulty node to join")
+    host = cm.host(faulty)
+    cm.kill(host)
+    split = _split_off(cm, host, faulty)  # with node hosts: the faulty node runs alone, its host goes on
+    back = {i for name in split for i in cm.procs.nodes_of(name)}
+    cm.wait_for(lambda: back <= cm.alive_nodes(), 30, "the faulty node to join")
     actor = HostileActor(
         cm.session, cm.mesh, late_s=cm.spec.deadline_ms / 1000.0 + 0.2, seed=cm.rng.randrange(1 << 16)
     ).start()
@@ -292,10 +307,18 @@ def hostile_frames(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     t.notes["faulty_node"] = faulty
     t.notes["faulty_node_injected"] = cm.node_stats().get(faulty, {}).get("injected")
     cm.spec.inject.pop(faulty)
-    cm.kill(f"node-{faulty}")
-    cm.procs.restart(f"node-{faulty}")
-    cm.wait_for(lambda: faulty in cm.alive_nodes(), 30, "the repaired node to join")
+    for name in split:
+        cm.kill(name)
+    rejoined = cm.procs.respawn_nodes(split, [tuple(sorted(i for name in split for i in cm.procs.nodes_of(name)))])
+    cm.wait_for(lambda: set(cm.procs.nodes_of(rejoined[0])) <= cm.alive_nodes(), 30, "the repaired node to join")
     return t
+
+
+def _split_off(cm: ChaosMesh, host: str, node: int) -> list[str]:
+    """Respawn the killed process ``host`` as ``node`` alone plus the rest of its nodes (if any);
+    the new process names."""
+    rest = tuple(i for i in cm.procs.nodes_of(host) if i != node)
+    return cm.procs.respawn_nodes([host], [rest, (node,)] if rest else [(node,)])
 
 
 def weights_update(cm: ChaosMesh, n: int, t: Tally) -> Tally:
@@ -364,8 +387,8 @@ def weights_service_restart(cm: ChaosMesh, n: int, t: Tally) -> Tally:
     before = current_version(cm.session, cm.mesh)
     cm.kill("weights")
     late = cm.rng.randrange(cm.n)
-    cm.kill(f"node-{late}")
-    cm.procs.restart(f"node-{late}")
+    cm.kill(cm.host(late))  # with node hosts: its whole host
+    cm.procs.restart(cm.host(late))
     cm.run(t, n // 2)  # the mesh serves on without its weights service
     t.notes["late_node_alive_while_service_down"] = late in cm.alive_nodes()  # expected False: no weights
     cm.procs.restart("weights")

@@ -23,6 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..transport.entry import format_node_ids
+
 ROLES = ("emulator", "weights", "nodes")  # the parts of a mesh one host may run (MeshSpec.roles)
 
 
@@ -93,6 +95,8 @@ class MeshSpec:
     node_ids: tuple | None = None  # node agents to run (None: 0 .. n_nodes-1)
     listen: str | None = None  # the router's listen endpoint (None: <tcp|tls>/127.0.0.1:<port>)
     connect: str | None = None  # the endpoint clients dial (None: the listen endpoint, 0.0.0.0 -> 127.0.0.1)
+    # node hosts: up to this many node agents per process, one Zenoh session (1: one process per node)
+    nodes_per_process: int = 1
 
     @property
     def scheme(self) -> str:
@@ -123,9 +127,29 @@ class MeshSpec:
             return []
         return list(range(self.n_nodes)) if self.node_ids is None else [int(i) for i in self.node_ids]
 
+    def node_processes(self) -> dict[str, tuple[int, ...]]:
+        """The node-agent processes this spec runs, in start order: name -> its node ids.
+
+        One process per node (``node-<i>``) with ``nodes_per_process`` 1; else consecutive blocks
+        of :meth:`nodes` of up to that many (``nodes-<first>-<last>``; a block of one is
+        ``node-<i>``). A node with injected faults (``inject``) always runs alone: a fault that
+        delays its puts must not hold up the other nodes of a host."""
+        k = int(self.nodes_per_process)
+        if k < 1:
+            raise ValueError(f"--nodes-per-process must be >= 1, got {k}")
+        plain = [i for i in self.nodes() if i not in self.inject]
+        blocks = [tuple(plain[a : a + k]) for a in range(0, len(plain), k)]
+        blocks += [(i,) for i in self.nodes() if i in self.inject]
+        return {node_process_name(b): b for b in blocks}
+
     def zenoh_config(self, identity: str) -> Path | None:
         """The secure config file of ``identity`` (emulator, weights, driver, node-<i>), or None."""
         return None if self.secure_dir is None else Path(self.secure_dir) / f"{identity}.json5"
+
+
+def node_process_name(ids: tuple[int, ...]) -> str:
+    """``node-<i>`` for one node, ``nodes-<first>-<last>`` for a node host."""
+    return f"node-{ids[0]}" if len(ids) == 1 else f"nodes-{ids[0]}-{ids[-1]}"
 
 
 @dataclass
@@ -136,6 +160,7 @@ class MeshProcesses:
     procs: dict = field(default_factory=dict)  # name -> Popen
     pgid: int | None = None
     restarts: int = 0
+    _groups: dict | None = field(default=None, repr=False)  # node-agent process name -> node ids
 
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         log_dir = self.spec.log_dir or (Path(self.spec.run_dir) / "mesh" / "logs")
@@ -168,23 +193,37 @@ class MeshProcesses:
             + ([] if conf is None else ["--zenoh-config", str(conf)])
         )
 
-    def node_args(self, i: int) -> list[str]:
+    def node_args(self, ids: int | tuple[int, ...]) -> list[str]:
+        """The command line of the node agent of node ``ids`` (an int), or of the node host of
+        the node ids ``ids`` (a tuple)."""
         s = self.spec
+        ids = (ids,) if isinstance(ids, int) else tuple(ids)
+        single = len(ids) == 1
+        which = ["--node", str(ids[0])] if single else ["--node-ids", format_node_ids(ids)]
+        injected = single and ids[0] in s.inject
         return (
-            [
-                "airgnn_mesh.chaos.faulty_node" if i in s.inject else "node_agent",
-                "--mesh",
-                s.mesh,
-                "--node",
-                str(i),
-                "--connect",
-                s.endpoint,
-                "--rx-timeout",
-                str(s.rx_timeout_s),
-            ]
-            + self._common_args(f"node-{i}")
-            + (["--inject", s.inject[i]] if i in s.inject else [])
+            ["airgnn_mesh.chaos.faulty_node" if injected else "node_agent", "--mesh", s.mesh, *which]
+            + ["--connect", s.endpoint, "--rx-timeout", str(s.rx_timeout_s)]
+            + self._common_args(f"node-{ids[0]}" if single else None)
+            + (["--inject", s.inject[ids[0]]] if injected else [])
         )
+
+    def node_processes(self) -> dict[str, tuple[int, ...]]:
+        """name -> node ids of every node-agent process of the spec (:meth:`MeshSpec.node_processes`)."""
+        if self._groups is None:
+            self._groups = self.spec.node_processes()
+        return self._groups
+
+    def process_of(self, node: int) -> str:
+        """The name of the process that runs node ``node`` (KeyError if none here does)."""
+        for name, ids in self.node_processes().items():
+            if node in ids:
+                return name
+        raise KeyError(f"no process of this mesh runs node {node}")
+
+    def nodes_of(self, name: str) -> tuple[int, ...]:
+        """The node ids process ``name`` runs (empty for the emulator and the weights service)."""
+        return self.node_processes().get(name, ())
 
     def emulator_args(self) -> list[str]:
         s = self.spec
@@ -226,15 +265,18 @@ class MeshProcesses:
             return self.emulator_args()
         if name == "weights":
             return self.weights_args()
-        if name.startswith("node-") and name[5:].isdigit():
+        if name in self.node_processes():
+            return self.node_args(self.node_processes()[name])
+        if name.startswith("node-") and name[5:].isdigit():  # a faulty node spawned alone after start
             return self.node_args(int(name[5:]))
         raise ValueError(f"no mesh process is called {name!r}")
 
     def start(self, timeout_s: float = 30.0, node_gate: Callable[[int], None] | None = None) -> MeshProcesses:
         """Spawn everything; on any failure stop what was already spawned, then re-raise.
 
-        ``node_gate(k)``, if given, is called before the k-th node agent (0-based) is spawned,
-        after the emulator and the weights service: it may block to pace the start-up."""
+        ``node_gate(k, spawned)``, if given, is called before the k-th node-agent process
+        (0-based) is spawned, after the emulator and the weights service, with the number of
+        node agents in the processes spawned before it: it may block to pace the start-up."""
         try:
             return self._start(timeout_s, node_gate)
         except BaseException:
@@ -252,10 +294,17 @@ class MeshProcesses:
             s.port = free_port()
         if "emulator" not in s.roles and not (s.connect or s.listen or s.port):
             raise ValueError("a host without the emulator needs the router's endpoint (--connect)")
+        self._groups = None  # the node blocks of the spec as it is now
+        groups = self.node_processes()
+        if s.secure_dir is not None and any(len(ids) > 1 for ids in groups.values()):
+            raise ValueError(
+                "--nodes-per-process > 1 does not combine with --secure/--certs: the access list "
+                "gives every node its own certificate and session"
+            )
         names = (
             (["emulator"] if "emulator" in s.roles else [])
             + (["weights"] if "weights" in s.roles else [])
-            + [f"node-{i}" for i in s.nodes()]
+            + list(groups)
         )
         ensure_bytecode()
         for name in names:
@@ -269,10 +318,12 @@ class MeshProcesses:
             wait_listening(s.port, timeout_s, self.procs["emulator"], s.listen_host)
         if "weights" in s.roles:
             self._spawn("weights", self.weights_args())
-        for k, i in enumerate(s.nodes()):
+        spawned = 0  # node agents in the processes spawned so far
+        for k, (name, ids) in enumerate(groups.items()):
             if node_gate is not None:
-                node_gate(k)
-            self._spawn(f"node-{i}", self.node_args(i))
+                node_gate(k, spawned)
+            self._spawn(name, self.node_args(ids))
+            spawned += len(ids)
         return self
 
     def restart(self, name: str, timeout_s: float = 30.0) -> subprocess.Popen:
@@ -287,6 +338,28 @@ class MeshProcesses:
             wait_listening(self.spec.port, timeout_s, p, self.spec.listen_host)
         return p
 
+    def respawn_nodes(self, old: list[str], groups: list[tuple[int, ...]]) -> list[str]:
+        """Replace the node-agent processes ``old`` (gone already: RuntimeError otherwise) by one
+        process per node block of ``groups`` (together the same nodes), spawned now; returns
+        their names. A host split so that one of its nodes can run alone, and joined again."""
+        nodes = sorted(i for name in old for i in self.nodes_of(name))
+        if sorted(i for g in groups for i in g) != nodes:
+            raise ValueError(f"the blocks {groups} are not the nodes {nodes} of {old}")
+        for name in old:
+            p = self.procs.get(name)
+            if p is not None and p.poll() is None:
+                raise RuntimeError(f"{name} (pid {p.pid}) is still running")
+            self.procs.pop(name, None)
+            self.node_processes().pop(name)
+        names = []
+        for ids in groups:
+            name = node_process_name(tuple(ids))
+            self.node_processes()[name] = tuple(ids)
+            self._spawn(name, self.node_args(tuple(ids)))
+            self.restarts += 1
+            names.append(name)
+        return names
+
     def pids(self) -> dict[str, int]:
         return {n: p.pid for n, p in self.procs.items()}
 
@@ -297,7 +370,7 @@ class MeshProcesses:
         """Respawn every node agent that exited; returns their names."""
         out = []
         for name in self.dead():
-            if name.startswith("node-"):
+            if name.startswith(("node-", "nodes-")):
                 self.restart(name)
                 out.append(name)
         return out

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ...checkpoint import load_checkpoint
+from ..transport.entry import format_node_ids
 from ..transport.run_state import state_path, write_state
 from ..transport.runinfo import channel_seed
 from . import secure
@@ -47,6 +48,7 @@ def plan_host(
     connect: str | None = None,
     secure_ca: bool = False,
     certs: str | None = None,
+    nodes_per_process: int = 1,
 ) -> MeshSpec:
     """This host's part of the mesh of ``run_dir``: ``n_nodes`` node agents in the mesh (default
     every node of the checkpoint's graph), of which this host runs ``node_ids`` (default all)
@@ -59,7 +61,12 @@ def plan_host(
         raise ValueError(f"--nodes must be in 1..{ckpt.graph.n_nodes} (the checkpoint's graph), got {n_mesh}")
     ids = list(node_ids) if node_ids else list(range(n_mesh))
     if ids[-1] >= n_mesh:
-        raise ValueError(f"--node-ids must be in 0..{n_mesh - 1}, got {_format_ids(ids)}")
+        raise ValueError(f"--node-ids must be in 0..{n_mesh - 1}, got {format_node_ids(ids)}")
+    if nodes_per_process > 1 and (secure_ca or certs):
+        raise ValueError(
+            "--nodes-per-process > 1 does not combine with --secure/--certs: the access list gives every "
+            "node its own certificate and session"
+        )
     port = endpoint_port(listen) if listen else (port or (free_port() if "emulator" in roles else 0))
     secure_dir = None
     if secure_ca or certs:
@@ -85,6 +92,7 @@ def plan_host(
         node_ids=tuple(ids),
         listen=listen,
         connect=connect,
+        nodes_per_process=nodes_per_process,
     )
 
 
@@ -113,13 +121,6 @@ def _write_secure_configs(
     return out
 
 
-def _format_ids(ids: list) -> str:
-    """``[0, 1, 2, 3]`` -> ``"0-3"``; ids that are not one range: comma-separated."""
-    if ids and ids == list(range(ids[0], ids[-1] + 1)):
-        return f"{ids[0]}-{ids[-1]}"
-    return ",".join(map(str, ids))
-
-
 @dataclass
 class HostMesh:
     """This host's running part of a mesh (what :func:`supervise` yields)."""
@@ -141,7 +142,7 @@ class HostMesh:
     @property
     def node_ids_text(self) -> str:
         """The node agents this host runs, e.g. ``0-5`` or ``0,2,4``."""
-        return _format_ids(self.spec.nodes())
+        return format_node_ids(self.spec.nodes())
 
     def watch(self, stop: threading.Event, restart_crashed: bool = False) -> Iterator[tuple[str, list[str]]]:
         """Watch the children until ``stop`` is set; yields what happened, as it happens:
