@@ -32,7 +32,7 @@ from .mesh.deploy.launch import stop_on_signals
 from .mesh.deploy.procs import ROLES, endpoint_port
 from .mesh.deploy.supervise import HostMesh, plan_host, supervise
 from .mesh.transport.driver import MeshNodeError, MeshTimeoutError
-from .mesh.transport.entry import node_ids_arg
+from .mesh.transport.entry import format_node_ids, node_ids_arg
 from .mesh.transport.run_state import find_mesh
 from .mesh.transport.serve_weights import serving
 from .mesh.transport.status import observe, status_table
@@ -137,6 +137,12 @@ def _check_up_flags(args: Any) -> None:
         raise ValueError("--listen is the router's endpoint: only with the emulator role")
     if "emulator" not in args.roles and not args.connect:
         raise ValueError("without the emulator role, --connect must name the router's endpoint")
+    if args.shard is not None and args.emulators == 1:
+        raise ValueError("--shard picks shards of a sharded emulator: it needs --emulators > 1")
+    if args.peer and ("emulator" not in args.roles or args.emulators == 1):
+        raise ValueError(
+            "--peer links this host's emulator shards to others: it needs the emulator role and --emulators > 1"
+        )
     if args.secure and set(args.roles) != set(ROLES):
         raise ValueError(
             "--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
@@ -163,6 +169,9 @@ def cmd_mesh_up(args: Any) -> int:
         secure_ca=args.secure,
         certs=args.certs,
         nodes_per_process=args.nodes_per_process,
+        emulators=args.emulators,
+        shards=args.shard,
+        peers=tuple(args.peer),
     )
     code = 0
     with stop_on_signals() as stop:
@@ -188,16 +197,21 @@ def _print_ready(host: HostMesh) -> None:
     spec = host.spec
     how = " over mutual TLS with access control" if spec.secure_dir is not None else ""
     n_procs = len(host.procs.node_processes())
-    hosts = f" in {n_procs} processes" if n_procs != len(spec.nodes()) else ""
-    if set(ROLES) <= set(spec.roles):
+    ids = [i for ids in host.procs.node_processes().values() for i in ids]
+    hosts = f" in {n_procs} processes" if n_procs != len(ids) else ""
+    shards = spec.local_shards()
+    emulator = "channel emulator (router)"
+    if spec.emulators > 1:
+        mine = "" if len(shards) == spec.emulators else f" {format_node_ids(shards)} of"
+        emulator = f"channel emulator shards{mine} {spec.emulators} (a router each)"
+    if set(ROLES) <= set(spec.roles) and len(shards) == spec.emulators:
         print(
-            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(spec.nodes())} node agents{hosts}, channel "
-            f"emulator (router) and weights service{how}; listening on {spec.endpoint}",
+            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(ids)} node agents{hosts}, {emulator} "
+            f"and weights service{how}; listening on {spec.endpoint}",
             flush=True,
         )
         return
-    ids = spec.nodes()
-    part = [r for r in ("emulator", "weights") if r in spec.roles]
+    part = [emulator if r == "emulator" else r for r in ("emulator", "weights") if r in spec.roles]
     part += [f"{len(ids)} node agents ({host.node_ids_text}){hosts}"] if ids else []
     where = f"listening on {spec.listen_endpoint}" if "emulator" in spec.roles else f"router {spec.endpoint}"
     print(
@@ -377,6 +391,29 @@ def _register_mesh_up(msub: Any) -> None:
         default=1,
         metavar="K",
         help="node hosts: up to K node agents per process on one Zenoh session (default 1: one process per node)",
+    )
+    p.add_argument(
+        "--emulators",
+        type=at_least(1),
+        default=1,
+        metavar="E",
+        help="sharded channel emulation: E emulator processes, each owning a part of the nodes and the router "
+        "they dial (default 1)",
+    )
+    p.add_argument(
+        "--shard",
+        type=node_ids_arg,
+        default=None,
+        metavar="S",
+        help="multi-host with --emulators: the shards (e.g. 1 or 0-1) whose emulator and node agents this host runs",
+    )
+    p.add_argument(
+        "--peer",
+        type=endpoint_of("tcp", "tls"),
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="multi-host with --emulators: the router of a shard on another host to link to (repeatable)",
     )
     p.add_argument(
         "--lease-ms",

@@ -6,6 +6,12 @@ subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a p
 acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
 queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
+A shard (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`, ``--shard S --shards E``)
+subscribes to ``tx/<i>`` of the nodes it owns only (one subscriber per node) and to
+``shard/*`` (its peers' bundles), publishes its own bundles on ``shard/<S>``, watches
+``alive/emulator/*`` (a peer's DELETE: its bundles are not waited for), and answers as
+``stats/emulator/<S>`` with ``alive/emulator/<S>``.
+
 The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
 events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
 the time, publishes). The core arrives configured from the entry point: its round reports on,
@@ -27,6 +33,7 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.core.emulation import EmulatorCore
+from airgnn_mesh.mesh.core.sharding import ShardCore
 
 MAX_BURST = 100_000  # events handled before the deadlines are looked at again
 
@@ -38,21 +45,36 @@ class EmulatorService:
         if not core.report_rounds:
             raise ValueError("the emulator service publishes round reports: make the core with report_rounds=True")
         self.session, self.mesh, self.core = session, mesh, core
+        self.sharded = isinstance(core, ShardCore)
+        self.ident = core.shard
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.counters = {"decode_rejected": 0, "topology_rejected": 0}
         self.tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
         self.rx_pubs: dict[int, Any] = {}
         self._alive_prefix = wire.alive_key(mesh, "node", "")
+        self._peer_prefix = wire.alive_key(mesh, "emulator", "")
+        tx_keys = [wire.key(mesh, "tx", i) for i in sorted(core.owned)] if self.sharded else [wire.key(mesh, "tx", "*")]
         self._declared = [  # referenced until close: a dropped declaration stops delivering
-            session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx),
+            *(session.declare_subscriber(k, self._on_tx) for k in tx_keys),
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
-            session.declare_queryable(wire.key(mesh, "stats/emulator", 0), self._on_stats, complete=True),
+            session.declare_queryable(wire.key(mesh, "stats/emulator", self.ident), self._on_stats, complete=True),
         ]
         self.rounds_pub = session.declare_publisher(
             wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self.bundle_pub = None
+        if self.sharded:
+            self._declared += [
+                session.declare_subscriber(wire.key(mesh, "shard", "*"), self._on_bundle),
+                session.liveliness().declare_subscriber(
+                    wire.alive_key(mesh, "emulator", "*"), self._on_peer, history=True
+                ),
+            ]
+            self.bundle_pub = session.declare_publisher(
+                wire.key(mesh, "shard", self.ident), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
 
     # ---- callbacks: enqueue only (stats replies from a snapshot of the counters) ------------
     def _on_tx(self, sample: Any) -> None:
@@ -63,6 +85,12 @@ class EmulatorService:
 
     def _on_alive(self, sample: Any) -> None:
         self.q.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _on_bundle(self, sample: Any) -> None:
+        self.q.put(("shard", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_peer(self, sample: Any) -> None:
+        self.q.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def _on_topology_query(self, query: Any) -> None:
         self.q.put(("topology-query", None, query))
@@ -78,13 +106,24 @@ class EmulatorService:
             "alive": len(core.alive),
             "open_rounds": len(core.rounds),
             "suspect": sorted(core.suspect),
+            "shard": self.ident,
+            "shards": core.n_shards if self.sharded else 1,
         }
+        if self.sharded:
+            stats.update(owned=sorted(core.owned), peers_alive=sorted(core.peers_alive))
+            stats["peer_suspect"] = sorted(core.peer_suspect)
         with query:
-            query.reply(wire.key(self.mesh, "stats/emulator", 0), msgpack.packb(stats))
+            query.reply(wire.key(self.mesh, "stats/emulator", self.ident), msgpack.packb(stats))
 
     # ---- the loop's work ------------------------------------------------------------------------
     def publish(self, frames: list) -> None:
-        """Each rx frame to its node, then the round reports (the nodes wait for the rx)."""
+        """A shard's bundles first (its peers wait for them), each rx frame to its node, then the
+        round reports (the nodes wait for the rx)."""
+        outbox = getattr(self.core, "outbox", None)
+        if outbox:
+            for b in outbox:
+                self.bundle_pub.put(wire.encode(b))
+            outbox.clear()
         for f in frames:
             pub = self.rx_pubs.get(f.node)
             if pub is None:
@@ -126,6 +165,19 @@ class EmulatorService:
             except ValueError:
                 return
             self.publish(self.core.on_alive(node, item, now))
+        elif kind == "shard":
+            try:
+                frame = wire.decode(item, expect="shard")
+                if frame.shard != wire.node_of_key(key):
+                    raise wire.FrameError("shard frame's shard differs from its key")
+            except wire.FrameError:
+                self.counters["decode_rejected"] += 1
+            else:
+                self.publish(self.core.on_bundle(frame, now))
+        elif kind == "peer":
+            tail = key[len(self._peer_prefix) :]
+            if tail.isdigit():
+                self.publish(self.core.on_peer(int(tail), item, now))
         elif kind == "topology":
             self.set_topology(item)
         elif kind == "topology-query":
@@ -140,7 +192,7 @@ class EmulatorService:
     def run(self, stop: threading.Event, parent_pid: int | None = None) -> int:
         """Serve until ``stop`` is set or the ``parent_pid`` process is gone. Returns 0."""
         gc.freeze()
-        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", 0))
+        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", self.ident))
         try:
             while not stop.is_set():
                 if parent_pid is not None and os.getppid() != parent_pid:

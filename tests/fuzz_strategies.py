@@ -103,6 +103,7 @@ def valid_raw(t: str) -> dict:
         "rx": wire.RxFrame(4, 1, 2, 3, 9, x, (0, 7)),
         "out": wire.OutFrame(4, 3, 5, x, (1,)),
         "round": wire.RoundFrame(4, 1, 2, 9, (0, 7), (3,)),
+        "shard": wire.ShardFrame(4, 1, 2, 1, 9, (0, 7), np.stack([x, -x]), (3,)),
         "topology": wire.TopologyFrame(
             2, Graph.from_edges(3, [0, 1], [1, 0], [0.5, 0.5]).to_arrays(), {"fading": "ideal", "snr_db": "inf"}, 11
         ),
@@ -185,6 +186,11 @@ def check_accepted(frame, t: str) -> None:
     if getattr(frame, "node", 0) is not None:
         assert getattr(frame, "node", 0) < wire.MAX_NODES
     values = getattr(frame, "values", None)
+    if values is not None and t == "shard":  # (n, B, F): the frames of the n senders listed
+        assert values.shape[0] == len(frame.nodes) == len(set(frame.nodes)) and all(
+            n < wire.MAX_NODES for n in frame.nodes
+        )
+        values = values.reshape(-1, values.shape[2]) if values.shape[0] else np.zeros((1, values.shape[2]))
     if values is not None:
         assert values.ndim == 2 and 1 <= values.shape[0] <= wire.MAX_BATCH and 1 <= values.shape[1] <= wire.MAX_FEATURES
         assert values.dtype.kind == "f" and np.isfinite(values).all()

@@ -24,7 +24,10 @@ Frames (shapes per node; B = samples in the frame, F = values per sample):
 * :class:`WeightsFrame` ``weights``: versioned, checksummed model weights.
 * :class:`TopologyFrame` ``topology``: versioned graph (and optionally channel and seed).
 * :class:`RoundFrame` ``rounds``: emulator -> observers, how each round closed (missing
-  senders, weights versions seen), for audits and the fault checks (``airgnn-mesh chaos``).
+  senders, weights versions seen; with emulator shards, per shard), for audits and the fault
+  checks (``airgnn-mesh chaos``).
+* :class:`ShardFrame` ``shard/<s>``: emulator shard -> the other shards, the frames its own
+  nodes sent in a round (values (n, B, F)).
 """
 
 from .arrays import pack_array, unpack_array
@@ -42,12 +45,22 @@ from .bounds import (
     FrameError,
 )
 from .codec import decode, encode, seal, unseal
-from .frames import FRAME_TYPES, InputFrame, OutFrame, RoundFrame, RxFrame, TopologyFrame, TxFrame, WeightsFrame
+from .frames import (
+    FRAME_TYPES,
+    InputFrame,
+    OutFrame,
+    RoundFrame,
+    RxFrame,
+    ShardFrame,
+    TopologyFrame,
+    TxFrame,
+    WeightsFrame,
+)
 from .keys import alive_key, key, node_of_key
 
 __all__ = [
     "FRAME_TYPES", "MAX_ARRAYS", "MAX_BATCH", "MAX_ELEMENTS", "MAX_FEATURES", "MAX_ID", "MAX_INDEX", "MAX_NODES",
     "MAX_PAYLOAD", "MAX_ROUND_VERSIONS", "WIRE_VERSION", "FrameError", "InputFrame", "OutFrame", "RoundFrame",
-    "RxFrame", "TopologyFrame", "TxFrame", "WeightsFrame", "alive_key", "decode", "encode", "key", "node_of_key",
-    "pack_array", "seal", "unpack_array", "unseal",
+    "RxFrame", "ShardFrame", "TopologyFrame", "TxFrame", "WeightsFrame", "alive_key", "decode", "encode", "key",
+    "node_of_key", "pack_array", "seal", "unpack_array", "unseal",
 ]  # fmt: skip

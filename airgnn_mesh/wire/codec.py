@@ -11,6 +11,8 @@ from .arrays import field_int, field_str, frame_values, node_list, pack_array, u
 from .bounds import (
     F8,
     MAX_ARRAYS,
+    MAX_BATCH,
+    MAX_FEATURES,
     MAX_ID,
     MAX_INDEX,
     MAX_NODES,
@@ -31,7 +33,17 @@ from .fast import (
     encode_round,
     fast_round,
 )
-from .frames import FRAME_TYPES, InputFrame, OutFrame, RoundFrame, RxFrame, TopologyFrame, TxFrame, WeightsFrame
+from .frames import (
+    FRAME_TYPES,
+    InputFrame,
+    OutFrame,
+    RoundFrame,
+    RxFrame,
+    ShardFrame,
+    TopologyFrame,
+    TxFrame,
+    WeightsFrame,
+)
 
 
 def seal(body: bytes) -> bytes:
@@ -70,7 +82,11 @@ _FIELDS = {
     },
     RoundFrame: lambda f: {
         "i": f.inference, "l": f.layer, "k": f.shift, "tv": f.topology_version, "miss": _ints(f.missing),
-        "wv": _ints(f.weights_versions),
+        "wv": _ints(f.weights_versions), **({"sh": int(f.shard)} if f.shard else {}),
+    },
+    ShardFrame: lambda f: {
+        "i": f.inference, "l": f.layer, "k": f.shift, "sh": f.shard, "tv": f.topology_version,
+        "nodes": _ints(f.nodes), "x": pack_array(f.values), "wv": _ints(f.weights_versions),
     },
     WeightsFrame: lambda f: {
         "ver": f.version, "sha": f.sha256, "hdr": f.header, "a": {k: pack_array(v) for k, v in f.arrays.items()},
@@ -179,7 +195,7 @@ def _decode_out(d: dict) -> OutFrame:
     return OutFrame(i, n, w, values, node_list(d, "miss"), err)
 
 
-def _decode_round(d: dict) -> RoundFrame:
+def _versions(d: dict) -> tuple[int, ...]:
     wv = d.get("wv", [])
     if (
         type(wv) is not list
@@ -187,8 +203,29 @@ def _decode_round(d: dict) -> RoundFrame:
         or any(type(v) is not int or not 0 <= v <= MAX_ID for v in wv)
     ):
         raise FrameError("field 'wv' must be a short list of weights versions")
+    return tuple(wv)
+
+
+def _decode_round(d: dict) -> RoundFrame:
+    wv = _versions(d)
     layer, shift = field_int(d, "l", hi=MAX_INDEX), field_int(d, "k", hi=MAX_INDEX)
-    return RoundFrame(field_int(d, "i"), layer, shift, field_int(d, "tv"), node_list(d, "miss"), tuple(wv))
+    shard = field_int(d, "sh", hi=MAX_INDEX) if "sh" in d else 0
+    return RoundFrame(field_int(d, "i"), layer, shift, field_int(d, "tv"), node_list(d, "miss"), wv, shard)
+
+
+def _decode_shard(d: dict) -> ShardFrame:
+    nodes = node_list(d, "nodes")
+    if any(a >= b for a, b in zip(nodes, nodes[1:])):
+        raise FrameError("field 'nodes' must be ascending node ids")
+    x = unpack_array(d.get("x"), "shard.x", ndim=3)
+    if x.shape[0] != len(nodes) or not (1 <= x.shape[1] <= MAX_BATCH and 1 <= x.shape[2] <= MAX_FEATURES):
+        raise FrameError(
+            f"shard.x: shape {x.shape} for {len(nodes)} nodes, outside (n, 1..{MAX_BATCH}, 1..{MAX_FEATURES})"
+        )
+    layer, shift = field_int(d, "l", hi=MAX_INDEX), field_int(d, "k", hi=MAX_INDEX)
+    return ShardFrame(
+        field_int(d, "i"), layer, shift, field_int(d, "sh", hi=MAX_INDEX), field_int(d, "tv"), nodes, x, _versions(d)
+    )
 
 
 def _decode_weights(d: dict) -> WeightsFrame:
@@ -225,5 +262,6 @@ _DECODERS = {
     "round": _decode_round,
     "weights": _decode_weights,
     "topology": _decode_topology,
+    "shard": _decode_shard,
 }
 assert set(_DECODERS) == set(FRAME_TYPES), "a frame type without a decoder"

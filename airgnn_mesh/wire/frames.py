@@ -112,7 +112,9 @@ class RoundFrame:
     """Emulator -> observers (``rounds``): how one round closed, for audits and fault checks.
 
     missing: senders that contributed nothing; weights_versions: the distinct weights versions
-    of the round's transmissions (one, unless nodes mixed versions); topology_version.
+    of the round's transmissions (one, unless nodes mixed versions); topology_version; shard:
+    the emulator shard that closed it for its receivers (0 with one emulator; with E shards a
+    round is closed once every shard reported it).
     """
 
     inference: int
@@ -121,6 +123,7 @@ class RoundFrame:
     topology_version: int
     missing: tuple[int, ...] = ()
     weights_versions: tuple[int, ...] = ()
+    shard: int = 0
     TYPE = "round"
 
     @property
@@ -128,4 +131,31 @@ class RoundFrame:
         return (self.inference, self.layer, self.shift)
 
 
-FRAME_TYPES = {c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame, RoundFrame)}
+@dataclass(slots=True)
+class ShardFrame:
+    """Emulator shard -> the other shards (``shard/<s>``): what the nodes shard ``shard`` owns
+    sent in round (inference, layer, shift), so that every shard holds the round's whole signal.
+
+    nodes: the owned senders heard, ascending; values (len(nodes), B, F): their frames in that
+    order; weights_versions: the distinct weights versions of those frames; topology_version:
+    the topology the round uses. An owned sender not in ``nodes`` is missing from the round.
+    """
+
+    inference: int
+    layer: int
+    shift: int
+    shard: int
+    topology_version: int
+    nodes: tuple[int, ...]
+    values: np.ndarray
+    weights_versions: tuple[int, ...] = ()
+    TYPE = "shard"
+
+    @property
+    def round_id(self) -> tuple[int, int, int]:
+        return (self.inference, self.layer, self.shift)
+
+
+FRAME_TYPES = {
+    c.TYPE: c for c in (InputFrame, TxFrame, RxFrame, OutFrame, WeightsFrame, TopologyFrame, RoundFrame, ShardFrame)
+}

@@ -114,6 +114,7 @@ class EmulatorCore:
             "apply_s": 0.0,
         }
         self.draws = draws  # set: large rounds are drawn ahead, while they collect
+        self.shard = 0  # the shard id in the round reports (a ShardCore's own; 0 with one emulator)
 
     def warm_up(self) -> None:
         """Apply the channel once on zeros (imports, caches), so the first real round is not slow."""
@@ -155,21 +156,9 @@ class EmulatorCore:
             if rid in self.closed:
                 self.counters["late"] += 1
                 return self._rx_of_closed(rid, frame.node)
-            if len(self.rounds) >= MAX_OPEN_ROUNDS:
-                self.counters["rejected"] += 1
+            rnd = self._open(rid, tuple(frame.values.shape), now)
+            if rnd is None:
                 return []
-            n = self.topology.graph.n_nodes
-            rnd = Round(
-                rid,
-                now + self.deadline_s,
-                tuple(frame.values.shape),
-                topology=self.topology,
-                pending={i for i in self.alive if i < n} - self.suspect,
-                opened=now,
-            )
-            self.rounds[rid] = rnd
-            if self.draws is not None:
-                self.draws.opened(rnd.topology, rid, rnd.shape)
         if (
             frame.node >= rnd.topology.graph.n_nodes
             or frame.node in rnd.values
@@ -186,6 +175,25 @@ class EmulatorCore:
                 self.counters["collect_s"] += now - rnd.opened  # first tx -> last tx of the round
             return self._close(rnd)
         return []
+
+    def _open(self, rid: tuple[int, int, int], shape: tuple[int, int], now: float) -> Round | None:
+        """Open round ``rid`` for frames of ``shape`` (None, counted rejected, past MAX_OPEN_ROUNDS)."""
+        if len(self.rounds) >= MAX_OPEN_ROUNDS:
+            self.counters["rejected"] += 1
+            return None
+        n = self.topology.graph.n_nodes
+        rnd = Round(
+            rid,
+            now + self.deadline_s,
+            shape,
+            topology=self.topology,
+            pending={i for i in self.alive if i < n} - self.suspect,
+            opened=now,
+        )
+        self.rounds[rid] = rnd
+        if self.draws is not None:
+            self.draws.opened(rnd.topology, rid, rnd.shape)
+        return rnd
 
     def expire(self, now: float) -> list[RxFrame]:
         """Close every round past its deadline (late senders count as missing)."""
@@ -216,26 +224,40 @@ class EmulatorCore:
             self.closed.popitem(last=False)
         t0 = time.perf_counter()
         real = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
-        y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, real)
+        values = self._signal(rnd)
+        y, missing = apply_round(rnd.topology, rnd.round_id, values, rnd.shape, real)
         self.counters["rounds"] += 1
         self.counters["missing"] += len(missing)
-        receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
+        receivers = sorted((self.alive | set(values)) & self._receivers(rnd))
         inf, layer, shift = rnd.round_id
         rows = np.ascontiguousarray(y.transpose(1, 0, 2))  # (N, B, F): each receiver's frame contiguous
         if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
             self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
         if self.report_rounds:
             self.reports.append(
-                RoundFrame(inf, layer, shift, rnd.topology.version, missing, tuple(sorted(rnd.weights_versions)))
+                RoundFrame(
+                    inf, layer, shift, rnd.topology.version, missing, tuple(sorted(rnd.weights_versions)), self.shard
+                )
             )
-        if len(receivers) < rnd.topology.graph.n_nodes:
-            self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers))
+        if len(receivers) < len(self._receivers(rnd)):
+            self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers), self._receivers(rnd))
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
-    def _keep_unheard(self, rid: tuple, version: int, rows: np.ndarray, missing: tuple, receivers: set) -> None:
+    def _signal(self, rnd: Round) -> dict:
+        """The round's transmitted frames, node -> (B, F): what it received (a shard adds the
+        frames its peers relayed)."""
+        return rnd.values
+
+    def _receivers(self, rnd: Round) -> set:
+        """The nodes this core sends rx to (every node of the round's topology; a shard: its own)."""
+        return set(range(rnd.topology.graph.n_nodes))
+
+    def _keep_unheard(
+        self, rid: tuple, version: int, rows: np.ndarray, missing: tuple, receivers: set, owned: set
+    ) -> None:
         if rows.nbytes > UNHEARD_MAX_BYTES:
             return
-        left_out = set(range(rows.shape[0])) - receivers
+        left_out = owned - receivers
         self.unheard[rid] = (version, rows, missing, left_out)
         self._unheard_bytes += rows.nbytes
         while len(self.unheard) > UNHEARD_ROUNDS or self._unheard_bytes > UNHEARD_MAX_BYTES:

@@ -3,7 +3,9 @@
 Every frame still goes through ``wire.encode``/``wire.decode``, so this runs the exact
 protocol the Zenoh processes run, minus the transport; it is the fast variant of the
 equivalence test (DESIGN.md "The mesh runtime"). Nodes in ``dead`` never run: the emulator
-sees them as not alive, as after a liveliness DELETE.
+sees them as not alive, as after a liveliness DELETE. With ``n_shards`` > 1 the emulator is
+sharded (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`): a node's tx goes to the shard that
+owns it, each shard's bundle to every other shard, as over Zenoh.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from ...graph import Graph
 from ...local import ModelWeights
 from . import node_protocol as proto
 from .emulation import EmulatorCore, Topology
+from .partition import partition, shard_of
+from .sharding import ShardCore
 
 
 class InProcessMesh:
@@ -38,15 +42,25 @@ class InProcessMesh:
         dead: set | None = None,
         deadline_s: float = 1.0,
         parse_channel: Callable[[dict], ch.ChannelConfig] | None = None,
+        n_shards: int = 1,
     ) -> None:
         self.graph = graph
         self.dead = set(dead or ())
         self.nodes = {i: proto.NodeState(i) for i in range(graph.n_nodes) if i not in self.dead}
         for st in self.nodes.values():
             proto.step(st, proto.NewWeights(weights), 0.0)
-        self.emulator = EmulatorCore(
-            Topology(1, graph, channel, seed), deadline_s, alive=set(self.nodes), parse_channel=parse_channel
-        )
+        topo = Topology(1, graph, channel, seed)
+        if n_shards == 1:
+            self.shards = [EmulatorCore(topo, deadline_s, alive=set(self.nodes), parse_channel=parse_channel)]
+            self.owner = np.zeros(graph.n_nodes, dtype=np.int64)
+        else:
+            blocks = partition(graph, n_shards)
+            self.owner = shard_of(blocks, graph.n_nodes)
+            self.shards = [
+                ShardCore(topo, s, blocks, deadline_s, alive=set(self.nodes), parse_channel=parse_channel)
+                for s in range(n_shards)
+            ]
+        self.emulator = self.shards[0]
         self.n_outputs = weights.n_outputs
         self.now = 0.0
 
@@ -69,8 +83,14 @@ class InProcessMesh:
             frame = wire.decode(payload)
             if dest == "node":
                 sent = proto.step(self.nodes[frame.node], frame, self.now)
+            elif isinstance(frame, wire.ShardFrame):
+                sent = self.shards[dest].on_bundle(frame, self.now)
             else:
-                sent = self.emulator.on_tx(frame, self.now)
+                sent = self.shards[dest].on_tx(frame, self.now)
+            for shard in self.shards:  # a sharded emulator's bundles go to every other shard
+                for b in getattr(shard, "outbox", ()):
+                    queue.extend((s, wire.encode(b)) for s in range(len(self.shards)) if s != b.shard)
+                getattr(shard, "outbox", []).clear()
             for f in sent:
                 if isinstance(f, wire.OutFrame):
                     f = wire.decode(wire.encode(f))
@@ -79,8 +99,10 @@ class InProcessMesh:
                     outputs[:, f.node, :] = f.values
                     missing.update(f.missing)
                     pending.discard(f.node)
+                elif isinstance(f, wire.TxFrame):
+                    queue.append((int(self.owner[f.node]), wire.encode(f)))
                 else:
-                    queue.append(("emulator" if isinstance(f, wire.TxFrame) else "node", wire.encode(f)))
+                    queue.append(("node", wire.encode(f)))
         if pending:
             raise RuntimeError(f"inference {inference}: nodes {sorted(pending)[:10]} gave no output")
         return outputs, missing

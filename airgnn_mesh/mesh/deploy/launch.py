@@ -7,8 +7,8 @@ driver session -> paced start -> readiness -> stop sequence exists once:
     with launch(MeshSpec(run_dir, 12, mesh="demo")) as lm:
         lm.driver.run(jobs)  # a ready mesh: every node holds weights and matches its input
 
-A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes) is
-ready once spawned (and its router listens): the readiness of the whole mesh is the driver's
+A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes, or
+only some of the emulator's shards) is ready once spawned (and its routers listen): the readiness of the whole mesh is the driver's
 business on the host that runs it. Zenoh sessions are opened only by
 :func:`airgnn_mesh.mesh.transport.session.open_client` and at the processes' entry points.
 The paced node agents are spawned while the driver session is open: each is a fresh
@@ -93,7 +93,7 @@ def launch(
     with contextlib.ExitStack() as stack:
         stack.callback(procs.stop)
         launched = LaunchedMesh(procs, ckpt, 0.0)
-        if not set(ROLES) <= set(spec.roles):
+        if not set(ROLES) <= set(spec.roles) or len(spec.local_shards()) < spec.emulators:
             procs.start(timeout_s=ready_timeout_s)
         else:
             drivers: list = []
@@ -110,7 +110,7 @@ def launch(
 
             limit = START_CONCURRENCY if start_concurrency is None else start_concurrency
             procs.start(timeout_s=ready_timeout_s, node_gate=StartPacer(driver, limit))
-            driver().wait_ready(len(spec.nodes()), ready_timeout_s)
+            driver().wait_ready(len(spec.nodes()), ready_timeout_s, n_emulators=spec.emulators)
             if keep_driver:
                 launched.session, launched.driver = drivers[0]
             else:

@@ -1,9 +1,12 @@
 """Spawning and supervising the mesh's processes (subprocess: exec, never a bare fork).
 
 Order: the channel emulator (the Zenoh router, listening on ``tcp/127.0.0.1:<port>``), then
-the weights service, then one node agent per node, all connecting to the router (a
-multi-host deployment runs a part of this list per host: ``MeshSpec.roles``; with
-``MeshSpec.secure_dir`` every process gets its own Zenoh config: mutual TLS, ACL). All
+the weights service, then the node agents (one process per node, or node hosts of
+``MeshSpec.nodes_per_process``), all connecting to the router (a multi-host deployment runs a
+part of this list per host: ``MeshSpec.roles``; with ``MeshSpec.secure_dir`` every process gets
+its own Zenoh config: mutual TLS, ACL). With ``MeshSpec.emulators`` E > 1 the emulator is E
+shards ``emulator-<s>``, each the router of the nodes it owns, linked router to router; the
+node processes dial their shard's router, the weights service and the driver shard 0's. All
 children share one new process group, so :meth:`MeshProcesses.stop` (SIGTERM, then SIGKILL
 after a grace period) leaves no orphan, also when the supervisor's caller fails; logs go to
 ``<log_dir>/<name>.log``.
@@ -97,6 +100,19 @@ class MeshSpec:
     connect: str | None = None  # the endpoint clients dial (None: the listen endpoint, 0.0.0.0 -> 127.0.0.1)
     # node hosts: up to this many node agents per process, one Zenoh session (1: one process per node)
     nodes_per_process: int = 1
+    # sharded channel emulation (core/sharding.py): E emulator shards, each the router of the nodes it
+    # owns; a multi-host part runs the shards `shards` (and their nodes), its routers linked to `peers`
+    emulators: int = 1
+    shards: tuple | None = None  # the shards this host runs (None: all)
+    peers: tuple = ()  # router endpoints of the shards on other hosts
+
+    def local_shards(self) -> list[int]:
+        """The emulator shards this host runs (and whose nodes it runs, with the nodes role)."""
+        return list(range(self.emulators)) if self.shards is None else [int(s) for s in self.shards]
+
+    def emulator_name(self, shard: int) -> str:
+        """``emulator`` with one emulator, ``emulator-<s>`` for shard s of several."""
+        return "emulator" if self.emulators == 1 else f"emulator-{shard}"
 
     @property
     def scheme(self) -> str:
@@ -127,19 +143,29 @@ class MeshSpec:
             return []
         return list(range(self.n_nodes)) if self.node_ids is None else [int(i) for i in self.node_ids]
 
-    def node_processes(self) -> dict[str, tuple[int, ...]]:
+    def node_processes(self, owned: list | None = None) -> dict[str, tuple[int, ...]]:
         """The node-agent processes this spec runs, in start order: name -> its node ids.
 
         One process per node (``node-<i>``) with ``nodes_per_process`` 1; else consecutive blocks
         of :meth:`nodes` of up to that many (``nodes-<first>-<last>``; a block of one is
-        ``node-<i>``). A node with injected faults (``inject``) always runs alone: a fault that
+        ``node-<i>``). With emulator shards, ``owned`` (the nodes of each shard, as
+        :func:`airgnn_mesh.mesh.core.partition.partition` gives them) splits them first: a
+        process only runs nodes of one shard (they dial its router), and only of the shards this
+        host runs. A node with injected faults (``inject``) always runs alone: a fault that
         delays its puts must not hold up the other nodes of a host."""
         k = int(self.nodes_per_process)
         if k < 1:
             raise ValueError(f"--nodes-per-process must be >= 1, got {k}")
-        plain = [i for i in self.nodes() if i not in self.inject]
-        blocks = [tuple(plain[a : a + k]) for a in range(0, len(plain), k)]
-        blocks += [(i,) for i in self.nodes() if i in self.inject]
+        mine = set(self.nodes())
+        if owned is None:
+            per_shard = [sorted(mine)]
+        else:
+            per_shard = [sorted(mine & {int(i) for i in owned[s]}) for s in self.local_shards()]
+        blocks: list[tuple[int, ...]] = []
+        for nodes in per_shard:
+            plain = [i for i in nodes if i not in self.inject]
+            blocks += [tuple(plain[a : a + k]) for a in range(0, len(plain), k)]
+        blocks += [(i,) for i in self.nodes() if i in self.inject and any(i in n for n in per_shard)]
         return {node_process_name(b): b for b in blocks}
 
     def zenoh_config(self, identity: str) -> Path | None:
@@ -161,6 +187,8 @@ class MeshProcesses:
     pgid: int | None = None
     restarts: int = 0
     _groups: dict | None = field(default=None, repr=False)  # node-agent process name -> node ids
+    _owned: list | None = field(default=None, repr=False)  # the nodes of each emulator shard
+    shard_ports: dict = field(default_factory=dict)  # local shard -> the port its router listens on
 
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         log_dir = self.spec.log_dir or (Path(self.spec.run_dir) / "mesh" / "logs")
@@ -193,9 +221,32 @@ class MeshProcesses:
             + ([] if conf is None else ["--zenoh-config", str(conf)])
         )
 
+    def owned(self) -> list | None:
+        """The nodes each emulator shard owns (None with one emulator): the partition of the
+        run's graph (:func:`airgnn_mesh.mesh.core.partition.partition`), as every shard computes it."""
+        if self.spec.emulators == 1:
+            return None
+        if self._owned is None:
+            from ...checkpoint import load_checkpoint
+            from ..core.partition import partition
+
+            self._owned = partition(load_checkpoint(self.spec.run_dir).graph, self.spec.emulators)
+        return self._owned
+
+    def shard_of_node(self, node: int) -> int:
+        owned = self.owned()
+        return 0 if owned is None else next(s for s, nodes in enumerate(owned) if node in set(nodes.tolist()))
+
+    def router_of(self, shard: int) -> str:
+        """The endpoint clients of shard ``shard`` dial: its router on this host, else ``--connect``."""
+        s = self.spec
+        if shard in self.shard_ports and s.emulators > 1:
+            return f"{s.scheme}/{s.listen_host}:{self.shard_ports[shard]}"
+        return s.endpoint
+
     def node_args(self, ids: int | tuple[int, ...]) -> list[str]:
         """The command line of the node agent of node ``ids`` (an int), or of the node host of
-        the node ids ``ids`` (a tuple)."""
+        the node ids ``ids`` (a tuple): it dials the router of its nodes' emulator shard."""
         s = self.spec
         ids = (ids,) if isinstance(ids, int) else tuple(ids)
         single = len(ids) == 1
@@ -203,7 +254,7 @@ class MeshProcesses:
         injected = single and ids[0] in s.inject
         return (
             ["airgnn_mesh.chaos.faulty_node" if injected else "node_agent", "--mesh", s.mesh, *which]
-            + ["--connect", s.endpoint, "--rx-timeout", str(s.rx_timeout_s)]
+            + ["--connect", self.router_of(self.shard_of_node(ids[0])), "--rx-timeout", str(s.rx_timeout_s)]
             + self._common_args(f"node-{ids[0]}" if single else None)
             + (["--inject", s.inject[ids[0]]] if injected else [])
         )
@@ -211,7 +262,7 @@ class MeshProcesses:
     def node_processes(self) -> dict[str, tuple[int, ...]]:
         """name -> node ids of every node-agent process of the spec (:meth:`MeshSpec.node_processes`)."""
         if self._groups is None:
-            self._groups = self.spec.node_processes()
+            self._groups = self.spec.node_processes(self.owned())
         return self._groups
 
     def process_of(self, node: int) -> str:
@@ -225,8 +276,13 @@ class MeshProcesses:
         """The node ids process ``name`` runs (empty for the emulator and the weights service)."""
         return self.node_processes().get(name, ())
 
-    def emulator_args(self) -> list[str]:
+    def emulator_args(self, shard: int = 0) -> list[str]:
+        """The command line of the emulator (of shard ``shard``: it listens on its own port and
+        links to the routers of the shards before it on this host and to ``spec.peers``)."""
         s = self.spec
+        listen = s.listen_endpoint
+        if s.emulators > 1:
+            listen = self._shard_listen(shard)
         emu = [
             "channel_emulator",
             "--mesh",
@@ -234,15 +290,25 @@ class MeshProcesses:
             "--run",
             str(s.run_dir),
             "--listen",
-            s.listen_endpoint,
+            listen,
             "--deadline-ms",
             str(s.deadline_ms),
         ]
+        if s.emulators > 1:
+            emu += ["--shard", str(shard), "--shards", str(s.emulators)]
+            links = [self.router_of(t) for t in s.local_shards() if t < shard] + list(s.peers)
+            for ep in links:
+                emu += ["--connect", ep]
         if s.seed is not None:
             emu += ["--seed", str(s.seed)]
         if s.draw_ahead_min is not None:
             emu += ["--draw-ahead-min", str(int(s.draw_ahead_min))]
         return emu + self._common_args("emulator")
+
+    def _shard_listen(self, shard: int) -> str:
+        s = self.spec
+        proto, _, addr = s.listen_endpoint.partition("/")
+        return f"{proto}/{addr.rpartition(':')[0]}:{self.shard_ports[shard]}"
 
     def weights_args(self) -> list[str]:
         s = self.spec
@@ -260,9 +326,12 @@ class MeshProcesses:
         ] + self._common_args("weights")
 
     def args_of(self, name: str) -> list[str]:
-        """The command line (after ``python -m``) of process ``name``: emulator, weights, node-<i>."""
+        """The command line (after ``python -m``) of process ``name``: emulator (or emulator-<s>),
+        weights, node-<i>, nodes-<a>-<b>."""
         if name == "emulator":
             return self.emulator_args()
+        if name.startswith("emulator-") and name[9:].isdigit():
+            return self.emulator_args(int(name[9:]))
         if name == "weights":
             return self.weights_args()
         if name in self.node_processes():
@@ -294,6 +363,8 @@ class MeshProcesses:
             s.port = free_port()
         if "emulator" not in s.roles and not (s.connect or s.listen or s.port):
             raise ValueError("a host without the emulator needs the router's endpoint (--connect)")
+        if s.secure_dir is not None and s.emulators > 1:
+            raise ValueError("--emulators > 1 does not combine with --secure/--certs (one router holds the ACL)")
         self._groups = None  # the node blocks of the spec as it is now
         groups = self.node_processes()
         if s.secure_dir is not None and any(len(ids) > 1 for ids in groups.values()):
@@ -301,10 +372,11 @@ class MeshProcesses:
                 "--nodes-per-process > 1 does not combine with --secure/--certs: the access list "
                 "gives every node its own certificate and session"
             )
+        shards = s.local_shards() if "emulator" in s.roles else []
+        for k, shard in enumerate(shards):
+            self.shard_ports[shard] = s.port if k == 0 else free_port()
         names = (
-            (["emulator"] if "emulator" in s.roles else [])
-            + (["weights"] if "weights" in s.roles else [])
-            + list(groups)
+            [s.emulator_name(shard) for shard in shards] + (["weights"] if "weights" in s.roles else []) + list(groups)
         )
         ensure_bytecode()
         for name in names:
@@ -313,9 +385,10 @@ class MeshProcesses:
                 raise ValueError(
                     f"no Zenoh config {conf} for {name} (secure mesh: see airgnn_mesh/mesh/deploy/secure.py)"
                 )
-        if "emulator" in s.roles:
-            self._spawn("emulator", self.emulator_args())
-            wait_listening(s.port, timeout_s, self.procs["emulator"], s.listen_host)
+        for shard in shards:  # shard s links to the routers of 0..s-1: they listen by then
+            name = s.emulator_name(shard)
+            self._spawn(name, self.emulator_args(shard))
+            wait_listening(self.shard_ports[shard], timeout_s, self.procs[name], s.listen_host)
         if "weights" in s.roles:
             self._spawn("weights", self.weights_args())
         spawned = 0  # node agents in the processes spawned so far
@@ -336,6 +409,8 @@ class MeshProcesses:
         self.restarts += 1
         if name == "emulator":
             wait_listening(self.spec.port, timeout_s, p, self.spec.listen_host)
+        elif name.startswith("emulator-"):
+            wait_listening(self.shard_ports[int(name[9:])], timeout_s, p, self.spec.listen_host)
         return p
 
     def respawn_nodes(self, old: list[str], groups: list[tuple[int, ...]]) -> list[str]:

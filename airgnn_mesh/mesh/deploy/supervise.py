@@ -49,6 +49,9 @@ def plan_host(
     secure_ca: bool = False,
     certs: str | None = None,
     nodes_per_process: int = 1,
+    emulators: int = 1,
+    shards: tuple | None = None,
+    peers: tuple = (),
 ) -> MeshSpec:
     """This host's part of the mesh of ``run_dir``: ``n_nodes`` node agents in the mesh (default
     every node of the checkpoint's graph), of which this host runs ``node_ids`` (default all)
@@ -67,6 +70,14 @@ def plan_host(
             "--nodes-per-process > 1 does not combine with --secure/--certs: the access list gives every "
             "node its own certificate and session"
         )
+    if emulators > 1 and (secure_ca or certs):
+        raise ValueError("--emulators > 1 does not combine with --secure/--certs (the access list is one router's)")
+    if emulators > 1:
+        from ..core.partition import partition
+
+        partition(ckpt.graph, emulators)  # ValueError naming --emulators when it does not fit the graph
+    if shards is not None and any(not 0 <= s < emulators for s in shards):
+        raise ValueError(f"--shard must be in 0..{emulators - 1}, got {format_node_ids(shards)}")
     port = endpoint_port(listen) if listen else (port or (free_port() if "emulator" in roles else 0))
     secure_dir = None
     if secure_ca or certs:
@@ -93,6 +104,9 @@ def plan_host(
         listen=listen,
         connect=connect,
         nodes_per_process=nodes_per_process,
+        emulators=emulators,
+        shards=None if shards is None else tuple(shards),
+        peers=tuple(peers),
     )
 
 
@@ -142,19 +156,20 @@ class HostMesh:
     @property
     def node_ids_text(self) -> str:
         """The node agents this host runs, e.g. ``0-5`` or ``0,2,4``."""
-        return format_node_ids(self.spec.nodes())
+        return format_node_ids(i for ids in self.procs.node_processes().values() for i in ids)
 
     def watch(self, stop: threading.Event, restart_crashed: bool = False) -> Iterator[tuple[str, list[str]]]:
         """Watch the children until ``stop`` is set; yields what happened, as it happens:
         ``("exited", names)`` for node agents that exited (each reported once),
         ``("restarted", [name])`` for one respawned (with ``restart_crashed``), and last
-        ``("fatal", names)`` when this host's emulator or weights service exited (the loop
-        ends then: the mesh cannot go on without them)."""
+        ``("fatal", names)`` when this host's emulator (a shard of it) or weights service
+        exited (the loop ends then: the mesh cannot go on without them)."""
         reported: set = set()
         while not stop.wait(WATCH_S):
             dead = set(self.procs.dead())
-            if dead & {"emulator", "weights"}:
-                yield "fatal", sorted(dead & {"emulator", "weights"})
+            fatal = {n for n in dead if n == "weights" or n.startswith("emulator")}
+            if fatal:
+                yield "fatal", sorted(fatal)
                 return
             if restart_crashed and dead:
                 for name in self.procs.restart_crashed():
@@ -176,8 +191,11 @@ def run_state(host: HostMesh) -> dict:
         "seed": channel_seed(host.launched.ckpt) if spec.seed is None else spec.seed,
         "pids": procs.pids(),
         "roles": list(spec.roles),
-        "node_ids": spec.nodes(),
+        "node_ids": sorted(i for ids in procs.node_processes().values() for i in ids),
         "secure": spec.secure_dir is not None,
+        "emulators": spec.emulators,
+        "shards": spec.local_shards() if "emulator" in spec.roles else [],
+        "nodes_per_process": spec.nodes_per_process,
         "zenoh_config": str(driver_conf) if driver_conf and driver_conf.is_file() else None,
         # `weights publish` speaks as the weights service (the ACL lets only it put)
         "weights_zenoh_config": str(weights_conf) if weights_conf and weights_conf.is_file() else None,

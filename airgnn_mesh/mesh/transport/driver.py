@@ -107,18 +107,25 @@ class ZenohDriver:
         return None if got is None else got[1]
 
     # ---- readiness ------------------------------------------------------------------------
-    def wait_ready(self, n_nodes: int, timeout_s: float = 30.0) -> float:
-        """Wait until ``n_nodes`` nodes (holding weights), the emulator and the weights service
-        are alive and every input publisher matches its node. Returns seconds waited."""
+    def wait_ready(self, n_nodes: int, timeout_s: float = 30.0, n_emulators: int = 1) -> float:
+        """Wait until ``n_nodes`` nodes (holding weights), the emulator (its ``n_emulators``
+        shards) and the weights service are alive and every input publisher matches its node.
+        Returns seconds waited."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         with self._cv:
-            while not (len(self.alive["node"]) >= n_nodes and self.alive["emulator"] and self.alive["weights"]):
+            while not (
+                len(self.alive["node"]) >= n_nodes
+                and len(self.alive["emulator"]) >= n_emulators
+                and self.alive["weights"]
+            ):
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    emu = len(self.alive["emulator"])
+                    emu_text = ("up" if emu else "missing") if n_emulators == 1 else f"{emu}/{n_emulators} shards up"
                     raise MeshTimeoutError(
                         f"mesh not ready after {timeout_s:g} s: {len(self.alive['node'])}/{n_nodes} nodes, "
-                        f"emulator {'up' if self.alive['emulator'] else 'missing'}, "
+                        f"emulator {emu_text}, "
                         f"weights service {'up' if self.alive['weights'] else 'missing'}"
                     )
                 self._cv.wait(left)
@@ -303,15 +310,29 @@ class ZenohDriver:
             yield inf, x, res, err, time.perf_counter() - t0
 
     # ---- topology and stats ---------------------------------------------------------------
-    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0) -> None:
-        """Send a topology to the emulator and wait for its acknowledgement."""
-        for reply in self.session.get(wire.key(self.mesh, "topology"), payload=wire.encode(frame), timeout=timeout_s):
+    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0, n_emulators: int = 1) -> None:
+        """Send a topology to the emulator (every one of its ``n_emulators`` shards) and wait
+        for their acknowledgements."""
+        acks = 0
+        replies = self.session.get(
+            wire.key(self.mesh, "topology"),
+            payload=wire.encode(frame),
+            target=zenoh.QueryTarget.ALL,
+            timeout=timeout_s,
+        )
+        for reply in replies:
             if reply.ok is not None:
                 ack = msgpack.unpackb(reply.ok.payload.to_bytes())
                 if not ack.get("ok"):
                     raise ValueError(f"emulator rejected topology {frame.version}: {ack.get('error')}")
-                return
-        raise MeshTimeoutError(f"no acknowledgement of topology {frame.version} within {timeout_s:g} s")
+                acks += 1
+                if acks >= n_emulators:
+                    return
+        raise MeshTimeoutError(
+            f"{acks} of {n_emulators} acknowledgements of topology {frame.version} within {timeout_s:g} s"
+            if n_emulators > 1
+            else f"no acknowledgement of topology {frame.version} within {timeout_s:g} s"
+        )
 
     def stats(self, timeout_s: float = 3.0) -> list[dict]:
         """Counters of every process answering on ``stats/**``."""
