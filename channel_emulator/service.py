@@ -48,7 +48,7 @@ class EmulatorService:
         self.sharded = isinstance(core, ShardCore)
         self.ident = core.shard
         self.q: queue.SimpleQueue = queue.SimpleQueue()
-        self.counters = {"decode_rejected": 0, "topology_rejected": 0}
+        self.counters = {"decode_rejected": 0, "topology_rejected": 0, "frames_in": 0, "frames_out": 0}
         self.tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
         self.rx_pubs: dict[int, Any] = {}
         self._alive_prefix = wire.alive_key(mesh, "node", "")
@@ -102,6 +102,8 @@ class EmulatorService:
             **c,
             **(core.draws.counters if core.draws else {}),
             "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
+            "frames_in": self.counters["frames_in"],  # tx (and peer bundles) handled
+            "frames_out": self.counters["frames_out"],  # rx (and own bundles) published
             "topology_version": core.topology.version,
             "alive": len(core.alive),
             "open_rounds": len(core.rounds),
@@ -123,7 +125,9 @@ class EmulatorService:
         if outbox:
             for b in outbox:
                 self.bundle_pub.put(wire.encode(b))
+            self.counters["frames_out"] += len(outbox)
             outbox.clear()
+        self.counters["frames_out"] += len(frames)
         for f in frames:
             pub = self.rx_pubs.get(f.node)
             if pub is None:
@@ -147,6 +151,8 @@ class EmulatorService:
             return str(exc)
 
     def handle(self, kind: str, key: Any, item: Any, now: float) -> None:
+        if kind in ("tx", "shard"):
+            self.counters["frames_in"] += 1
         if kind == "tx":
             try:
                 frame = wire.decode(item, expect="tx")

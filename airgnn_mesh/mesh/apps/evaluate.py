@@ -45,14 +45,16 @@ def run_test_set(
     """Run the mesh on (x (M, N, F0), y) in batches, judge every inference, and report.
 
     ``driver``: a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`; the emulator's round
-    reports are read from its session. ``on_inference(k)``: called after the k-th inference
+    reports are read from its session (of every emulator shard that answers when the run starts).
+    ``on_inference(k)``: called after the k-th inference
     (0-based) is judged. ``accuracy(outputs (M', N', C), y (M',))``: the task's score of the
     answering nodes (e.g. :func:`airgnn_mesh.tasks.source_localization.per_node_accuracy`).
     Accuracies count the inferences judged correct and the nodes that answered every one of
     them; ``max_abs_diff`` is the largest deviation over the correct inferences."""
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
-    rounds = RoundLog(driver.session, driver.mesh)  # subscribed before the first round
+    # subscribed before the first round; with emulator shards, a round counts once every shard answering now reported it
+    rounds = RoundLog(driver.session, driver.mesh, driver.emulator_shards())
     served = driver.pin_weights()  # the version the mesh serves now, for every batch
     weights = ckpt.weights if served is None else served
     references = {

@@ -50,16 +50,16 @@ class InProcessMesh:
         for st in self.nodes.values():
             proto.step(st, proto.NewWeights(weights), 0.0)
         topo = Topology(1, graph, channel, seed)
+        kw = dict(alive=set(self.nodes), report_rounds=True, parse_channel=parse_channel)
         if n_shards == 1:
-            self.shards = [EmulatorCore(topo, deadline_s, alive=set(self.nodes), parse_channel=parse_channel)]
+            self.shards = [EmulatorCore(topo, deadline_s, **kw)]
             self.owner = np.zeros(graph.n_nodes, dtype=np.int64)
+            self.blocks = [np.arange(graph.n_nodes)]
         else:
-            blocks = partition(graph, n_shards)
-            self.owner = shard_of(blocks, graph.n_nodes)
-            self.shards = [
-                ShardCore(topo, s, blocks, deadline_s, alive=set(self.nodes), parse_channel=parse_channel)
-                for s in range(n_shards)
-            ]
+            self.blocks = partition(graph, n_shards)
+            self.owner = shard_of(self.blocks, graph.n_nodes)
+            self.shards = [ShardCore(topo, s, self.blocks, deadline_s, **kw) for s in range(n_shards)]
+        self.reports: list[wire.RoundFrame] = []  # every shard's round reports, in the order they closed
         self.emulator = self.shards[0]
         self.n_outputs = weights.n_outputs
         self.now = 0.0
@@ -69,8 +69,15 @@ class InProcessMesh:
         for st in self.nodes.values():
             proto.step(st, proto.NewWeights(weights), self.now)
 
-    def infer(self, inference: int, x: np.ndarray) -> tuple[np.ndarray, set]:
-        """Run one inference on inputs x (B, N, F0); returns (outputs (B, N, C), missing)."""
+    def infer(
+        self, inference: int, x: np.ndarray, drop: Callable[[object, object], bool] | None = None
+    ) -> tuple[np.ndarray, set]:
+        """Run one inference on inputs x (B, N, F0); returns (outputs (B, N, C), missing).
+
+        ``drop(dest, frame)``: True for a frame that is lost on its way to ``dest`` (a shard
+        index, or ``"node"``). When nothing is in flight and nodes are still waiting, time
+        passes to the next round deadline of the emulator (its shards), which closes what it
+        can. The round reports of the inference are kept in :attr:`reports`."""
         b = x.shape[0]
         outputs = np.full((b, self.graph.n_nodes, self.n_outputs), np.nan)
         missing: set = set()
@@ -78,31 +85,47 @@ class InProcessMesh:
         for i in self.nodes:
             queue.append(("node", wire.encode(wire.InputFrame(inference, i, np.asarray(x[:, i, :], dtype=np.float64)))))
         pending = set(self.nodes)
-        while queue:
-            dest, payload = queue.popleft()
-            frame = wire.decode(payload)
-            if dest == "node":
-                sent = proto.step(self.nodes[frame.node], frame, self.now)
-            elif isinstance(frame, wire.ShardFrame):
-                sent = self.shards[dest].on_bundle(frame, self.now)
-            else:
-                sent = self.shards[dest].on_tx(frame, self.now)
-            for shard in self.shards:  # a sharded emulator's bundles go to every other shard
-                for b in getattr(shard, "outbox", ()):
-                    queue.extend((s, wire.encode(b)) for s in range(len(self.shards)) if s != b.shard)
-                getattr(shard, "outbox", []).clear()
-            for f in sent:
-                if isinstance(f, wire.OutFrame):
-                    f = wire.decode(wire.encode(f))
-                    if f.error is not None:
-                        raise RuntimeError(f.error)
-                    outputs[:, f.node, :] = f.values
-                    missing.update(f.missing)
-                    pending.discard(f.node)
-                elif isinstance(f, wire.TxFrame):
-                    queue.append((int(self.owner[f.node]), wire.encode(f)))
+        while True:
+            while queue:
+                dest, payload = queue.popleft()
+                frame = wire.decode(payload)
+                if drop is not None and drop(dest, frame):
+                    continue
+                if dest == "node":
+                    sent = proto.step(self.nodes[frame.node], frame, self.now)
+                elif isinstance(frame, wire.ShardFrame):
+                    sent = self.shards[dest].on_bundle(frame, self.now)
                 else:
-                    queue.append(("node", wire.encode(f)))
+                    sent = self.shards[dest].on_tx(frame, self.now)
+                self._route(sent, queue, outputs, missing, pending)
+            due = [d for d in (shard.next_deadline() for shard in self.shards) if d is not None]
+            if not pending or not due:
+                break
+            self.now = max(self.now, min(due))  # nothing in flight: time passes to the next deadline
+            for shard in self.shards:
+                self._route(shard.expire(self.now), queue, outputs, missing, pending)
+        for shard in self.shards:
+            self.reports.extend(shard.reports)
+            shard.reports.clear()
         if pending:
             raise RuntimeError(f"inference {inference}: nodes {sorted(pending)[:10]} gave no output")
         return outputs, missing
+
+    def _route(self, sent: list, queue: deque, outputs: np.ndarray, missing: set, pending: set) -> None:
+        """Queue what was sent (a shard's bundles to every other shard first), take outputs."""
+        for shard in self.shards:
+            for bundle in getattr(shard, "outbox", ()):
+                queue.extend((s, wire.encode(bundle)) for s in range(len(self.shards)) if s != bundle.shard)
+            getattr(shard, "outbox", []).clear()
+        for f in sent:
+            if isinstance(f, wire.OutFrame):
+                f = wire.decode(wire.encode(f))
+                if f.error is not None:
+                    raise RuntimeError(f.error)
+                outputs[:, f.node, :] = f.values
+                missing.update(f.missing)
+                pending.discard(f.node)
+            elif isinstance(f, wire.TxFrame):
+                queue.append((int(self.owner[f.node]), wire.encode(f)))
+            else:
+                queue.append(("node", wire.encode(f)))

@@ -11,6 +11,15 @@ round's deadline contributes nothing to that round; the emulator says who, per r
 must equal the centralized model (:class:`airgnn_mesh.mesh.apps.reference.CentralizedReference`,
 the same keyed draws) with exactly those senders silenced in exactly those rounds, run with
 the weights version the inference was pinned to -- and no round may mix weights versions.
+
+With a sharded emulator (:mod:`airgnn_mesh.mesh.core.sharding`) each shard reports every
+round for the receivers it owns, and a round is closed for the judge once every shard
+reported it (:class:`ShardedRound`). Normally the shards agree (a sender's presence is decided
+by its owner alone) and the round is judged as one. When they do not -- a shard closed a round
+without a peer's bundle, so that peer's nodes are missing in its report only -- each
+receiver is checked against the centralized model with exactly the senders *its own shard*
+reported missing silenced, in its sum and in the noise's rms (:class:`PerReceiver`): that is
+what its rx was computed from.
 """
 
 from __future__ import annotations
@@ -21,6 +30,50 @@ from typing import Any
 import numpy as np
 
 TOLERANCE = 1e-9  # float64 mesh vs float64 centralized model (measured ~1e-15 when healthy)
+
+
+@dataclass(frozen=True)
+class PerReceiver:
+    """A round whose silenced senders differ by receiver: ``groups`` of (receivers, senders
+    silenced for them); together the groups' receivers are every node once."""
+
+    groups: tuple[tuple[tuple[int, ...], frozenset], ...]
+
+
+@dataclass(frozen=True)
+class ShardedRound:
+    """One round as every emulator shard reported it: shard -> RoundFrame, and the receivers
+    (the nodes) each shard owns."""
+
+    frames: dict
+    receivers: dict
+
+    @property
+    def missing(self) -> tuple[int, ...]:
+        """Senders missing in any shard's report."""
+        return tuple(sorted(set().union(*(f.missing for f in self.frames.values()))))
+
+    @property
+    def weights_versions(self) -> tuple[int, ...]:
+        return tuple(sorted(set().union(*(f.weights_versions for f in self.frames.values()))))
+
+    @property
+    def agreed(self) -> bool:
+        """Whether every shard reported the same missing senders."""
+        return len({tuple(f.missing) for f in self.frames.values()}) == 1
+
+    def silenced(self) -> set | PerReceiver:
+        """The senders silenced in this round: one set when the shards agree, else per receiver."""
+        if self.agreed:
+            return set(self.missing)
+        return PerReceiver(
+            tuple((tuple(self.receivers[s]), frozenset(f.missing)) for s, f in sorted(self.frames.items()))
+        )
+
+
+def silenced_of(report: Any) -> set | PerReceiver:
+    """What one round report (a RoundFrame, or a :class:`ShardedRound`) silences."""
+    return report.silenced() if isinstance(report, ShardedRound) else set(report.missing)
 
 
 @dataclass
@@ -36,7 +89,8 @@ def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pin
     """Classify one inference's :class:`airgnn_mesh.mesh.transport.driver.InferenceResult`.
 
     ``references``: weights version -> CentralizedReference; ``pinned``: the version the
-    inference was submitted with. ``rounds``: (layer, shift) -> RoundFrame of the inference.
+    inference was submitted with. ``rounds``: (layer, shift) -> RoundFrame of the inference
+    (with emulator shards: a :class:`ShardedRound`).
     """
     if result.errors:
         node, err = min(result.errors.items())
@@ -56,7 +110,7 @@ def judge(result: Any, x: np.ndarray, rounds: dict | None, references: dict, pin
     answered = [n for n in range(result.outputs.shape[1]) if not np.isnan(result.outputs[:, n, :]).any()]
     if not answered:
         return Verdict("failed_clean", "no node answered")
-    silenced = {k: set(f.missing) for k, f in rounds.items()}
+    silenced = {k: silenced_of(f) for k, f in rounds.items()}
     want = ref.outputs(result.inference, x, silenced=silenced)
     diff = float(np.max(np.abs(result.outputs[:, answered, :] - want[:, answered, :])))
     if not diff < TOLERANCE:

@@ -8,8 +8,8 @@ driver session -> paced start -> readiness -> stop sequence exists once:
         lm.driver.run(jobs)  # a ready mesh: every node holds weights and matches its input
 
 A part of a multi-host mesh (``spec.roles`` without all of emulator, weights and nodes, or
-only some of the emulator's shards) is ready once spawned (and its routers listen): the readiness of the whole mesh is the driver's
-business on the host that runs it. Zenoh sessions are opened only by
+only some of the emulator's shards) is ready once spawned (and its routers listen): the
+readiness of the whole mesh is the driver's business on the host that runs it. Zenoh sessions are opened only by
 :func:`airgnn_mesh.mesh.transport.session.open_client` and at the processes' entry points.
 The paced node agents are spawned while the driver session is open: each is a fresh
 interpreter (subprocess: fork, then exec at once), so no child runs on a copy of the session

@@ -351,5 +351,15 @@ class ZenohDriver:
         ]
         return max(seen, default=-1) + 1
 
+    def emulator_shards(self, timeout_s: float = 3.0) -> dict[int, tuple[int, ...]] | None:
+        """The emulator shards answering now, shard -> the nodes it owns (their stats); None for
+        a mesh with one emulator (or when fewer than two shards answer)."""
+        shards = {
+            int(s["shard"]): tuple(int(i) for i in s.get("owned", ()))
+            for s in self.stats(timeout_s)
+            if s.get("role") == "emulator" and int(s.get("shards", 1)) > 1
+        }
+        return shards if len(shards) > 1 else None
+
     def frames_rejected(self, timeout_s: float = 3.0) -> int:
         return self.decode_rejected + sum(int(s.get("rejected", 0)) for s in self.stats(timeout_s))

@@ -2,7 +2,9 @@
 
 Every closed round's :class:`airgnn_mesh.wire.RoundFrame` says which senders were missing in
 it and which weights versions it mixed: what :func:`airgnn_mesh.mesh.core.judge.judge` needs
-to say what a correct inference is.
+to say what a correct inference is. With emulator shards (``shards``: shard -> the nodes it
+owns) every shard reports every round; a round counts once every shard reported it, and is
+handed on as a :class:`airgnn_mesh.mesh.core.judge.ShardedRound`.
 """
 
 from __future__ import annotations
@@ -12,14 +14,16 @@ import time
 from typing import Any
 
 from ... import wire
+from ..core.judge import ShardedRound
 
 
 class RoundLog:
     """Collects the emulator's RoundFrames (subscriber on ``rounds``), by inference."""
 
-    def __init__(self, session: Any, mesh: str) -> None:
+    def __init__(self, session: Any, mesh: str, shards: dict | None = None) -> None:
         self._cv = threading.Condition()
-        self.by_inference: dict[int, dict[tuple[int, int], wire.RoundFrame]] = {}
+        self.shards = None if shards is None or len(shards) < 2 else {int(s): tuple(n) for s, n in shards.items()}
+        self.by_inference: dict[int, dict[tuple, wire.RoundFrame]] = {}  # (layer, shift[, shard]) -> frame
         self.rejected = 0
         self._sub = session.declare_subscriber(wire.key(mesh, "rounds"), self._on_sample)
 
@@ -30,17 +34,35 @@ class RoundLog:
             with self._cv:
                 self.rejected += 1
             return
+        key = (f.layer, f.shift) if self.shards is None else (f.layer, f.shift, f.shard)
+        if self.shards is not None and f.shard not in self.shards:
+            with self._cv:
+                self.rejected += 1  # a report of a shard this mesh does not have
+            return
         with self._cv:
-            self.by_inference.setdefault(f.inference, {})[(f.layer, f.shift)] = f
+            self.by_inference.setdefault(f.inference, {})[key] = f
             self._cv.notify_all()
 
     def wait(self, inference: int, n_rounds: int, timeout_s: float) -> dict | None:
-        """The ``n_rounds`` reports of ``inference`` (None if they did not all come in time)."""
+        """The ``n_rounds`` reports of ``inference``, (layer, shift) -> RoundFrame (with shards:
+        -> ShardedRound, once every shard reported it); None if they did not all come in time."""
         deadline = time.monotonic() + timeout_s
+        want = n_rounds * (1 if self.shards is None else len(self.shards))
         with self._cv:
-            while len(self.by_inference.get(inference, {})) < n_rounds:
+            while len(self.by_inference.get(inference, {})) < want:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
                 self._cv.wait(left)
-            return dict(self.by_inference.pop(inference))
+            got = self.by_inference.pop(inference)
+        if self.shards is None:
+            return dict(got)
+        rounds: dict = {}
+        for (layer, shift, shard), f in got.items():
+            rounds.setdefault((layer, shift), {})[shard] = f
+        return {k: ShardedRound(frames, self.shards) for k, frames in rounds.items()}
+
+    def pop(self, inference: int) -> list[wire.RoundFrame]:
+        """Whatever reports of ``inference`` came (all shards'), forgetting them."""
+        with self._cv:
+            return list(self.by_inference.pop(inference, {}).values())

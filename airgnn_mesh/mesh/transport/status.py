@@ -35,8 +35,9 @@ RECENT_ROUNDS = 5  # rounds listed with their missing senders
 class MeshObserver:
     """Observes mesh ``mesh`` of ``expected_nodes`` node agents through ``session``."""
 
-    def __init__(self, session: Any, mesh: str, expected_nodes: int) -> None:
+    def __init__(self, session: Any, mesh: str, expected_nodes: int, expected_emulators: int = 1) -> None:
         self.session, self.mesh, self.expected_nodes = session, mesh, int(expected_nodes)
+        self.expected_emulators = int(expected_emulators)
         self._lock = threading.Condition()  # notified on every round report
         self.rounds: collections.deque = collections.deque(maxlen=10_000)  # (monotonic time, RoundFrame)
         self.rounds_seen = 0
@@ -88,18 +89,21 @@ class MeshObserver:
         alive = self.alive_now(timeout_s)
         now = time.monotonic()
         with self._lock:
-            rounds = list(self.rounds)
+            reports = list(self.rounds)
             seen, rejected_rounds = self.rounds_seen, self.rounds_rejected
         nodes = {int(r["id"]): r for r in replies if r.get("role") == "node" and isinstance(r.get("id"), int)}
-        emulator = next((r for r in replies if r.get("role") == "emulator"), None)
+        shards = {int(r.get("shard", 0)): r for r in replies if r.get("role") == "emulator"}
+        n_shards = max([self.expected_emulators, *(int(r.get("shards", 1)) for r in shards.values())])
+        emulator = shards.get(0, next(iter(shards.values()), None))
         weights = next((r for r in replies if r.get("role") == "weights"), None)
         versions = collections.Counter(int(r.get("weights_version") or 0) for r in nodes.values())
         window = min(RATE_WINDOW_S, now - self._started)
-        recent = [f for t, f in rounds if now - t <= RATE_WINDOW_S]
+        rounds = _closed_rounds(reports, n_shards)  # (time the last shard reported it, round id, shard -> frame)
+        recent = [r for r in rounds if now - r[0] <= RATE_WINDOW_S]
         expected = set(range(self.expected_nodes))
         rejected = {f"node-{i}": int(r.get("rejected", 0)) for i, r in sorted(nodes.items())}
-        if emulator is not None:
-            rejected["emulator"] = int(emulator.get("rejected", 0))
+        for shard, r in sorted(shards.items()):
+            rejected["emulator" if n_shards == 1 else f"emulator-{shard}"] = int(r.get("rejected", 0))
         if weights is not None:
             rejected["weights"] = int(weights.get("rejected", 0))
         return {
@@ -114,26 +118,56 @@ class MeshObserver:
             "node_weights_version": {str(i): int(r.get("weights_version") or 0) for i, r in sorted(nodes.items())},
             "nodes_answering_stats": len(nodes),
             "rounds_per_s": len(recent) / window if window > 0 else 0.0,
-            "rounds_observed": seen,
-            "recent_rounds": [
-                {"inference": f.inference, "layer": f.layer, "shift": f.shift, "missing": list(f.missing)}
-                for _, f in rounds[-RECENT_ROUNDS:]
-            ],
-            "open_rounds": None if emulator is None else int(emulator.get("open_rounds", 0)),
+            "rounds_observed": seen // n_shards,  # reports seen since the observer started, per shard
+            "recent_rounds": [_round_entry(rid, frames) for _, rid, frames in rounds[-RECENT_ROUNDS:]],
+            "open_rounds": None if not shards else sum(int(r.get("open_rounds", 0)) for r in shards.values()),
             "topology_version": None if emulator is None else int(emulator.get("topology_version", 0)),
+            "expected_emulators": n_shards,
+            "emulators_alive": sorted(i for i in alive["emulator"] if isinstance(i, int)),
+            "emulators": [
+                {
+                    "shard": shard,
+                    "alive": shard in alive["emulator"],
+                    "open_rounds": int(shards[shard].get("open_rounds", 0)) if shard in shards else None,
+                    "rounds": int(shards[shard].get("rounds", 0)) if shard in shards else None,
+                    "nodes": len(shards[shard].get("owned", ())) if shard in shards else None,
+                }
+                for shard in range(n_shards)
+            ],
             "rejected": rejected,
             "rejected_total": sum(rejected.values()) + rejected_rounds,
         }
+
+
+def _closed_rounds(reports: list, n_shards: int) -> list:
+    """(time, round id, shard -> RoundFrame) of every round all ``n_shards`` reported, in the
+    order they closed (the time of the last shard's report)."""
+    by_round: dict = {}
+    closed = []
+    for t, f in reports:
+        frames = by_round.setdefault(f.round_id, {})
+        frames[f.shard] = f
+        if len(frames) == n_shards:
+            closed.append((t, f.round_id, frames))
+    return closed
+
+
+def _round_entry(rid: tuple, frames: dict) -> dict:
+    missing = sorted(set().union(*(f.missing for f in frames.values())))
+    entry = {"inference": rid[0], "layer": rid[1], "shift": rid[2], "missing": missing}
+    if len({f.missing for f in frames.values()}) > 1:
+        entry["shards_missing"] = {str(s): list(f.missing) for s, f in sorted(frames.items())}
+    return entry
 
 
 @contextlib.contextmanager
 def observe(address: MeshAddress, run_dir: str) -> Iterator[MeshObserver]:
     """A :class:`MeshObserver` of the mesh at ``address`` on its own session (closed on exit);
     it expects the mesh's node count (its state's, else the graph size of ``run_dir``'s
-    checkpoint, read before any network wait)."""
+    checkpoint, read before any network wait) and its emulator shards (the state's, else 1)."""
     expected = int(address.state.get("nodes") or load_checkpoint(run_dir).graph.n_nodes)
     with open_client(address.endpoint, address.zenoh_config) as session:
-        yield MeshObserver(session, address.mesh, expected)
+        yield MeshObserver(session, address.mesh, expected, int(address.state.get("emulators") or 1))
 
 
 def status_table(s: dict) -> Any:
@@ -151,7 +185,18 @@ def status_table(s: dict) -> Any:
         + (f"  (not alive: {_ids(missing)})" if missing else "")
         + f"; {s['nodes_answering_stats']} answer stats",
     )
-    t.add_row("emulator", up if s["emulator_alive"] else down)
+    if s.get("expected_emulators", 1) > 1:
+        shards = ", ".join(
+            f"{e['shard']} {'up' if e['alive'] else 'down'}" + (f" ({e['nodes']} nodes)" if e["nodes"] else "")
+            for e in s["emulators"]
+        )
+        ok = len(s["emulators_alive"]) == s["expected_emulators"]
+        t.add_row(
+            "emulator shards",
+            f"{'[green]' if ok else '[red]'}{len(s['emulators_alive'])}/{s['expected_emulators']} up[/]: {shards}",
+        )
+    else:
+        t.add_row("emulator", up if s["emulator_alive"] else down)
     served = s["served_weights_version"]
     t.add_row(
         "weights service", (up if s["weights_service_alive"] else down) + (f", serves v{served}" if served else "")
@@ -163,7 +208,8 @@ def status_table(s: dict) -> Any:
     for r in s["recent_rounds"]:
         t.add_row(
             f"  inference {r['inference']} l{r['layer']} k{r['shift']}",
-            f"missing {_ids(r['missing'])}" if r["missing"] else "no sender missing",
+            (f"missing {_ids(r['missing'])}" if r["missing"] else "no sender missing")
+            + (" (shards differ)" if "shards_missing" in r else ""),
         )
     bad = {p: n for p, n in s["rejected"].items() if n}
     t.add_row(
