@@ -18,6 +18,7 @@ from airgnn_mesh.mesh.core.partition import partition
 from airgnn_mesh.mesh.core.sharding import ShardCore
 from airgnn_mesh.mesh.transport import runinfo, zenoh_config
 from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
+from airgnn_mesh.round_channel import blocks_of
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,18 +47,23 @@ def main(argv: list[str] | None = None) -> int:
     seed = runinfo.channel_seed(ckpt) if args.seed is None else args.seed
     # the draw-ahead worker is the service's: started here, shut down when the service ends
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="emulator-draws") as draw_pool:
-        kw = dict(
-            alive=set(),
-            report_rounds=True,  # published on `rounds`
-            draws=RoundDraws(draw_pool, args.draw_ahead_min),
-            parse_channel=channel_from_dict,  # a TopologyFrame's channel section
-        )
-        topo = Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed)
+        blocks = None
         if args.shards > 1:
             try:
                 blocks = partition(ckpt.graph, args.shards)
             except ValueError as exc:
                 p.error(str(exc))
+        kw = dict(
+            alive=set(),
+            report_rounds=True,  # published on `rounds`
+            # a shard draws ahead only the receiver blocks of its own nodes
+            draws=RoundDraws(
+                draw_pool, args.draw_ahead_min, blocks=None if blocks is None else blocks_of(blocks[args.shard])
+            ),
+            parse_channel=channel_from_dict,  # a TopologyFrame's channel section
+        )
+        topo = Topology(1, ckpt.graph, runinfo.run_test_channel(ckpt), seed)
+        if blocks is not None:
             core = ShardCore(topo, args.shard, blocks, args.deadline_ms / 1000.0, **kw)
         else:
             core = EmulatorCore(topo, args.deadline_ms / 1000.0, **kw)

@@ -6,14 +6,20 @@ moves load and locality around, never a number: every shard computes its receive
 the same full round. The partition is:
 
 * **balanced**: shard sizes differ by at most one node;
-* **neighbours together**: two candidates are made and the one that cuts fewer edges is kept
-  (ties: the spatial one) --
+* **neighbours together, little drawn twice**: three candidates are made --
 
+  * *id ranges*: E consecutive ranges of node ids. The channel is keyed and drawn per block of
+    256 consecutive ids (:mod:`airgnn_mesh.round_channel`) and a shard draws every block its
+    receivers touch, so ranges draw least; geometric graphs number their nodes in a spatial
+    order, which makes the ranges compact regions too;
   * *spatial cells* (when the graph has positions): recursive coordinate bisection, each cut
     along the longer side of the cell at the node count that keeps the shards balanced;
   * *bandwidth-reducing order*: the nodes in reverse Cuthill-McKee order
     (``scipy.sparse.csgraph.reverse_cuthill_mckee`` on the symmetrized graph), cut into E
     consecutive blocks;
+
+  and the one kept draws the fewest edges in its busiest shard (:func:`drawn_edges`), then
+  cuts the fewest edges (:func:`cut_edges`), then comes first in that list;
 
 * **deterministic**: a function of (graph, E) only, so every process of a mesh (each shard,
   the launcher that groups node hosts by shard, the driver that judges per shard) computes the
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ... import round_channel as rc
 from ...graph import Graph
 
 MAX_SHARDS = 64  # emulator shards of one mesh, at most
@@ -81,6 +88,19 @@ def spatial_blocks(graph: Graph, n_shards: int) -> list[np.ndarray]:
     return out
 
 
+def id_ranges(graph: Graph, n_shards: int) -> list[np.ndarray]:
+    """E balanced ranges of consecutive node ids."""
+    bounds = np.cumsum([0, *block_sizes(graph.n_nodes, n_shards)])
+    return [np.arange(a, b, dtype=np.int64) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def drawn_edges(graph: Graph, blocks: list[np.ndarray]) -> int:
+    """The most edges any shard draws a realization for per round: the in-edges of every
+    receiver block (256 consecutive ids) its nodes touch."""
+    per_block = np.bincount(graph.receivers // rc.BLOCK_NODES, minlength=rc.n_blocks(graph.n_nodes))
+    return max(int(per_block[rc.blocks_of(nodes)].sum()) for nodes in blocks)
+
+
 def cut_edges(graph: Graph, blocks: list[np.ndarray]) -> int:
     """Edges whose sender and receiver are owned by different shards."""
     owner = shard_of(blocks, graph.n_nodes)
@@ -106,11 +126,12 @@ def partition(graph: Graph, n_shards: int) -> list[np.ndarray]:
 
 
 def _best(graph: Graph, n_shards: int) -> list[np.ndarray]:
-    candidates = []
+    candidates = [id_ranges(graph, n_shards)]
     if graph.positions is not None:
         candidates.append(spatial_blocks(graph, n_shards))
     candidates.append(rcm_blocks(graph, n_shards))
-    best = min(candidates, key=lambda blocks: cut_edges(graph, blocks))  # min keeps the first of ties
+    # min keeps the first of ties
+    best = min(candidates, key=lambda blocks: (drawn_edges(graph, blocks), cut_edges(graph, blocks)))
     for b in best:
         b.setflags(write=False)
     return best

@@ -9,8 +9,10 @@ senders (or at the round's deadline), it sends one :class:`airgnn_mesh.wire.Shar
 them to the other shards. When it holds the bundles of every expected peer shard (the peers
 whose liveliness token is up, minus suspects), or at the deadline plus ``bundle_grace_s``,
 the round closes: the shard assembles the full signal x (B, N, F) -- the very frames one
-emulator would have -- and computes its receivers' rows with the one-emulator function
-(``emulation.apply_round``), so its rx are bitwise those of one emulator.
+emulator would have -- and computes its own receivers' rows only with the one-emulator
+function (``emulation.apply_round(..., receivers=R_s)``: the channel is keyed per receiver
+block, :mod:`airgnn_mesh.round_channel`, so it draws only the blocks of its receivers), and
+rms(x) comes from the whole signal: its rx are bitwise those of one emulator.
 
 Missing senders. A sender's presence in a round is decided by its owner alone: it is in the
 round iff its frame reached its owner before the owner closed its part. So every shard that
@@ -33,7 +35,7 @@ import numpy as np
 from ... import channel as ch
 from ...graph import Graph
 from ...wire import RxFrame, ShardFrame, TopologyFrame, TxFrame
-from .emulation import EmulatorCore, RoundDraws, Topology
+from .emulation import EmulatorCore, RoundDraws, Topology, apply_round
 from .emulation import Round as EmulatorRound
 from .partition import shard_of
 
@@ -79,6 +81,7 @@ class ShardCore(EmulatorCore):
         if (self.owner < 0).any():
             raise ValueError("the shard blocks leave nodes without an owner")
         self.owned = frozenset(int(i) for i in blocks[shard])
+        self._owned_sorted = sorted(self.owned)
         self.bundle_grace_s = BUNDLE_GRACE * self.deadline_s if bundle_grace_s is None else float(bundle_grace_s)
         peers = set(range(self.n_shards)) - {self.shard}
         self.peers_alive: set[int] = set(peers) if peers_alive is None else set(peers_alive) & peers
@@ -217,3 +220,10 @@ class ShardCore(EmulatorCore):
 
     def _receivers(self, rnd: EmulatorRound) -> set:
         return set(self.owned)
+
+    def _rows(self, rnd: EmulatorRound, values: dict, drawn: object) -> tuple[dict, tuple[int, ...]]:
+        """Only this shard's receivers' rows (their receiver blocks drawn), bitwise one emulator's:
+        ``values`` holds the whole round's signal, so rms(x) is the one emulator's too."""
+        receivers = self._owned_sorted
+        rows, missing = apply_round(rnd.topology, rnd.round_id, values, rnd.shape, drawn, receivers=receivers)
+        return dict(zip(receivers, rows)), missing
