@@ -8,7 +8,7 @@ queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
 A shard (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`, ``--shard S --shards E``)
 subscribes to ``tx/<i>`` of the nodes it owns only (one subscriber per node) and to
-``shard/*`` (its peers' bundles), publishes its own bundles on ``shard/<S>``, watches
+``shard/<t>`` of every peer t (their bundles), publishes its own bundles on ``shard/<S>``, watches
 ``alive/emulator/*`` (a peer's DELETE: its bundles are not waited for), and answers as
 ``stats/emulator/<S>`` with ``alive/emulator/<S>``.
 
@@ -53,9 +53,13 @@ class EmulatorService:
         self.rx_pubs: dict[int, Any] = {}
         self._alive_prefix = wire.alive_key(mesh, "node", "")
         self._peer_prefix = wire.alive_key(mesh, "emulator", "")
-        tx_keys = [wire.key(mesh, "tx", i) for i in sorted(core.owned)] if self.sharded else [wire.key(mesh, "tx", "*")]
+        if self.sharded:  # one subscriber per owned node, its callback on the network thread (node_agent.agent)
+            on_tx = zenoh.handlers.Callback(self._on_tx, indirect=False)
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", i), on_tx) for i in sorted(core.owned)]
+        else:
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx)]
         self._declared = [  # referenced until close: a dropped declaration stops delivering
-            *(session.declare_subscriber(k, self._on_tx) for k in tx_keys),
+            *tx_subs,
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
@@ -66,8 +70,9 @@ class EmulatorService:
         )
         self.bundle_pub = None
         if self.sharded:
+            peers = [t for t in range(core.n_shards) if t != self.ident]  # not our own bundles back
             self._declared += [
-                session.declare_subscriber(wire.key(mesh, "shard", "*"), self._on_bundle),
+                *(session.declare_subscriber(wire.key(mesh, "shard", t), self._on_bundle) for t in peers),
                 session.liveliness().declare_subscriber(
                     wire.alive_key(mesh, "emulator", "*"), self._on_peer, history=True
                 ),

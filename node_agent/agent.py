@@ -45,7 +45,11 @@ ALL_NODES = -1  # the node field of a host-wide event (a weights blob)
 class NodeEndpoint:
     """Node ``node`` on ``session``: its protocol state, counters, declarations and publishers.
 
-    Its callbacks put ``(node, kind, payload)`` on the host's queue ``q``."""
+    Its callbacks put ``(node, kind, payload)`` on the host's queue ``q``. ``direct``: they run
+    on Zenoh's network thread (``indirect=False``) instead of a Python thread of their own each:
+    a host of K nodes would otherwise run 2 K callback threads, and its frames would pay a
+    thread switch each (measured: 54 against 32 us of CPU per frame with 500 subscribers).
+    They only enqueue bytes, so they never block that thread."""
 
     def __init__(
         self,
@@ -55,14 +59,20 @@ class NodeEndpoint:
         q: queue.SimpleQueue,
         rx_timeout_s: float = 5.0,
         wrap_tx: Callable[[Any], Any] | None = None,
+        direct: bool = False,
     ) -> None:
         self.session, self.mesh, self.node, self.q = session, mesh, node, q
         self.state = proto.NodeState(node, rx_timeout_s=rx_timeout_s)
         self.counters = {"decode_rejected": 0, "weights_rejected": 0}
         self.token = None
+
+        def handler(kind: str) -> Any:
+            cb = functools.partial(self._enqueue, kind)
+            return zenoh.handlers.Callback(cb, indirect=False) if direct else cb
+
         self._declared = [  # referenced until close: a dropped declaration stops delivering
-            session.declare_subscriber(wire.key(mesh, "in", node), functools.partial(self._enqueue, "in")),
-            session.declare_subscriber(wire.key(mesh, "rx", node), functools.partial(self._enqueue, "rx")),
+            session.declare_subscriber(wire.key(mesh, "in", node), handler("in")),
+            session.declare_subscriber(wire.key(mesh, "rx", node), handler("rx")),
             session.declare_queryable(wire.key(mesh, "stats/node", node), self._on_stats, complete=True),
         ]
         zenoh_pubs = {
@@ -144,7 +154,8 @@ class NodeHost:
             raise ValueError(f"a node host needs distinct node ids, got {list(nodes)}")
         self.session, self.mesh = session, mesh
         self.q: queue.SimpleQueue = queue.SimpleQueue()
-        self.nodes = {int(i): NodeEndpoint(session, mesh, int(i), self.q, rx_timeout_s, wrap_tx) for i in nodes}
+        direct = len(nodes) > 1  # one node: its two callbacks on their own threads, as always
+        self.nodes = {int(i): NodeEndpoint(session, mesh, int(i), self.q, rx_timeout_s, wrap_tx, direct) for i in nodes}
         self._weights_sub = session.declare_subscriber(wire.key(mesh, "weights"), self._on_weights)
 
     def _on_weights(self, sample: Any) -> None:
