@@ -13,8 +13,9 @@ clock as the test's):
 * ``{"event": "alive", "node": i, "up": bool}`` on every liveliness change of a node;
 * ``{"event": "inference", "inference": k, "t_submit": ..., "alive_at_submit": [...],
   "rounds_missing": [...], "report": {...}}`` per inference: ``rounds_missing`` is what the
-  emulator's round reports (``rounds``) list as missing senders of it, ``report`` the
-  ``run_test_set`` report;
+  emulator's round reports (``rounds``) list as missing senders of it (with ``--emulators E``:
+  of every shard's reports that came; ``rounds_missing_by_shard`` keeps each shard's),
+  ``report`` the ``run_test_set`` report;
 * ``{"event": "stopped"}`` after SIGTERM (the inference in flight is finished first), or when
   the parent process is gone.
 """
@@ -52,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lease-ms", type=int, default=None)
     p.add_argument("--batch", type=int, default=2, help="samples per inference")
     p.add_argument("--timeout", type=float, default=15.0, help="seconds any one wait may take")
+    p.add_argument("--emulators", type=int, default=1, help="emulator shards of the mesh (all waited for at start)")
     args = p.parse_args(argv)
     parent = os.getppid()
     lines: queue.SimpleQueue = queue.SimpleQueue()
@@ -82,9 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stop_on_signals() as stop, open_client(args.connect, args.zenoh_config, args.lease_ms) as session:
             drv = ZenohDriver(session, args.mesh, n, ckpt.weights.n_outputs)
-            rounds = RoundLog(session, args.mesh)  # the emulator's round reports, by inference
             n_rounds = sum(layer.n_shifts for layer in ckpt.weights.layers)
-            drv.wait_ready(n, args.timeout)
+            drv.wait_ready(n, args.timeout, n_emulators=args.emulators)
+            shards = drv.emulator_shards() if args.emulators > 1 else None
+            rounds = RoundLog(session, args.mesh, shards)  # the emulator's round reports, by inference
             alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)  # noqa: F841 - kept
             emit({"event": "ready", "alive": sorted(drv.alive_nodes())})
             inference = drv.next_inference()
@@ -105,8 +108,11 @@ def main(argv: list[str] | None = None) -> int:
                     base=inference,
                     accuracy=per_node_accuracy,
                 )
-                got = rounds.wait(inference, n_rounds, timeout_s=5.0)  # None: not every round was reported
-                frames = list((got if got is not None else rounds.by_inference.pop(inference, {})).values())
+                got = rounds.wait(inference, n_rounds, timeout_s=5.0 if shards is None else 1.0)
+                frames = rounds.pop(inference) if got is None else [f for r in got.values() for f in _frames(r)]
+                by_shard: dict = {}
+                for f in frames:
+                    by_shard.setdefault(str(f.shard), set()).update(f.missing)
                 emit(
                     {
                         "event": "inference",
@@ -114,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                         "t_submit": t_submit,
                         "alive_at_submit": alive,
                         "rounds_missing": sorted({i for f in frames for i in f.missing}),
+                        "rounds_missing_by_shard": {s: sorted(m) for s, m in by_shard.items()},
                         "rounds_reported": len(frames),
                         "report": report,
                     }
@@ -125,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.put(None)
         out.join(timeout=5)
     return 0
+
+
+def _frames(report) -> list:
+    """The RoundFrames of one round's report (a RoundFrame, or every shard's)."""
+    return list(report.frames.values()) if hasattr(report, "frames") else [report]
 
 
 if __name__ == "__main__":

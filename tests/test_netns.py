@@ -397,3 +397,171 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         stop_host_parts(procs, tmp_path, ENDPOINT, True, pids)
     finally:  # whatever happened above, nothing survives the test (then the lab fixture deletes the namespaces)
         _stop([*procs.values(), *([stream] if stream is not None else [])], pids)
+
+
+# ---- two emulator shards on two hosts ---------------------------------------------------------
+SHARD_SUBNET = "10.214.0"  # another /24 that exists only inside this test's namespaces
+SHARD_HOSTS = {"a": f"{SHARD_SUBNET}.1", "b": f"{SHARD_SUBNET}.2"}
+SHARD_PORT = 7447
+
+
+class ShardLab:
+    """Two namespaces, ``a`` and ``b``, joined by one veth pair (``cable`` on each side)."""
+
+    def __init__(self, tag: str) -> None:
+        self.ns = {host: f"{tag}-{host}" for host in SHARD_HOSTS}
+
+    def create(self) -> ShardLab:
+        for ns in self.ns.values():
+            _ip("netns", "add", ns)
+            _ip("-n", ns, "link", "set", "lo", "up")
+        _ip("-n", self.ns["a"], "link", "add", "cable", "type", "veth", "peer", "name", "cable", "netns", self.ns["b"])
+        for host, addr in SHARD_HOSTS.items():
+            _ip("-n", self.ns[host], "addr", "add", f"{addr}/24", "dev", "cable")
+            _ip("-n", self.ns[host], "link", "set", "cable", "up")
+        return self
+
+    def set_link(self, up: bool) -> None:
+        """Plug or unplug host b's side of the cable."""
+        _ip("-n", self.ns["b"], "link", "set", "cable", "up" if up else "down")
+
+    argv = Lab.argv
+    destroy = Lab.destroy
+
+    def left(self) -> list[str]:
+        listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10).stdout
+        return sorted({line.split()[0] for line in listed.splitlines() if line.strip()} & set(self.ns.values()))
+
+
+@pytest.fixture
+def shard_lab(netns_usable):
+    built = ShardLab(f"agm{os.getpid()}-s{next(_LABS)}")
+    try:
+        yield built.create()
+    finally:
+        built.destroy()
+        assert not built.left(), f"left behind: {built.left()}"
+
+
+def test_two_emulator_shards_on_two_hosts_survive_a_link_cut(shard_lab, tmp_path, capsys):
+    """Host a runs shard 0 (its router), the weights service, shard 0's node agents (node hosts
+    of 3) and the driver; host b runs shard 1 and its node agents; the shards' routers are
+    linked across the namespaces. Cutting b's cable: shard 0's receivers go on, judged correct
+    with shard 1's nodes missing; shard 1's receivers fail cleanly (nothing wrong reaches the
+    driver); with the cable back the routers link again and all 12 nodes answer correctly."""
+    from airgnn_mesh.checkpoint import load_checkpoint
+    from airgnn_mesh.mesh.core.partition import partition
+
+    model = make_run_dir(tmp_path / "model", n_test=8)
+    cut = set(partition(load_checkpoint(model).graph, 2)[1].tolist())  # shard 1's nodes
+    endpoint = f"tcp/{SHARD_HOSTS['a']}:{SHARD_PORT}"
+    common = ["--mesh", M, "--emulators", "2", "--lease-ms", str(LEASE_MS), "--nodes-per-process", "3"]
+    parts = {
+        "a": ["--shard", "0", "--listen", f"tcp/0.0.0.0:{SHARD_PORT}"],
+        "b": ["--shard", "1", "--roles", "emulator,nodes", "--listen", f"tcp/0.0.0.0:{SHARD_PORT}"]
+        + ["--peer", endpoint],
+    }
+    procs: dict[str, subprocess.Popen] = {}
+    pids: set = set()
+    stream = None
+    driver_run = tmp_path / "driver-run"
+    shutil.copytree(model, driver_run)
+    driver = ["--run", str(driver_run), "--mesh", M, "--connect", f"tcp/127.0.0.1:{SHARD_PORT}"]
+
+    def cli(*argv: str) -> dict:
+        done = subprocess.run(
+            shard_lab.argv("a", [sys.executable, "-m", "airgnn_mesh.cli", *argv]),
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
+        assert done.returncode == 0, (argv, done.stdout, done.stderr)
+        return json.loads(done.stdout)
+
+    try:
+        for host, extra in parts.items():
+            run = tmp_path / host / "run"
+            shutil.copytree(model, run)
+            argv = ["mesh", "up", "--run", str(run), *common, *extra]
+            procs[host] = subprocess.Popen(
+                shard_lab.argv(host, [sys.executable, "-m", "airgnn_mesh.cli", *argv]),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                process_group=0,
+            )
+            line = wait_line(output_lines(procs[host]), "ready in", 60, what=f"{host}: ")
+            assert "part ready" in line and "shard" in line, line
+
+        report = cli("mesh", "infer", *driver, "--samples", "8", "--batch", "4", "--timeout", "60", "--json")
+        assert report["verdicts"] == {"correct": 2, "failed_clean": 0, "wrong": 0}, report
+        assert report["nodes"] == 12 and report["max_abs_diff"] < 1e-9
+        status = cli("mesh", "status", *driver, "--sample", "0.5", "--json")
+        assert status["alive_nodes"] == 12 and status["emulators_alive"] == [0, 1], status
+
+        stream = subprocess.Popen(
+            shard_lab.argv("a", [sys.executable, str(HERE / "netns_driver.py"), *driver, "--emulators", "2"]),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            process_group=0,
+        )
+        ev = Events(stream)
+        ev.wait(lambda e: e["event"] == "ready", 60, "ready driver")
+        for _ in range(3):
+            ev.wait(lambda e: e["event"] == "inference" and _clean(e), 30, "clean inference before the cut")
+        t_cut = time.monotonic()
+        shard_lab.set_link(up=False)
+        ev.until(lambda: not ev.alive & cut, 40, "liveliness DELETE of shard 1's nodes")
+        gone = max(ev.changed[i] for i in cut) - t_cut
+        for _ in range(4):
+            ev.wait(lambda e: e["event"] == "inference" and e["t_submit"] > t_cut + gone, 40, "inference in the cut")
+        t_up = time.monotonic()
+        shard_lab.set_link(up=True)
+        ev.until(lambda: cut <= ev.alive, 60, "shard 1's nodes back after the link came up")
+        t_back = max(ev.changed[i] for i in cut)
+        first_clean = ev.wait(
+            lambda e: e["event"] == "inference" and e["t_submit"] > t_back and _clean(e), 60, "clean inference after"
+        )
+        for _ in range(2):
+            ev.wait(lambda e: e["event"] == "inference", 30, "inference after recovery")
+        stream.send_signal(signal.SIGTERM)
+        ev.wait(lambda e: e["event"] == "stopped", 30, "driver stop")
+        assert stream.wait(timeout=30) == 0
+
+        infs = ev.inferences()
+        for e in infs:  # never wrong
+            v = e["report"]["verdicts"]
+            assert v["wrong"] == 0 and v["correct"] + v["failed_clean"] == 1, e
+        during = [e for e in infs if t_cut + gone < e["t_submit"] and e["t"] < t_up]
+        correct = [e for e in during if _correct(e)]
+        assert correct, during  # shard 0's receivers go on
+        for e in correct:  # ... with exactly shard 1's nodes missing and only shard 0's answering
+            assert set(e["rounds_missing"]) == cut and e["report"]["nodes"] == 12 - len(cut), e
+            assert e["report"]["max_abs_diff"] < 1e-9
+        after = [e for e in infs if e["t_submit"] >= first_clean["t_submit"]]
+        assert len(after) >= 3 and all(_clean(e) for e in after), after
+        print(
+            f"\nnetns shards, lease {LEASE_MS} ms: shard 1's {len(cut)} nodes gone {gone:.2f} s after the cut; "
+            f"{len(during)} inferences in the cut ({len(correct)} correct with shard 0's nodes answering); "
+            f"link down {t_up - t_cut:.2f} s; all back {t_back - t_up:.2f} s after the link came up"
+        )
+        pids |= {c.pid for p in procs.values() for c in psutil_children(p)}
+        for p in procs.values():
+            p.send_signal(signal.SIGTERM)
+        for host, p in procs.items():
+            assert p.wait(timeout=30) == 0, host
+    finally:
+        _stop([*procs.values(), *([stream] if stream is not None else [])], pids)
+    from mesh_fixtures import assert_no_process_left
+
+    assert_no_process_left(pids)
+
+
+def psutil_children(proc: subprocess.Popen) -> list:
+    import psutil
+
+    try:
+        return psutil.Process(proc.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
