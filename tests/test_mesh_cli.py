@@ -25,6 +25,14 @@ from airgnn_mesh.cli import main
         (["mesh", "up", "--run", "RUN", "--roles", "emulator,router"], "argument --roles: must be a comma list"),
         (["mesh", "up", "--run", "RUN", "--roles", "nodes"], "--connect must name the router's endpoint"),
         (["mesh", "up", "--run", "RUN", "--node-ids", "5-2"], "argument --node-ids: must look like 0-5"),
+        (["mesh", "up", "--run", "RUN", "--nodes-per-process", "0"], "argument --nodes-per-process: must be >= 1"),
+        (["mesh", "up", "--run", "RUN", "--emulators", "0"], "argument --emulators: must be >= 1, got 0"),
+        (["mesh", "up", "--run", "RUN", "--emulators", "13"], "--emulators must be in 1..12 for a graph of 12 nodes"),
+        (["mesh", "up", "--run", "RUN", "--shard", "1"], "--shard picks shards of a sharded emulator"),
+        (["mesh", "up", "--run", "RUN", "--emulators", "2", "--shard", "2"], "--shard must be in 0..1, got 2"),
+        (["mesh", "up", "--run", "RUN", "--peer", "tcp/127.0.0.1:7447"], "--peer links this host's emulator"),
+        (["mesh", "up", "--run", "RUN", "--secure", "--emulators", "2"], "--emulators > 1 does not combine"),
+        (["mesh", "up", "--run", "RUN", "--secure", "--nodes-per-process", "4"], "--nodes-per-process > 1 does not"),
         (["mesh", "up", "--run", "RUN", "--node-ids", "0-20"], "--node-ids must be in 0..11"),
         (
             [
