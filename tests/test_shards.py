@@ -213,6 +213,15 @@ def test_shard_processes_equal_one_emulator_bitwise(zenoh_meshes, tmp_path):
         assert snap["emulators_alive"] == list(range(e)) and snap["rounds_observed"] == 16, snap
         assert [x["nodes"] for x in snap["emulators"]] == [len(o) for o in owned] and snap["open_rounds"] == 0
         assert all(r["missing"] == [] and "shards_missing" not in r for r in snap["recent_rounds"])
+        if e == 2:  # a new topology reaches every shard (each acknowledges it) and applies from the next inference
+            from mesh_fixtures import channel_dict
+
+            other = tiny_graph(seed=11)
+            zm.driver.set_topology(wire.TopologyFrame(2, other.to_arrays(), channel_dict(CHANNELS["csi"]), SEED))
+            x = inputs(2, seed=40)
+            out, _ = zm.driver.infer(40, x, timeout_s=20)
+            ref = CentralizedReference(zm.ckpt.weights, other, CHANNELS["csi"], SEED).outputs(40, x)
+            assert np.max(np.abs(out - ref)) < 1e-9
         zm.close()
 
 

@@ -310,14 +310,18 @@ class ZenohDriver:
             yield inf, x, res, err, time.perf_counter() - t0
 
     # ---- topology and stats ---------------------------------------------------------------
-    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0, n_emulators: int = 1) -> None:
-        """Send a topology to the emulator (every one of its ``n_emulators`` shards) and wait
-        for their acknowledgements."""
+    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0, n_emulators: int | None = None) -> None:
+        """Send a topology to the emulator and wait for the acknowledgements of ``n_emulators``
+        of its shards (default: every shard whose liveliness token is up, at least one)."""
+        if n_emulators is None:
+            with self._cv:
+                n_emulators = max(1, len(self.alive["emulator"]))
         acks = 0
         replies = self.session.get(
             wire.key(self.mesh, "topology"),
             payload=wire.encode(frame),
             target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,  # every shard answers on the same key: keep each
             timeout=timeout_s,
         )
         for reply in replies:
