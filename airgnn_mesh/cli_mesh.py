@@ -32,6 +32,7 @@ from .mesh.deploy.launch import stop_on_signals
 from .mesh.deploy.procs import ROLES, endpoint_port
 from .mesh.deploy.supervise import HostMesh, plan_host, supervise
 from .mesh.transport.driver import MeshNodeError, MeshTimeoutError
+from .mesh.transport.entry import format_node_ids, node_ids_arg
 from .mesh.transport.run_state import find_mesh
 from .mesh.transport.serve_weights import serving
 from .mesh.transport.status import observe, status_table
@@ -97,21 +98,6 @@ def roles_arg(text: str) -> tuple:
     return roles
 
 
-def node_ids_arg(text: str) -> tuple:
-    """An argparse type: ``0-5``, ``0,2,7``, ``0-3,8-11`` -> node ids (sorted, unique)."""
-    ids: set = set()
-    try:
-        for part in text.split(","):
-            lo, _, hi = part.strip().partition("-")
-            a, b = int(lo), int(hi) if hi else int(lo)
-            if a < 0 or b < a:
-                raise ValueError
-            ids.update(range(a, b + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must look like 0-5 or 0,2,7, got {text!r}") from None
-    return tuple(sorted(ids))
-
-
 # ---- helpers --------------------------------------------------------------------------------
 def _print_json(obj: dict) -> None:
     print(json.dumps(obj, indent=1, sort_keys=True, default=float))
@@ -151,6 +137,12 @@ def _check_up_flags(args: Any) -> None:
         raise ValueError("--listen is the router's endpoint: only with the emulator role")
     if "emulator" not in args.roles and not args.connect:
         raise ValueError("without the emulator role, --connect must name the router's endpoint")
+    if args.shard is not None and args.emulators == 1:
+        raise ValueError("--shard picks shards of a sharded emulator: it needs --emulators > 1")
+    if args.peer and ("emulator" not in args.roles or args.emulators == 1):
+        raise ValueError(
+            "--peer links this host's emulator shards to others: it needs the emulator role and --emulators > 1"
+        )
     if args.secure and set(args.roles) != set(ROLES):
         raise ValueError(
             "--secure makes a CA on this host only; for a mesh split across hosts make the certificates "
@@ -176,6 +168,10 @@ def cmd_mesh_up(args: Any) -> int:
         connect=args.connect,
         secure_ca=args.secure,
         certs=args.certs,
+        nodes_per_process=args.nodes_per_process,
+        emulators=args.emulators,
+        shards=args.shard,
+        peers=tuple(args.peer),
     )
     code = 0
     with stop_on_signals() as stop:
@@ -200,16 +196,23 @@ def cmd_mesh_up(args: Any) -> int:
 def _print_ready(host: HostMesh) -> None:
     spec = host.spec
     how = " over mutual TLS with access control" if spec.secure_dir is not None else ""
-    if set(ROLES) <= set(spec.roles):
+    n_procs = len(host.procs.node_processes())
+    ids = [i for ids in host.procs.node_processes().values() for i in ids]
+    hosts = f" in {n_procs} processes" if n_procs != len(ids) else ""
+    shards = spec.local_shards()
+    emulator = "channel emulator (router)"
+    if spec.emulators > 1:
+        mine = "" if len(shards) == spec.emulators else f" {format_node_ids(shards)} of"
+        emulator = f"channel emulator shards{mine} {spec.emulators} (a router each)"
+    if set(ROLES) <= set(spec.roles) and len(shards) == spec.emulators:
         print(
-            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(spec.nodes())} node agents, channel emulator "
-            f"(router) and weights service{how}; listening on {spec.endpoint}",
+            f"mesh '{spec.mesh}' ready in {host.ready_s:.1f} s: {len(ids)} node agents{hosts}, {emulator} "
+            f"and weights service{how}; listening on {spec.endpoint}",
             flush=True,
         )
         return
-    ids = spec.nodes()
-    part = [r for r in ("emulator", "weights") if r in spec.roles]
-    part += [f"{len(ids)} node agents ({host.node_ids_text})"] if ids else []
+    part = [emulator if r == "emulator" else r for r in ("emulator", "weights") if r in spec.roles]
+    part += [f"{len(ids)} node agents ({host.node_ids_text}){hosts}"] if ids else []
     where = f"listening on {spec.listen_endpoint}" if "emulator" in spec.roles else f"router {spec.endpoint}"
     print(
         f"mesh '{spec.mesh}' part ready in {host.ready_s:.1f} s on this host: {', '.join(part)}{how}; {where}",
@@ -391,6 +394,36 @@ def _register_mesh_up(msub: Any) -> None:
     p.add_argument("--rx-timeout", type=float, default=5.0, help="a node's wait for one round, s (default 5)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="wait for readiness, s (default 60)")
     p.add_argument("--restart-crashed", action="store_true", help="restart node agents that die")
+    p.add_argument(
+        "--nodes-per-process",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="node hosts: up to K node agents per process on one Zenoh session (default 1: one process per node)",
+    )
+    p.add_argument(
+        "--emulators",
+        type=at_least(1),
+        default=1,
+        metavar="E",
+        help="sharded channel emulation: E emulator processes, each owning a part of the nodes and the router "
+        "they dial (default 1)",
+    )
+    p.add_argument(
+        "--shard",
+        type=node_ids_arg,
+        default=None,
+        metavar="S",
+        help="multi-host with --emulators: the shards (e.g. 1 or 0-1) whose emulator and node agents this host runs",
+    )
+    p.add_argument(
+        "--peer",
+        type=endpoint_of("tcp", "tls"),
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="multi-host with --emulators: the router of a shard on another host to link to (repeatable)",
+    )
     p.add_argument(
         "--lease-ms",
         type=lease_ms_arg,

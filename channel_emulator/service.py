@@ -6,6 +6,12 @@ subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a p
 acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
 queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
+A shard (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`, ``--shard S --shards E``)
+subscribes to ``tx/<i>`` of the nodes it owns only (one subscriber per node) and to
+``shard/<t>`` of every peer t (their bundles), publishes its own bundles on ``shard/<S>``, watches
+``alive/emulator/*`` (a peer's DELETE: its bundles are not waited for), and answers as
+``stats/emulator/<S>`` with ``alive/emulator/<S>``.
+
 The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
 events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
 the time, publishes). The core arrives configured from the entry point: its round reports on,
@@ -27,6 +33,7 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.core.emulation import EmulatorCore
+from airgnn_mesh.mesh.core.sharding import ShardCore
 
 MAX_BURST = 100_000  # events handled before the deadlines are looked at again
 
@@ -38,21 +45,41 @@ class EmulatorService:
         if not core.report_rounds:
             raise ValueError("the emulator service publishes round reports: make the core with report_rounds=True")
         self.session, self.mesh, self.core = session, mesh, core
+        self.sharded = isinstance(core, ShardCore)
+        self.ident = core.shard
         self.q: queue.SimpleQueue = queue.SimpleQueue()
-        self.counters = {"decode_rejected": 0, "topology_rejected": 0}
+        self.counters = {"decode_rejected": 0, "topology_rejected": 0, "frames_in": 0, "frames_out": 0}
         self.tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
         self.rx_pubs: dict[int, Any] = {}
         self._alive_prefix = wire.alive_key(mesh, "node", "")
+        self._peer_prefix = wire.alive_key(mesh, "emulator", "")
+        if self.sharded:  # one subscriber per owned node, its callback on the network thread (node_agent.agent)
+            on_tx = zenoh.handlers.Callback(self._on_tx, indirect=False)
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", i), on_tx) for i in sorted(core.owned)]
+        else:
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx)]
         self._declared = [  # referenced until close: a dropped declaration stops delivering
-            session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx),
+            *tx_subs,
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
-            session.declare_queryable(wire.key(mesh, "stats/emulator", 0), self._on_stats, complete=True),
+            session.declare_queryable(wire.key(mesh, "stats/emulator", self.ident), self._on_stats, complete=True),
         ]
         self.rounds_pub = session.declare_publisher(
             wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self.bundle_pub = None
+        if self.sharded:
+            peers = [t for t in range(core.n_shards) if t != self.ident]  # not our own bundles back
+            self._declared += [
+                *(session.declare_subscriber(wire.key(mesh, "shard", t), self._on_bundle) for t in peers),
+                session.liveliness().declare_subscriber(
+                    wire.alive_key(mesh, "emulator", "*"), self._on_peer, history=True
+                ),
+            ]
+            self.bundle_pub = session.declare_publisher(
+                wire.key(mesh, "shard", self.ident), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
 
     # ---- callbacks: enqueue only (stats replies from a snapshot of the counters) ------------
     def _on_tx(self, sample: Any) -> None:
@@ -64,6 +91,12 @@ class EmulatorService:
     def _on_alive(self, sample: Any) -> None:
         self.q.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
+    def _on_bundle(self, sample: Any) -> None:
+        self.q.put(("shard", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_peer(self, sample: Any) -> None:
+        self.q.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
     def _on_topology_query(self, query: Any) -> None:
         self.q.put(("topology-query", None, query))
 
@@ -74,17 +107,32 @@ class EmulatorService:
             **c,
             **(core.draws.counters if core.draws else {}),
             "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
+            "frames_in": self.counters["frames_in"],  # tx (and peer bundles) handled
+            "frames_out": self.counters["frames_out"],  # rx (and own bundles) published
             "topology_version": core.topology.version,
             "alive": len(core.alive),
             "open_rounds": len(core.rounds),
             "suspect": sorted(core.suspect),
+            "shard": self.ident,
+            "shards": core.n_shards if self.sharded else 1,
         }
+        if self.sharded:
+            stats.update(owned=sorted(core.owned), peers_alive=sorted(core.peers_alive))
+            stats["peer_suspect"] = sorted(core.peer_suspect)
         with query:
-            query.reply(wire.key(self.mesh, "stats/emulator", 0), msgpack.packb(stats))
+            query.reply(wire.key(self.mesh, "stats/emulator", self.ident), msgpack.packb(stats))
 
     # ---- the loop's work ------------------------------------------------------------------------
     def publish(self, frames: list) -> None:
-        """Each rx frame to its node, then the round reports (the nodes wait for the rx)."""
+        """A shard's bundles first (its peers wait for them), each rx frame to its node, then the
+        round reports (the nodes wait for the rx)."""
+        outbox = getattr(self.core, "outbox", None)
+        if outbox:
+            for b in outbox:
+                self.bundle_pub.put(wire.encode(b))
+            self.counters["frames_out"] += len(outbox)
+            outbox.clear()
+        self.counters["frames_out"] += len(frames)
         for f in frames:
             pub = self.rx_pubs.get(f.node)
             if pub is None:
@@ -108,6 +156,8 @@ class EmulatorService:
             return str(exc)
 
     def handle(self, kind: str, key: Any, item: Any, now: float) -> None:
+        if kind in ("tx", "shard"):
+            self.counters["frames_in"] += 1
         if kind == "tx":
             try:
                 frame = wire.decode(item, expect="tx")
@@ -126,6 +176,19 @@ class EmulatorService:
             except ValueError:
                 return
             self.publish(self.core.on_alive(node, item, now))
+        elif kind == "shard":
+            try:
+                frame = wire.decode(item, expect="shard")
+                if frame.shard != wire.node_of_key(key):
+                    raise wire.FrameError("shard frame's shard differs from its key")
+            except wire.FrameError:
+                self.counters["decode_rejected"] += 1
+            else:
+                self.publish(self.core.on_bundle(frame, now))
+        elif kind == "peer":
+            tail = key[len(self._peer_prefix) :]
+            if tail.isdigit():
+                self.publish(self.core.on_peer(int(tail), item, now))
         elif kind == "topology":
             self.set_topology(item)
         elif kind == "topology-query":
@@ -140,7 +203,7 @@ class EmulatorService:
     def run(self, stop: threading.Event, parent_pid: int | None = None) -> int:
         """Serve until ``stop`` is set or the ``parent_pid`` process is gone. Returns 0."""
         gc.freeze()
-        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", 0))
+        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", self.ident))
         try:
             while not stop.is_set():
                 if parent_pid is not None and os.getppid() != parent_pid:

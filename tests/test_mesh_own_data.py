@@ -195,3 +195,18 @@ def test_a_flocking_run_has_no_test_set_for_mesh_infer_but_takes_inputs(tmp_path
     np.save(tmp_path / "x.npy", np.zeros((2, ckpt.graph.n_nodes, ckpt.weights.n_inputs)))
     assert main(["mesh", "infer", "--run", str(run), "--inputs", str(tmp_path / "x.npy")]) == 2
     assert "cannot open a Zenoh session to tcp/127.0.0.1:9" in capsys.readouterr().err  # past the checks
+
+
+@pytest.mark.mesh
+def test_python_api_runs_node_hosts_and_emulator_shards(tmp_path):
+    """Mesh.start with node hosts and two emulator shards: every inference judged against the
+    centralized model with the shards' round reports joined (a round counts once both reported)."""
+    run, data = own_data_run(tmp_path)
+    x_test, _ = load_test_split(OwnDataConfig(path=str(data)), 0)
+    with Mesh.start(run, mesh="apish", batch=3, nodes_per_process=4, emulators=2) as mesh:
+        pids = list(mesh.host.procs.pids().values())
+        assert mesh._rounds.shards is not None and len(mesh._rounds.shards) == 2
+        got = mesh.infer(x_test)
+        assert got.ok and got.max_abs_diff < 1e-9 and got.missing_senders == []
+        assert got.report["verdicts"] == {"correct": 2, "failed_clean": 0, "wrong": 0}
+    assert_no_process_left(pids)

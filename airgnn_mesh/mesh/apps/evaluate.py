@@ -77,14 +77,15 @@ def judge_inputs(
 
     ``driver``: a :class:`airgnn_mesh.mesh.transport.driver.ZenohDriver`; ``rounds``: the
     emulator's round reports (default: a RoundLog subscribed on the driver's session now,
-    before the first round). The weights are pinned to the version the mesh serves now
-    (``ckpt``'s when no service answers). ``on_inference(k)``: called after the k-th inference
-    (0-based) is judged."""
+    before the first round, of every emulator shard that answers). The weights are pinned to
+    the version the mesh serves now (``ckpt``'s when no service answers). ``on_inference(k)``:
+    called after the k-th inference (0-based) is judged."""
     if batch < 1:
         raise ValueError(f"--batch must be >= 1, got {batch}")
     if window < 1:
         raise ValueError(f"--window must be >= 1, got {window}")
-    rounds = RoundLog(driver.session, driver.mesh) if rounds is None else rounds
+    # subscribed before the first round; with emulator shards, a round counts once every shard answering now reported it
+    rounds = RoundLog(driver.session, driver.mesh, driver.emulator_shards()) if rounds is None else rounds
     served = driver.pin_weights()  # the version the mesh serves now, for every batch
     weights = ckpt.weights if served is None else served
     references = {
@@ -152,7 +153,7 @@ def run_test_set(
     :func:`airgnn_mesh.tasks.source_localization.per_node_accuracy`; ``rmse`` for a regression
     run); ``y`` (M,) one label per sample, or per node (M, N) / (M, N, C); None (and no
     ``accuracy``): inputs without labels, judged but not scored."""
-    rounds = RoundLog(driver.session, driver.mesh) if rounds is None else rounds
+    rounds = RoundLog(driver.session, driver.mesh, driver.emulator_shards()) if rounds is None else rounds
     judged = judge_inputs(driver, ckpt, channel, seed, x, batch, window, timeout_s, base, on_inference, rounds)
     rejected = int(driver.frames_rejected()) + rounds.rejected
     return judged_report(judged, channel, seed, rejected, y, accuracy, metric if accuracy is not None else None)

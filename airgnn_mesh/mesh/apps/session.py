@@ -151,6 +151,7 @@ class Mesh:
             driver = ZenohDriver(session, address.mesh, ckpt.graph.n_nodes, ckpt.weights.n_outputs)
             rounds = RoundLog(session, address.mesh)  # subscribed before the first round
             driver.wait_ready(n_nodes, timeout_s)
+            rounds.use_shards(driver.emulator_shards())  # with shards: a round counts once each reported it
             yield cls(
                 Path(run_dir),
                 ckpt,
@@ -179,18 +180,30 @@ class Mesh:
         timeout_s: float = 30.0,
         batch: int = 100,
         window: int = 2,
+        nodes_per_process: int = 1,
+        emulators: int = 1,
     ) -> Iterator[Mesh]:
         """Start the mesh of ``run_dir`` on this host, as ``airgnn-mesh mesh up`` does: the
         channel emulator (the Zenoh router, on a free loopback port), the weights service and
         ``nodes`` node agents (default every node of the checkpoint's graph), each its own
-        process; then :meth:`attach`. ``seed``, ``deadline_ms``, ``rx_timeout_s``: as ``mesh
-        up``'s ``--seed``, ``--deadline-ms``, ``--rx-timeout``. On exit (or any failure on the
+        process; then :meth:`attach`. ``seed``, ``deadline_ms``, ``rx_timeout_s``,
+        ``nodes_per_process``, ``emulators``: as ``mesh up``'s ``--seed``, ``--deadline-ms``,
+        ``--rx-timeout``, ``--nodes-per-process`` (node hosts), ``--emulators`` (shards). On exit (or any failure on the
         way) every process it started is stopped and ``mesh/state.json`` removed. ValueError
         when a mesh of ``run_dir`` is running already (attach to it instead)."""
         from ..deploy.supervise import plan_host, supervise
 
         refuse_running(run_dir)
-        spec = plan_host(run_dir, nodes, mesh=mesh, seed=seed, deadline_ms=deadline_ms, rx_timeout_s=rx_timeout_s)
+        spec = plan_host(
+            run_dir,
+            nodes,
+            mesh=mesh,
+            seed=seed,
+            deadline_ms=deadline_ms,
+            rx_timeout_s=rx_timeout_s,
+            nodes_per_process=nodes_per_process,
+            emulators=emulators,
+        )
         with supervise(spec, ready_timeout_s=ready_timeout_s) as host:
             with cls.attach(run_dir, timeout_s=timeout_s, batch=batch, window=window) as m:
                 m.host = host
