@@ -4,7 +4,7 @@ Every process that shifts a signal over the air -- the torch trainer (``filters`
 centralized reference and the mesh's channel emulator -- calls the functions of this module;
 no other module re-implements any of this math.
 
-Conventions (paper Sec. II eq. 2-5 and Sec. IV-A eq. 8-14; DESIGN.md "The channel, defined once")
+Conventions (paper Sec. II eq. 2-5 and Sec. IV-A eq. 8-14; docs/design.md, "The channel, defined once")
 --------------------------------------------------------------------------------------------
 One channel use carries one real scalar over the directed edge ``e = (j -> i)``. Receiver ``i``
 gets the AirComp superposition and divides by the nominal amplitude, so that

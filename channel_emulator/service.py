@@ -1,4 +1,4 @@
-"""The emulator's Zenoh loop (DESIGN.md "The mesh runtime") around :class:`EmulatorCore`.
+"""The emulator's Zenoh loop (docs/mesh.md, "The channel emulator") around :class:`EmulatorCore`.
 
 Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
 joined earlier count) -- a node's DELETE removes it from the expected senders at once;

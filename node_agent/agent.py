@@ -5,7 +5,7 @@ Declares (``<m>`` = mesh): subscribers ``in/<i>``, ``rx/<i>``, ``weights``; publ
 and, once it holds verified weights, the liveliness token ``alive/node/<i>``.
 
 The shape every mesh service has: named callbacks that only enqueue ``(kind, payload)``
-events (ZENOH-NOTES.md: drain promptly, never block in callbacks), and one
+events (docs/zenoh.md: drain promptly, never block in callbacks), and one
 :meth:`NodeService.run` loop that decodes, steps the state machine and publishes. A frame that
 fails to decode is counted. Fault injection, if any, is passed in by the entry point
 (``wrap_tx``); this package never imports it.

@@ -10,7 +10,8 @@ Choices where the paper is silent (all config fields):
 * ``noise_std = 1e-3``. With S = A / lambda_max the diffused signal collapses onto the leading
   eigenvector within a few steps (the second eigenvalue is ~0.35 of the first), so most samples
   differ only by a per-source scale of about 1e-2 per node; noise much above 1e-3 buries it
-  (DESIGN.md, "Known properties"). The ideal GNN's accuracy at this noise is our ceiling.
+  (docs/model.md, "The source-localization ceiling"). The ideal GNN's accuracy at this noise is
+  our ceiling.
 * ``normalize_input = true``: every node multiplies its raw value by one constant,
   1 / rms of the training inputs (raw values are ~1e-2 and train slowly otherwise). The
   constant is shipped with the weights; the operation is local to each node.

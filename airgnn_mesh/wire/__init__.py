@@ -1,4 +1,4 @@
-"""Wire frames of the mesh (DESIGN.md "The mesh runtime"): key expressions, encode, decode.
+"""Wire frames of the mesh (docs/design.md, "Keys"): key expressions, encode, decode.
 
 Modules: ``bounds`` (version, limits, FrameError), ``keys``, ``arrays`` (array records and
 field validators), ``frames`` (the types), ``fast`` (the tx/rx hot path), ``codec``.

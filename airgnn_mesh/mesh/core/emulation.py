@@ -14,7 +14,7 @@ goes on instead of stalling for a round that is over. The round's
 realization is drawn from ``channel.round_rng(seed, inference, layer, shift)`` per sample
 and applied with ``channel.apply`` -- the very functions the centralized model uses
 (``filters.keyed_realizations``), so there is no second copy of the channel math
-(paper eq. 2-5; DESIGN.md "The channel, defined once").
+(paper eq. 2-5; docs/design.md, "The channel, defined once").
 
 Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes
 y = S_air x + n (B, N, F) and sends receiver i its row y[:, i, :].

@@ -2,7 +2,7 @@
 
 Every frame still goes through ``wire.encode``/``wire.decode``, so this runs the exact
 protocol the Zenoh processes run, minus the transport; it is the fast variant of the
-equivalence test (DESIGN.md "The mesh runtime"). Nodes in ``dead`` never run: the emulator
+equivalence test (docs/design.md, "Processes"). Nodes in ``dead`` never run: the emulator
 sees them as not alive, as after a liveliness DELETE.
 """
 

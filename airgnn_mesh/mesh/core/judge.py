@@ -5,7 +5,7 @@ fault scenarios of ``airgnn-mesh chaos``: one judgement for both. The RoundFrame
 :class:`airgnn_mesh.mesh.transport.round_log.RoundLog` (or any source of them); the
 references are any objects with an ``outputs(inference, x, silenced)`` method.
 
-Semantics (DESIGN.md "Round protocol", docs/mesh.md): a sender that is dead or late past a
+Semantics (docs/design.md, "The round protocol"; docs/faults.md): a sender that is dead or late past a
 round's deadline contributes nothing to that round; the emulator says who, per round, in a
 :class:`airgnn_mesh.wire.RoundFrame` on ``rounds``. So the output of every node that answers
 must equal the centralized model (:class:`airgnn_mesh.mesh.apps.reference.CentralizedReference`,

@@ -6,7 +6,7 @@ mesh (``airgnn_mesh.mesh.core.inprocess``) keep one state per node, feed it deco
 ticks and send out the frames it returns; nothing else is shared between nodes, so any number
 of states can be stepped side by side. numpy only (never torch).
 
-Per inference (DESIGN.md "Round protocol"; paper Sec. II, "Decentralized implementation"):
+Per inference (docs/design.md, "The round protocol"; paper Sec. II, "Decentralized implementation"):
 node i scales its input ``h = x * input_scale`` (B, F0); for each layer l it transmits
 ``z^(0) = h`` in round (inference, l, 0), receives ``z^(1) = [S_air z^(0) + n]_i``, transmits
 it in round (inference, l, 1), ... until ``z^(K)`` (eq. 4); then it combines its taps

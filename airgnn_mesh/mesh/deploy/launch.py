@@ -13,7 +13,7 @@ business on the host that runs it. Zenoh sessions are opened only by
 :func:`airgnn_mesh.mesh.transport.session.open_client` and at the processes' entry points.
 The paced node agents are spawned while the driver session is open: each is a fresh
 interpreter (subprocess: fork, then exec at once), so no child runs on a copy of the session
-(ZENOH-NOTES.md: never fork after opening a session and keep running).
+(docs/zenoh.md, "Pitfalls": never fork after opening a session and keep running).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """What every mesh process's entry point shares: common flags and a stop event on SIGINT/SIGTERM.
 
 Numpy-free and torch-free, so node agents stay light. Each process turns SIGINT/SIGTERM into
-a normal exit (its ``with zenoh.open(...)`` block then closes the session: ZENOH-NOTES.md).
+a normal exit (its ``with zenoh.open(...)`` block then closes the session: docs/zenoh.md).
 """
 
 from __future__ import annotations

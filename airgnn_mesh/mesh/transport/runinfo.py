@@ -2,7 +2,7 @@
 
 * the graph: the checkpoint's graph;
 * the channel: the run's *test* channel (``config.channels_for_mode``);
-* the channel seed: the run's seed unless overridden, keying ``round_rng`` (DESIGN.md
+* the channel seed: the run's seed unless overridden, keying ``round_rng`` (docs/design.md,
   "Reproducible draws").
 Where a running mesh is (``<run>/mesh/state.json``) is :mod:`airgnn_mesh.mesh.transport.run_state`.
 """

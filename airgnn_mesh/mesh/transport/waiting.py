@@ -1,8 +1,8 @@
 """Waiting on mesh state, always with a timeout.
 
 * :func:`wait_matching`: a publisher's first matching subscriber, without polling. A put
-  before any subscriber matches is lost (ZENOH-NOTES.md, "Anything published before a
-  subscriber exists is lost: handshake first"), so publishers that must not lose their first
+  before any subscriber matches is lost (docs/zenoh.md, "Pitfalls": anything published before
+  a subscriber exists is lost, so handshake first), so publishers that must not lose their first
   frame wait for a match; a matching listener wakes the wait, no sleep loop.
 * :func:`wait_until`: a condition that only a query can see (every process's counters on
   ``stats/**``, the version a service serves, files another process writes), asked again at

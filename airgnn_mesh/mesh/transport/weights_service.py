@@ -1,6 +1,6 @@
 """The weights service: serves the current weights blob to late joiners, adopts new versions.
 
-Key ``airgnn/<mesh>/weights`` (DESIGN.md "The mesh runtime"): a queryable answers late joiners
+Key ``airgnn/<mesh>/weights`` (docs/design.md, "Keys"): a queryable answers late joiners
 with the current :class:`airgnn_mesh.wire.WeightsFrame`; a new version is announced by a put
 on the same key (:func:`airgnn_mesh.mesh.transport.weights_client.publish_weights`), which
 the service verifies (:mod:`airgnn_mesh.mesh.transport.weights_codec`) and adopts, so later

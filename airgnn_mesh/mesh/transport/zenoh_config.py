@@ -1,4 +1,4 @@
-"""The one helper that builds a ``zenoh.Config`` (only entry points call it; ZENOH-NOTES.md).
+"""The one helper that builds a ``zenoh.Config`` (only entry points call it; docs/zenoh.md).
 
 ``--mode/--listen/--connect/--config`` like the zenoh-python examples. Defaults fit the local
 mesh: multicast scouting off, explicit ``tcp/127.0.0.1`` endpoints; the channel emulator runs
@@ -92,7 +92,7 @@ def from_args(args, default_mode: str):
 
     A router gets a transmit queue of ``ROUTER_TX_QUEUE_DATA`` batches per link: the channel
     emulator sends every node its rx frame at once, and with Zenoh's default its puts of
-    B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/mesh.md)."""
+    B = 500 frames (128 KB each) spent a quarter of its time waiting (docs/zenoh.md)."""
     mode = args.mode or default_mode
     queue = ROUTER_TX_QUEUE_DATA if mode == "router" else None
     return build_config(
