@@ -277,6 +277,20 @@ def test_every_relative_link_resolves_to_a_tracked_file(page):
     assert not problems, "\n".join(problems)
 
 
+def test_every_measurement_is_linked_from_where_it_is_used():
+    """docs/measurements/ holds one file per measurement; each is linked from a page other than itself."""
+    targets: dict[str, set[str]] = {}
+    for page in PAGES:
+        for target in LINK.findall(FENCE.sub("", page.read_text())):
+            dest = (page.parent / target.partition("#")[0]).resolve()
+            if dest.is_relative_to(ROOT):
+                targets.setdefault(dest.relative_to(ROOT).as_posix(), set()).add(_rel(page))
+    files = sorted(f for f in tracked() if f.startswith("docs/measurements/"))
+    assert files, "no measurement files"
+    orphans = [f for f in files if not targets.get(f, set()) - {f}]
+    assert not orphans, f"measurements linked from no page: {orphans}"
+
+
 def test_no_tracked_file_points_outside_the_repository():
     """The notes the project grew from are not in the repository; what the code relies on is in
     docs/ (design.md, zenoh.md)."""
