@@ -11,7 +11,7 @@ and, once the host holds verified weights, the liveliness token ``alive/node/<i>
 one subscriber on ``weights`` (a blob is verified once and handed to every node's state).
 
 The shape every mesh service has: named callbacks that only enqueue ``(node, kind, payload)``
-events (ZENOH-NOTES.md: drain promptly, never block in callbacks), and one
+events (docs/zenoh.md: drain promptly, never block in callbacks), and one
 :meth:`NodeHost.run` loop that decodes, dispatches each frame by its key's node to that node's
 state, steps it and publishes. A frame that fails to decode is counted by the node it was
 addressed to. Fault injection, if any, is passed in by the entry point (``wrap_tx``); this

@@ -14,7 +14,7 @@ goes on instead of stalling for a round that is over. The round's
 realization is keyed by (seed, inference, layer, shift) and the receiver block, drawn per
 sample and applied block by block in bounded chunks by :func:`airgnn_mesh.round_channel.shift_rows`
 -- the very function the centralized reference shifts with -- so there is no second copy of
-the channel math (paper eq. 2-5; DESIGN.md "The channel, defined once").
+the channel math (paper eq. 2-5; docs/design.md, "The channel, defined once").
 
 Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes the
 rows y_i = [S_air x]_i + n_i, (N, B, F), and sends receiver i its row. :func:`apply_round`
