@@ -260,6 +260,8 @@ def cmd_mesh_status(args: Any) -> int:
             _print_json(snap) if args.json else Console().print(status_table(snap))
             if snap["emulator_alive"]:
                 return 0
+            if snap["emulator_alive"] is None:  # the liveliness query timed out: say so, not "nobody"
+                return _fail(f"mesh '{address.mesh}' at {address.endpoint}: {snap['no_reply'][0]}")
             return _fail(f"no channel emulator answers for mesh '{address.mesh}' at {address.endpoint}")
         if args.json:
             while not stop.is_set():

@@ -8,6 +8,7 @@ import signal
 import pytest
 from mesh_fixtures import inputs
 
+from airgnn_mesh.mesh.transport.session import open_client
 from airgnn_mesh.mesh.transport.status import MeshObserver, _ids, status_table
 
 pytestmark = pytest.mark.mesh
@@ -15,7 +16,16 @@ pytestmark = pytest.mark.mesh
 
 def test_status_sees_nodes_versions_rounds_and_a_dead_node(zenoh_meshes):
     zm = zenoh_meshes("status", deadline_ms=500.0)
-    obs = MeshObserver(zm.session, "status", 12)
+    # its own session, as `mesh status` has: the driver's holds a liveliness subscriber, and a
+    # liveliness query on such a session loses tokens in Zenoh 1.10.2 (status.py's docstring)
+    session = open_client(zm.procs.spec.endpoint)
+    try:
+        _status_checks(zm, MeshObserver(session, "status", 12))
+    finally:
+        session.close()
+
+
+def _status_checks(zm, obs: MeshObserver) -> None:
     n_rounds = sum(layer.n_shifts for layer in zm.ckpt.weights.layers)
     for inf in range(3):
         zm.driver.infer(inf, inputs(1, seed=inf), timeout_s=20)
@@ -39,6 +49,42 @@ def test_status_sees_nodes_versions_rounds_and_a_dead_node(zenoh_meshes):
     assert s["recent_rounds"][-1]["missing"] == [3] and s["recent_rounds"][-1]["inference"] == 3
     text = _render(status_table(s))
     assert "11 / 12 alive" in text and "not alive: 3" in text and "v1: 11 nodes" in text
+
+
+def test_status_says_no_reply_when_its_queries_time_out(zenoh_meshes):
+    """A frozen router answers nothing: the snapshot says so ("no reply in 0.5 s"), it does not
+    report 0 of 12 alive; once the router runs again the same observer sees all 12."""
+    zm = zenoh_meshes("status-stop")
+    session = open_client(zm.procs.spec.endpoint)
+    emulator = zm.procs.procs["emulator"].pid
+    try:
+        obs = MeshObserver(session, "status-stop", 12)
+        os.kill(emulator, signal.SIGSTOP)
+        try:
+            s = obs.snapshot(timeout_s=0.5)
+        finally:
+            os.kill(emulator, signal.SIGCONT)
+        assert s["alive_nodes"] is None and s["not_alive"] is None and s["emulator_alive"] is None, s
+        assert s["no_reply"][0] == "liveliness query of alive/**: no reply in 0.5 s", s
+        assert any(line.startswith("stats query of stats/**: no complete reply in 0.5 s") for line in s["no_reply"])
+        text = _render(status_table(s))
+        assert "no reply in 0.5 s" in text and "/ 12 alive" not in text
+        s = obs.snapshot(timeout_s=3.0)
+        assert s["alive_nodes"] == 12 and s["no_reply"] == [] and s["emulator_alive"], s
+    finally:
+        session.close()
+
+
+def test_driver_round_trip_to_the_emulator_is_not_a_liveliness_query(zenoh_meshes):
+    """The driver asks the emulator itself whether it is there (its session's liveliness
+    subscriber made the old liveliness query lose the emulator's token in about 1 of 16 calls
+    between inferences); 40 asks between inferences all say yes."""
+    zm = zenoh_meshes("status-rt")
+    answers = []
+    for inf in range(40):
+        zm.driver.infer(inf, inputs(1, seed=inf), timeout_s=20)
+        answers.append(zm.driver._emulator_answers(2.0))
+    assert all(answers), answers
 
 
 def _render(table) -> str:

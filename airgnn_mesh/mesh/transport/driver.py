@@ -28,14 +28,27 @@ from .weights_client import fetch_weights
 def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:
     """The counters every process of ``mesh`` answers on ``stats/**`` within ``timeout_s``
     (a reply that does not decode is left out: stats are not worth failing over)."""
-    out = []
-    for reply in session.get(wire.key(mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
-        if reply.ok is not None:
-            try:
-                out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
-            except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
-                pass
-    return out
+    return stats_replies(session, mesh, timeout_s)[0]
+
+
+def stats_replies(
+    session: Any, mesh: str, timeout_s: float = 3.0, selector: str = "stats/**"
+) -> tuple[list[dict], bool]:
+    """(the counters answered on ``selector`` within ``timeout_s``, whether the query completed).
+
+    Complete: every queryable that matched answered and the router closed the query; False
+    when Zenoh ended it with its timeout error (some process did not answer in time: the list
+    then holds only those that did)."""
+    out, complete = [], True
+    for reply in session.get(wire.key(mesh, selector), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+        if reply.ok is None:
+            complete = False  # Zenoh's "Timeout" error reply: the query was cut off, not finished
+            continue
+        try:
+            out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
+        except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
+            pass
+    return out, complete
 
 
 class MeshTimeoutError(TimeoutError):
@@ -129,11 +142,14 @@ class ZenohDriver:
         return time.monotonic() - t0
 
     def _emulator_answers(self, timeout_s: float) -> bool:
-        """Whether the emulator's liveliness token answers a query now (a round trip to the router)."""
-        for reply in self.session.liveliness().get(wire.alive_key(self.mesh, "emulator", "*"), timeout=timeout_s):
-            if reply.ok is not None:
-                return True
-        return False
+        """Whether the emulator answers a query of its counters now (a round trip to it).
+
+        Not a liveliness query: this session holds a liveliness subscriber on the same keys, and
+        Zenoh 1.10.2 then answers such a query partly from the session's own copy of the tokens,
+        on the caller's thread, while the router's end of the query arrives on another; when the
+        end comes first the query closes with some or none of the tokens (docs/mesh.md, "Zenoh
+        practice"). A stats query is answered by the emulator itself, through the router."""
+        return bool(stats_replies(self.session, self.mesh, timeout_s, selector="stats/emulator/*")[0])
 
     def wait_nodes(self, count: int, timeout_s: float) -> bool:
         """Wait until at least ``count`` nodes are alive (holding weights); False on timeout."""
@@ -214,6 +230,7 @@ class ZenohDriver:
                 continue
             if left <= 0:
                 why = "the channel emulator is gone" if not emulator_up else "the emulator is alive"
+                self._buffer.pop(inference, None)  # outputs that come later are dropped, not kept
                 raise MeshTimeoutError(
                     f"inference {inference} timed out after {timeout_s:g} s: "
                     f"{len(waiting)} of {len(targets)} nodes gave no output ({why})"

@@ -4,8 +4,15 @@ A :class:`MeshObserver` is light (it feeds no inputs and takes no outputs): one 
 ``rounds`` (the emulator's report of every closed round: the round rate and who was missing)
 and, per snapshot, a liveliness query of ``alive/**`` (who is up now) and a query of
 ``stats/**`` (every process's counters: weights version, rejected frames, open rounds); every
-wait has a timeout. On a secure mesh it speaks as the driver identity,
-which may query anything and subscribe to every key of its mesh.
+wait has a timeout. A query that Zenoh ends with its timeout is reported as such ("no reply in
+N s"), never as an empty mesh. On a secure mesh it speaks as the driver identity, which may
+query anything and subscribe to every key of its mesh.
+
+Its session must hold no liveliness subscriber on the mesh's keys (:func:`observe` opens one of
+its own): Zenoh 1.10.2 answers a liveliness query on such a session partly from the session's
+own copy of the tokens, on the caller's thread, while the router's end of the query arrives on
+a network thread; when the end comes first the query closes with some or none of the tokens
+(measured: 7 of 11, 0 of 12 on a loaded machine; docs/mesh.md, "Zenoh practice").
 
 :meth:`MeshObserver.snapshot` gives a plain dict (``mesh status --json``); :func:`status_table`
 renders one as a rich table (``--watch`` refreshes it in place).
@@ -24,7 +31,7 @@ from rich.table import Table
 
 from ... import wire
 from ...checkpoint import load_checkpoint
-from .driver import query_stats
+from .driver import stats_replies
 from .run_state import MeshAddress
 from .session import open_client
 
@@ -71,21 +78,32 @@ class MeshObserver:
 
     def alive_now(self, timeout_s: float = 3.0) -> dict[str, set]:
         """The liveliness tokens up now (a liveliness query: the router answers for every token it
-        knows), by role: node ids, emulator, weights service."""
+        knows), by role: node ids, emulator, weights service. Raises :class:`NoReply` when the
+        query got no answer within ``timeout_s`` (Zenoh's timeout, not an empty answer)."""
         alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
+        answered = True
         for reply in self.session.liveliness().get(self._alive_prefix + "/**", timeout=timeout_s):
-            if reply.ok is None:
+            if reply.ok is None:  # Zenoh's "Timeout": the router never closed the query
+                answered = False
                 continue
             parts = str(reply.ok.key_expr)[len(self._alive_prefix) + 1 :].split("/")
             if len(parts) == 2 and parts[0] in alive:
                 alive[parts[0]].add(int(parts[1]) if parts[1].isdigit() else parts[1])
+        if not answered:
+            raise NoReply(f"liveliness query of alive/**: no reply in {timeout_s:g} s")
         return alive
 
     def snapshot(self, timeout_s: float = 3.0) -> dict:
         """The mesh now: liveliness, every process's counters, the recent rounds. Waits at most
-        ``timeout_s`` for the stats replies (a process that does not answer in time is absent)."""
-        replies = query_stats(self.session, self.mesh, timeout_s)
-        alive = self.alive_now(timeout_s)
+        ``timeout_s`` for each query. A query cut off by its timeout is listed in ``no_reply``;
+        without a liveliness answer the alive figures are None (unknown), not 0."""
+        replies, stats_complete = stats_replies(self.session, self.mesh, timeout_s)
+        no_reply = []
+        try:
+            alive: dict | None = self.alive_now(timeout_s)
+        except NoReply as exc:
+            alive = None
+            no_reply.append(str(exc))
         now = time.monotonic()
         with self._lock:
             rounds = list(self.rounds)
@@ -93,6 +111,8 @@ class MeshObserver:
         nodes = {int(r["id"]): r for r in replies if r.get("role") == "node" and isinstance(r.get("id"), int)}
         emulator = next((r for r in replies if r.get("role") == "emulator"), None)
         weights = next((r for r in replies if r.get("role") == "weights"), None)
+        if not stats_complete:
+            no_reply.append(f"stats query of stats/**: no complete reply in {timeout_s:g} s ({len(replies)} answered)")
         versions = collections.Counter(int(r.get("weights_version") or 0) for r in nodes.values())
         window = min(RATE_WINDOW_S, now - self._started)
         recent = [f for t, f in rounds if now - t <= RATE_WINDOW_S]
@@ -105,10 +125,11 @@ class MeshObserver:
         return {
             "mesh": self.mesh,
             "expected_nodes": self.expected_nodes,
-            "alive_nodes": len(alive["node"] & expected),
-            "not_alive": sorted(expected - alive["node"]),
-            "emulator_alive": bool(alive["emulator"]),
-            "weights_service_alive": bool(alive["weights"]),
+            "alive_nodes": None if alive is None else len(alive["node"] & expected),
+            "not_alive": None if alive is None else sorted(expected - alive["node"]),
+            "emulator_alive": None if alive is None else bool(alive["emulator"]),
+            "weights_service_alive": None if alive is None else bool(alive["weights"]),
+            "no_reply": no_reply,
             "served_weights_version": None if weights is None else int(weights.get("version", 0)),
             "weights_versions": {str(v): n for v, n in sorted(versions.items())},  # version -> nodes on it
             "node_weights_version": {str(i): int(r.get("weights_version") or 0) for i, r in sorted(nodes.items())},
@@ -124,6 +145,10 @@ class MeshObserver:
             "rejected": rejected,
             "rejected_total": sum(rejected.values()) + rejected_rounds,
         }
+
+
+class NoReply(TimeoutError):
+    """A query of the mesh that Zenoh ended with its timeout: nothing can be said from it."""
 
 
 @contextlib.contextmanager
@@ -145,16 +170,23 @@ def status_table(s: dict) -> Any:
     t.add_column(style="bold")
     t.add_column()
     missing = s["not_alive"]
+    unknown = f"[yellow]{s['no_reply'][0]}[/]" if s.get("no_reply") else "[yellow]unknown[/]"
     t.add_row(
         "node agents",
-        f"{s['alive_nodes']} / {s['expected_nodes']} alive"
-        + (f"  (not alive: {_ids(missing)})" if missing else "")
+        (
+            unknown
+            if s["alive_nodes"] is None
+            else f"{s['alive_nodes']} / {s['expected_nodes']} alive"
+            + (f"  (not alive: {_ids(missing)})" if missing else "")
+        )
         + f"; {s['nodes_answering_stats']} answer stats",
     )
-    t.add_row("emulator", up if s["emulator_alive"] else down)
+    t.add_row("emulator", unknown if s["emulator_alive"] is None else up if s["emulator_alive"] else down)
     served = s["served_weights_version"]
+    alive_w = s["weights_service_alive"]
     t.add_row(
-        "weights service", (up if s["weights_service_alive"] else down) + (f", serves v{served}" if served else "")
+        "weights service",
+        (unknown if alive_w is None else up if alive_w else down) + (f", serves v{served}" if served else ""),
     )
     spread = ", ".join(f"v{v}: {n} nodes" for v, n in s["weights_versions"].items()) or "-"
     t.add_row("weights versions", spread)
@@ -165,6 +197,8 @@ def status_table(s: dict) -> Any:
             f"  inference {r['inference']} l{r['layer']} k{r['shift']}",
             f"missing {_ids(r['missing'])}" if r["missing"] else "no sender missing",
         )
+    for line in s.get("no_reply", []):
+        t.add_row("no reply", f"[yellow]{line}[/]")
     bad = {p: n for p, n in s["rejected"].items() if n}
     t.add_row(
         "rejected frames",
