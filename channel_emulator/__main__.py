@@ -14,6 +14,7 @@ from airgnn_mesh.config import channel_from_dict
 from airgnn_mesh.mesh.core.emulation import PREFETCH_MIN_VALUES, EmulatorCore, RoundDraws, Topology
 from airgnn_mesh.mesh.transport import runinfo, zenoh_config
 from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
+from airgnn_mesh.mesh.transport.linger import LingerOff
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         from .service import run_emulator
 
         conf = zenoh_config.from_args(args, "router")
-        with zenoh.open(conf) as session:
+        # linger off on the router's links: a cut peer's close must not block Zenoh's RX threads
+        with zenoh.open(conf) as session, LingerOff():
             return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 
 

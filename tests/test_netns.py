@@ -31,6 +31,10 @@ What is shown:
   missing in the emulator's round reports, each is judged correct (nodes 0-5 answer, equal to
   the centralized model with 6-11 silenced) or failed cleanly, never wrong, and the lease
   removes nodes 6-11 from the mesh's liveliness;
+* the bound of a cut (the cable stays out 11 s, longer than the 10 s SO_LINGER Zenoh sets on
+  its links): nodes 6-11's tokens go within the lease and a second, no node outside the cut
+  is ever a missing sender, the inference in flight at the cut ends within the lease and
+  ``BOUND_S``, and every inference submitted after the lease takes at most ``BOUND_S``;
 * once the link is up again, nodes 6-11's sessions reconnect on their own, all 12 nodes are
   alive again and new inferences have no missing sender and equal the centralized model;
   the test prints the measured cut and recovery times (``-s``);
@@ -45,10 +49,12 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import platform
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -74,6 +80,8 @@ HOSTS = {  # host -> (address, roles, node ids, identities whose certificates it
     "nodes-b": (f"{SUBNET}.4", "nodes", "6-11", [f"node-{i}" for i in range(6, 12)]),
 }
 CUT = set(range(6, 12))  # the nodes behind nodes-b's link
+LINK_DOWN_S = 11.0  # how long the cable stays out: longer than the 10 s SO_LINGER Zenoh puts on its links
+BOUND_S = 2.0  # the longest an inference may take once the cut sessions are gone (round deadline 1 s + margin)
 _LABS = itertools.count()
 
 
@@ -200,18 +208,35 @@ class Events:
                 break
             if line is None:
                 break
-            try:
-                ev = json.loads(line)
-            except ValueError:
-                self.other.append(line)
-                continue
-            self.seen.append(ev)
-            if ev["event"] == "alive":
-                (self.alive.add if ev["up"] else self.alive.discard)(ev["node"])
-                self.changed[ev["node"]] = ev["t"]
-            if pred(ev):
+            ev = self._take(line)
+            if ev is not None and pred(ev):
                 return ev
         raise AssertionError(f"no {what} within {timeout_s} s; last events {self.seen[-5:]}; other output {self.other}")
+
+    def read_until(self, t: float) -> None:
+        """Read every event that comes before ``time.monotonic()`` reaches ``t``."""
+        import queue
+
+        while (left := t - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                return
+            if line is None:
+                raise AssertionError(f"the driver ended early; last events {self.seen[-5:]}; other output {self.other}")
+            self._take(line)
+
+    def _take(self, line: str) -> dict | None:
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            self.other.append(line)
+            return None
+        self.seen.append(ev)
+        if ev["event"] == "alive":
+            (self.alive.add if ev["up"] else self.alive.discard)(ev["node"])
+            self.changed[ev["node"]] = ev["t"]
+        return ev
 
     def until(self, cond, timeout_s: float, what: str) -> None:
         """Read events until ``cond()`` holds (at once if it already does)."""
@@ -220,6 +245,41 @@ class Events:
 
     def inferences(self) -> list[dict]:
         return [e for e in self.seen if e["event"] == "inference"]
+
+
+CLOSE_SYSCALL = {"x86_64": "3", "aarch64": "57"}.get(platform.machine())  # close(2), as /proc/*/syscall names it
+
+
+class CloseWatch:
+    """Samples every 50 ms which threads of process ``pid`` sit in close(2) (``/proc/<pid>/task/*/syscall``,
+    without stopping the process); :meth:`longest` is the longest time one thread was seen in one close."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.spans, self._stop = pid, {}, threading.Event()  # (tid, fd) -> [first, last] seen
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.05):
+            now = time.monotonic()
+            for tid in os.listdir(f"/proc/{self.pid}/task"):
+                try:
+                    call = Path(f"/proc/{self.pid}/task/{tid}/syscall").read_text().split()
+                except OSError:
+                    continue
+                if call and call[0] == CLOSE_SYSCALL:
+                    self.spans.setdefault((int(tid), call[1]), [now, now])[1] = now
+
+    def start(self) -> CloseWatch:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+
+    def longest(self) -> float:
+        return max((b - a for a, b in self.spans.values()), default=0.0)
 
 
 def _stop(procs: list[subprocess.Popen], pids: set) -> None:
@@ -278,7 +338,7 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
     ]  # fmt: skip
     procs: dict[str, subprocess.Popen] = {}
     pids: set = set()
-    stream = None
+    stream = closes = None
 
     def cli(*argv: str, timeout_s: float = 90) -> dict:
         """``airgnn-mesh ARGV --json`` in the router's namespace; its JSON report."""
@@ -332,20 +392,20 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         ev.wait(lambda e: e["event"] == "ready", 60, "ready driver")
         for _ in range(3):
             ev.wait(lambda e: e["event"] == "inference" and _clean(e), 30, "clean inference before the cut")
+        emulator = json.loads((tmp_path / "router" / "run" / "mesh" / "state.json").read_text())["pids"]["emulator"]
+        closes = CloseWatch(emulator).start()  # the router's threads in close(2), sampled through the cut
         t_cut = time.monotonic()
         lab.set_link("nodes-b", up=False)
         ev.wait(
             lambda e: e["event"] == "inference" and CUT <= set(e["rounds_missing"]),
-            60,  # seen: up to ~12 s of stall at the router before some of nodes-b's sessions are dropped
+            60,  # without the bound: up to ~12 s of stall at the router before some of nodes-b's sessions went
             "inference with nodes 6-11 missing",
         )
         # the lease expires: the router drops nodes-b's sessions and with them their liveliness tokens
         ev.until(lambda: not ev.alive & CUT, 30, "liveliness DELETE of nodes 6-11")
         gone = sorted(ev.changed[i] - t_cut for i in CUT)
-        for _ in range(5):  # the cut lasts a few inferences more
-            ev.wait(
-                lambda e: e["event"] == "inference" and e["t_submit"] > t_cut + gone[-1], 30, "inference in the cut"
-            )
+        ev.read_until(t_cut + LINK_DOWN_S)  # longer than Zenoh's 10 s linger: a blocking close would show in full
+        closes.stop()
         t_up = time.monotonic()
         lab.set_link("nodes-b", up=True)
         # nodes-b's sessions reconnect by themselves and declare their tokens again
@@ -367,12 +427,22 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         for e in infs:  # never wrong: correct, or failed cleanly (a timeout, a node error)
             v = e["report"]["verdicts"]
             assert v["wrong"] == 0 and v["correct"] + v["failed_clean"] == 1, e
-        # outside the cut a node goes missing only when it is late: while the router stalls after
-        # the cut (see deploy/README.md) a round of nodes 0-5 can pass its deadline too
+        # the bound: a cut host costs the other nodes nothing once its sessions' lease expired (the
+        # router's link closes do not block Zenoh's RX threads, transport/linger.py): no node
+        # outside the cut misses a round, the cut sessions' tokens go at the lease, and no
+        # inference submitted after that waits longer than a round deadline and a margin
+        if CLOSE_SYSCALL is not None:  # no router thread waited in close(2) on a cut link (Zenoh's linger: 10 s)
+            assert closes.longest() < 1.0, closes.spans
         late_others = sorted({i for e in infs for i in set(e["rounds_missing"]) - CUT})
+        assert late_others == [], [e for e in infs if set(e["rounds_missing"]) - CUT]
+        assert gone[-1] <= LEASE_MS / 1000 + 1.0, gone
         before = [e for e in infs if e["t"] < t_cut]
         in_flight = next(e for e in infs if e["t"] > t_cut)
+        assert in_flight["t"] - t_cut <= LEASE_MS / 1000 + BOUND_S, in_flight
         during = [e for e in infs if t_cut < e["t_submit"] and e["t"] < t_up]
+        after_lease = [e for e in during if e["t_submit"] > t_cut + gone[-1]]
+        slowest = max(e["t"] - e["t_submit"] for e in after_lease)
+        assert len(after_lease) >= 5 and slowest <= BOUND_S, after_lease
         after = [e for e in infs if e["t_submit"] > first_clean["t_submit"]]
         assert before and all(_clean(e) for e in before)
         cut_correct = [e for e in during if _correct(e)]
@@ -388,7 +458,8 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
             f"{in_flight['t'] - in_flight['t_submit']:.2f} s; link down {t_up - t_cut:.2f} s; all 12 alive "
             f"{t_back - t_up:.2f} s after the link came up; first clean inference submitted "
             f"{first_clean['t_submit'] - t_up:.2f} s after it ({first_clean['t_submit'] - t_cut:.2f} s after the cut); "
-            f"nodes outside the cut ever late: {late_others or 'none'}"
+            f"nodes outside the cut ever late: {late_others or 'none'}; slowest inference after the lease "
+            f"{slowest:.2f} s; longest close(2) of a router thread {closes.longest():.2f} s"
         )
         status = cli("mesh", "status", *driver, "--sample", "0.5", "--json")
         assert status["alive_nodes"] == 12 and status["not_alive"] == [], status
@@ -396,4 +467,6 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         # SIGTERM to every supervisor leaves nothing behind
         stop_host_parts(procs, tmp_path, ENDPOINT, True, pids)
     finally:  # whatever happened above, nothing survives the test (then the lab fixture deletes the namespaces)
+        if closes is not None:
+            closes.stop()
         _stop([*procs.values(), *([stream] if stream is not None else [])], pids)

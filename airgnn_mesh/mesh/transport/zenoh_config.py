@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from collections.abc import Sequence
 
 ROUTER_TX_QUEUE_DATA = 16  # batches per link for data (Zenoh 1.10's default: 2)
@@ -32,6 +33,8 @@ def build_config(
     (other than Zenoh's default) wins over it."""
     import zenoh
 
+    if os.environ.get("RUST_LOG"):  # Zenoh's own log (e.g. RUST_LOG=zenoh=debug), on stdout: the process's log
+        _init_zenoh_log(zenoh)
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
@@ -51,6 +54,17 @@ def build_config(
     ):
         conf.insert_json5(queue_key, str(int(tx_queue_data)))
     return conf
+
+
+def _init_zenoh_log(zenoh) -> None:
+    """Start Zenoh's logger once per process, at the level RUST_LOG names."""
+    global _LOG_STARTED
+    if not _LOG_STARTED:
+        zenoh.init_log_from_env_or("error")
+        _LOG_STARTED = True
+
+
+_LOG_STARTED = False
 
 
 def lease_ms_arg(text: str) -> int:
