@@ -1,10 +1,11 @@
 """The emulator's Zenoh loop (DESIGN.md "The mesh runtime") around :class:`EmulatorCore`.
 
-Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
-joined earlier count) -- a node's DELETE removes it from the expected senders at once;
-subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
-acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
-queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
+Declares: subscriber ``tx/*``; subscriber ``in/*`` (the driver's inputs: which node may
+transmit in which inference, :mod:`airgnn_mesh.mesh.core.admission`); liveliness subscriber
+``alive/node/*`` (history, so nodes that joined earlier count) -- a node's DELETE removes it
+from the expected senders at once; subscriber + queryable ``topology`` (a query with a
+TopologyFrame payload is a put with an acknowledgement); publishers ``rx/<i>`` and ``rounds``
+(a RoundFrame per closed round); queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
 The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
 events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
@@ -45,6 +46,7 @@ class EmulatorService:
         self._alive_prefix = wire.alive_key(mesh, "node", "")
         self._declared = [  # referenced until close: a dropped declaration stops delivering
             session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx),
+            session.declare_subscriber(wire.key(mesh, "in", "*"), self._on_input),  # who may transmit when
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
@@ -57,6 +59,9 @@ class EmulatorService:
     # ---- callbacks: enqueue only (stats replies from a snapshot of the counters) ------------
     def _on_tx(self, sample: Any) -> None:
         self.q.put(("tx", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_input(self, sample: Any) -> None:
+        self.q.put(("in", str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_topology(self, sample: Any) -> None:
         self.q.put(("topology", None, sample.payload.to_bytes()))
@@ -73,6 +78,7 @@ class EmulatorService:
             "role": "emulator",
             **c,
             **(core.draws.counters if core.draws else {}),
+            **core.admission.counters,  # replayed, future, held (docs/faults.md, "Replayed frames")
             "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
             "topology_version": core.topology.version,
             "alive": len(core.alive),
@@ -120,6 +126,14 @@ class EmulatorService:
                 self.counters["decode_rejected"] += 1
             else:
                 self.publish(self.core.on_tx(frame, now))
+        elif kind == "in":  # the driver's input to a node: that node may now transmit in its inference
+            try:
+                frame = wire.decode(item, expect="in")
+                if frame.node != wire.node_of_key(key):
+                    return
+            except wire.FrameError:
+                return  # the node it is for counts it; the emulator only watches inputs
+            self.publish(self.core.on_input(frame.inference, frame.node, now))
         elif kind == "alive":
             try:
                 node = int(key[len(self._alive_prefix) :])

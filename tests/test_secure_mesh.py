@@ -254,3 +254,124 @@ def test_mesh_up_secure_then_infer_with_only_the_run_dir(tmp_path, capsys):
         assert_no_process_left(pids)
     finally:
         reap([up], pids)  # whatever happened above, nothing survives the test
+
+
+def _emulator_stats(smesh) -> dict:
+    from airgnn_mesh.mesh.transport.driver import stats_replies
+
+    (stats,) = stats_replies(smesh.driver.session, M, 5.0, selector="stats/emulator/*")[0]
+    return stats
+
+
+def test_insider_replays_and_future_rounds_are_dropped_and_counted_and_inferences_stay_correct(smesh):
+    """An insider with node 1's certificate (allowed to put on ``tx/1`` and ``out/1``) resends node
+    1's recorded frames -- of the round before the one node 1 is in, and of earlier inferences --
+    and sends node 1's frames relabelled for rounds it cannot have reached: of an inference the
+    driver has not begun, and two rounds ahead of a round still open. The emulator drops each one
+    and counts it (``replayed``, ``future`` in its stats), the driver counts the replayed output
+    (``stale_outputs``), and every inference equals the centralized model with the senders the
+    emulator reported missing silenced, per round."""
+    from airgnn_mesh.mesh.core.judge import judge
+    from airgnn_mesh.mesh.transport.round_log import RoundLog
+    from airgnn_mesh.mesh.transport.waiting import wait_until
+
+    drv, layers = smesh.driver, smesh.ckpt.weights.layers
+    rounds_of = [(layer, shift) for layer, lw in enumerate(layers) for shift in range(lw.n_shifts)]
+    log = RoundLog(drv.session, M)
+    intruder = smesh.open(_conf(smesh.configs["node-1"]))  # node 1's real certificate and key
+    recorded: dict = {}  # (inference, layer, shift) -> node 1's tx frame; inference -> its out frame
+    replay_previous: dict = {"on": False, "sent": 0}
+
+    def put(key_expr, payload):  # tagged, so that the intruder's own subscribers can tell its puts apart
+        intruder.put(key_expr, payload, attachment=TAG, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def on_tx(sample):
+        if sample.attachment is not None:
+            return  # the intruder's own put
+        f = wire.decode(sample.payload.to_bytes(), expect="tx")
+        recorded[f.round_id] = sample.payload.to_bytes()
+        k = rounds_of.index((f.layer, f.shift))
+        if replay_previous["on"] and k > 0:  # node 1 is in round k: round k-1 is closed, node 1 heard in it
+            put(wire.key(M, "tx", 1), recorded[(f.inference, *rounds_of[k - 1])])
+            replay_previous["sent"] += 1
+
+    subs = [
+        intruder.declare_subscriber(wire.key(M, "tx", 1), on_tx),
+        intruder.declare_subscriber(
+            wire.key(M, "out", 1),
+            lambda s: None if s.attachment is not None else recorded.setdefault(("out", 1), s.payload.to_bytes()),
+        ),
+    ]
+
+    def checked(inf, x, timeout_s=30.0):
+        result = drv.collect_result(inf, x.shape[0], drv.submit(inf, x), timeout_s)
+        v = judge(result, x, log.wait(inf, len(rounds_of), 10.0), {1: smesh.ref}, 0)
+        assert v.outcome == "correct", (inf, v.detail)
+        return v
+
+    base, batch = 200, 2
+    for _ in range(20):  # until the intruder's subscription is in place: node 1's frames all recorded
+        checked(base, inputs(batch, seed=base))
+        if all((base, *r) in recorded for r in rounds_of) and ("out", 1) in recorded:
+            break
+        base += 1
+    base += 1
+    checked(base, inputs(batch, seed=base))
+    assert all((base, *r) in recorded for r in rounds_of) and all((base - 1, *r) in recorded for r in rounds_of)
+    before, stale_before = _emulator_stats(smesh), drv.stale_outputs
+    # replays of the round before the one node 1 is in, sent as node 1 enters each round
+    replay_previous["on"] = True
+    checked(base + 1, inputs(batch, seed=base + 1))
+    replay_previous["on"] = False
+    assert replay_previous["sent"] == len(rounds_of) - 1
+    # replays of node 1's frames of the two earlier inferences and of its output, during an inference
+    x = inputs(batch, seed=base + 2)
+    targets = drv.submit(base + 2, x)
+    old = [recorded[(i, *r)] for i in (base - 1, base) for r in rounds_of]
+    for payload in old:
+        put(wire.key(M, "tx", 1), payload)
+    put(wire.key(M, "out", 1), recorded[("out", 1)])  # node 1's output of an earlier inference
+    result = drv.collect_result(base + 2, batch, targets, 30)
+    assert judge(result, x, log.wait(base + 2, len(rounds_of), 10.0), {1: smesh.ref}, 0).outcome == "correct"
+    # node 1's frame relabelled for every round of an inference the driver has not begun
+    template = wire.decode(recorded[(base, 0, 0)], expect="tx")
+    future_inference = [
+        wire.TxFrame(base + 1000, layer, shift, 1, 1, template.values) for layer, shift in rounds_of if layer == 0
+    ]
+    for f in future_inference:
+        put(wire.key(M, "tx", 1), wire.encode(f))
+    # two rounds ahead and more of a round still open: node 5 is stopped, round (0, 0) waits for it
+    node5 = smesh.mp.procs["node-5"].pid
+    import os
+    import signal
+
+    inf = base + 3
+    x = inputs(batch, seed=inf)
+    os.kill(node5, signal.SIGSTOP)
+    try:
+        targets = drv.submit(inf, x)
+        wait_until(lambda: _emulator_stats(smesh)["open_rounds"] >= 1, 5.0, "round (0, 0) to open", interval_s=0.005)
+        ahead = [wire.TxFrame(inf, layer, shift, 1, 1, template.values) for layer, shift in rounds_of[2:]]
+        for f in ahead:
+            put(wire.key(M, "tx", 1), wire.encode(f))
+        result = drv.collect_result(inf, batch, targets, 30)
+    finally:
+        os.kill(node5, signal.SIGCONT)
+    v = judge(result, x, log.wait(inf, len(rounds_of), 10.0), {1: smesh.ref}, 0)
+    assert v.outcome == "correct" and 5 in result.missing and 1 not in result.missing, (v.detail, result.missing)
+    drv.wait_nodes(N, 30)
+    checked(inf + 1, inputs(batch, seed=inf + 1))  # after it all, every node answers, equal to the model
+    n_replayed = replay_previous["sent"] + len(old)
+    n_future = len(future_inference) + len(ahead)
+    try:
+        wait_until(
+            lambda: _emulator_stats(smesh)["future"] - before["future"] >= n_future, 10.0, "held frames to expire"
+        )
+    except TimeoutError:
+        pass  # the assertions below say what came instead
+    after = _emulator_stats(smesh)
+    assert after["replayed"] - before["replayed"] == n_replayed, (before, after)
+    assert after["future"] - before["future"] == n_future, (before, after)
+    assert after["late"] - before["late"] == len(rounds_of)  # node 5's own frames after SIGCONT, none of the above
+    assert drv.stale_outputs - stale_before == 1
+    del subs

@@ -37,12 +37,12 @@ import numpy as np
 from ... import channel as ch
 from ...graph import Graph
 from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
+from .admission import ADMIT, LATE, TxAdmission
 
 MAX_OPEN_ROUNDS = 4096
 PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)
 PREFETCH_MAX_BYTES = 512 * 2**20  # realizations drawn ahead and not yet used, at most
 LAYOUT_MAX = 1024  # (layer, shift) -> shape entries RoundDraws remembers (bogus round ids cannot grow it)
-CLOSED_MEMORY = 65536
 UNHEARD_ROUNDS = 64  # closed rounds whose rx rows are kept for nodes they were not sent to
 UNHEARD_MAX_BYTES = 64 * 2**20  # and at most this many bytes of those rows
 WARM_ROUNDS = 3  # rounds not counted in the timing counters
@@ -100,7 +100,7 @@ class EmulatorCore:
         self.report_rounds = report_rounds
         self.reports: list[RoundFrame] = []  # with report_rounds: one per closed round, drained by the caller
         self.rounds: dict[tuple, Round] = {}
-        self.closed: OrderedDict = OrderedDict()
+        self.admission = TxAdmission(hold_s=deadline_s)  # replays and frames ahead of their time: dropped
         # round id -> (topology version, rows (N, B, F), missing, nodes not sent to): see the module doc
         self.unheard: OrderedDict = OrderedDict()
         self._unheard_bytes = 0
@@ -146,18 +146,37 @@ class EmulatorCore:
             rnd.pending.discard(node)
         return self._close_complete()
 
+    def on_input(self, inference: int, node: int, now: float) -> list[RxFrame]:
+        """The driver sent ``node`` its input of ``inference`` (seen on ``in/<node>``); frames
+        of that node held for it (:mod:`airgnn_mesh.mesh.core.admission`) are taken now."""
+        if not 0 <= node < self.topology.graph.n_nodes:
+            return []
+        out: list[RxFrame] = []
+        for frame in self.admission.on_input(inference, node):
+            out.extend(self.on_tx(frame, now))
+        return out
+
     def on_tx(self, frame: TxFrame, now: float) -> list[RxFrame]:
         """One node's transmission. Returns the rx frames of the rounds it completed."""
         rid = frame.round_id
+        if frame.node >= self.topology.graph.n_nodes:
+            self.counters["rejected"] += 1
+            return []
+        verdict = self.admission.check(frame, self.rounds, now)
+        if verdict == LATE:
+            self.suspect.discard(frame.node)  # it is back
+            self.counters["late"] += 1
+            return self._rx_of_closed(rid, frame.node)
+        if verdict != ADMIT:
+            return []  # held for its input, or dropped (replayed, ahead of its time): counted there
         self.suspect.discard(frame.node)  # it transmits again: wait for it in rounds opened from now
         rnd = self.rounds.get(rid)
         if rnd is None:
-            if rid in self.closed:
-                self.counters["late"] += 1
-                return self._rx_of_closed(rid, frame.node)
             if len(self.rounds) >= MAX_OPEN_ROUNDS:
                 self.counters["rejected"] += 1
                 return []
+            for later in self.admission.superseded(rid, self.rounds):  # opened by frames ahead of their time
+                self.admission.drop(len(self.rounds.pop(later).values))
             n = self.topology.graph.n_nodes
             rnd = Round(
                 rid,
@@ -189,6 +208,7 @@ class EmulatorCore:
 
     def expire(self, now: float) -> list[RxFrame]:
         """Close every round past its deadline (late senders count as missing)."""
+        self.admission.expire(now)
         out: list[RxFrame] = []
         for rnd in [r for r in self.rounds.values() if r.deadline <= now]:
             self.suspect |= rnd.pending  # alive (the dead leave pending) but silent past the deadline
@@ -211,9 +231,7 @@ class EmulatorCore:
 
     def _close(self, rnd: Round) -> list[RxFrame]:
         del self.rounds[rnd.round_id]
-        self.closed[rnd.round_id] = True
-        while len(self.closed) > CLOSED_MEMORY:
-            self.closed.popitem(last=False)
+        self.admission.closed_round(rnd.round_id, rnd.values)
         t0 = time.perf_counter()
         real = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
         y, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, real)

@@ -83,6 +83,7 @@ class ZenohDriver:
         self.alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
         self.decode_rejected = 0
         self.duplicates = 0
+        self.stale_outputs = 0  # outputs of an inference not in flight, dropped
         prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
         self._pubs = {
             i: session.declare_publisher(
@@ -179,6 +180,11 @@ class ZenohDriver:
         with self._cv:
             return set(self.alive["node"])
 
+    def alive_roles(self) -> dict[str, set]:
+        """A copy of who is alive now, by role: node ids, emulator, weights service."""
+        with self._cv:
+            return {role: set(ids) for role, ids in self.alive.items()}
+
     # ---- inference ------------------------------------------------------------------------
     def submit(self, inference: int, x: np.ndarray) -> set:
         """Send inference ``inference``'s inputs x (B, N, F0) to every alive node; returns them.
@@ -256,6 +262,8 @@ class ZenohDriver:
                     self._buffer[f.inference][f.node] = f
                     if f.inference == inference:
                         dropped.update(f.missing)
+            else:  # of an inference not in flight: finished, given up, never submitted (a replay, a forgery)
+                self.stale_outputs += 1
         del self._buffer[inference]
         out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
         missing: set = set()
