@@ -10,6 +10,7 @@ from mesh_fixtures import inputs
 
 from airgnn_mesh.mesh.transport.session import open_client
 from airgnn_mesh.mesh.transport.status import MeshObserver, _ids, status_table
+from airgnn_mesh.mesh.transport.waiting import wait_until
 
 pytestmark = pytest.mark.mesh
 
@@ -53,7 +54,8 @@ def _status_checks(zm, obs: MeshObserver) -> None:
 
 def test_status_says_no_reply_when_its_queries_time_out(zenoh_meshes):
     """A frozen router answers nothing: the snapshot says so ("no reply in 0.5 s"), it does not
-    report 0 of 12 alive; once the router runs again the same observer sees all 12."""
+    report 0 of 12 alive; once the router runs again the same observer sees all 12; a killed one
+    leaves the session without a link: "no reply" again, not 0 alive."""
     zm = zenoh_meshes("status-stop")
     session = open_client(zm.procs.spec.endpoint)
     emulator = zm.procs.procs["emulator"].pid
@@ -69,8 +71,21 @@ def test_status_says_no_reply_when_its_queries_time_out(zenoh_meshes):
         assert any(line.startswith("stats query of stats/**: no complete reply in 0.5 s") for line in s["no_reply"])
         text = _render(status_table(s))
         assert "no reply in 0.5 s" in text and "/ 12 alive" not in text
-        s = obs.snapshot(timeout_s=3.0)
-        assert s["alive_nodes"] == 12 and s["no_reply"] == [] and s["emulator_alive"], s
+
+        def whole():  # the router runs again: all 12 (a loaded machine may need a few seconds to answer)
+            snap = obs.snapshot(timeout_s=3.0)
+            return snap if snap["alive_nodes"] == 12 and snap["no_reply"] == [] and snap["emulator_alive"] else None
+
+        wait_until(whole, 30.0, "the observer to see all 12 nodes again", interval_s=0.1)
+        # a killed router: the session loses its link, and a query would come back at once, empty
+        os.kill(emulator, signal.SIGKILL)
+        wait_until(lambda: not obs.linked(), 10.0, "the observer's session to lose its link")
+        s = obs.snapshot(timeout_s=0.5)
+        assert s["alive_nodes"] is None and s["emulator_alive"] is None, s
+        assert s["no_reply"] == [
+            "liveliness query of alive/**: no reply (this session has no link to the mesh)",
+            "stats query of stats/**: no reply (this session has no link to the mesh)",
+        ], s
     finally:
         session.close()
 

@@ -13,9 +13,16 @@ from typing import Any
 
 from ... import wire
 
+KEEP_INFERENCES = 256  # inferences whose reports are held; the oldest go first (ids only grow)
+
 
 class RoundLog:
-    """Collects the emulator's RoundFrames (subscriber on ``rounds``), by inference."""
+    """Collects the emulator's RoundFrames (subscriber on ``rounds``), by inference.
+
+    Bounded: reports of at most :data:`KEEP_INFERENCES` inferences are held (those of an
+    inference nobody waits for -- one that failed, or another driver's -- would otherwise stay
+    for the life of the log), and a :meth:`wait` drops every inference older than the one it
+    waited for by more than that."""
 
     def __init__(self, session: Any, mesh: str) -> None:
         self._cv = threading.Condition()
@@ -32,12 +39,16 @@ class RoundLog:
             return
         with self._cv:
             self.by_inference.setdefault(f.inference, {})[(f.layer, f.shift)] = f
+            while len(self.by_inference) > KEEP_INFERENCES:
+                del self.by_inference[min(self.by_inference)]
             self._cv.notify_all()
 
     def wait(self, inference: int, n_rounds: int, timeout_s: float) -> dict | None:
         """The ``n_rounds`` reports of ``inference`` (None if they did not all come in time)."""
         deadline = time.monotonic() + timeout_s
         with self._cv:
+            for old in [i for i in self.by_inference if i < inference - KEEP_INFERENCES]:
+                del self.by_inference[old]
             while len(self.by_inference.get(inference, {})) < n_rounds:
                 left = deadline - time.monotonic()
                 if left <= 0:

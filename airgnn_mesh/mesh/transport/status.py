@@ -8,6 +8,9 @@ wait has a timeout. A query that Zenoh ends with its timeout is reported as such
 N s"), never as an empty mesh. On a secure mesh it speaks as the driver identity, which may
 query anything and subscribe to every key of its mesh.
 
+A session without a link to the mesh (its router was killed, or froze past the lease) would
+answer a liveliness query at once, with nothing; that too is "no reply", not "0 alive".
+
 Its session must hold no liveliness subscriber on the mesh's keys (:func:`observe` opens one of
 its own): Zenoh 1.10.2 answers a liveliness query on such a session partly from the session's
 own copy of the tokens, on the caller's thread, while the router's end of the query arrives on
@@ -45,7 +48,9 @@ class MeshObserver:
     def __init__(self, session: Any, mesh: str, expected_nodes: int) -> None:
         self.session, self.mesh, self.expected_nodes = session, mesh, int(expected_nodes)
         self._lock = threading.Condition()  # notified on every round report
-        self.rounds: collections.deque = collections.deque(maxlen=10_000)  # (monotonic time, RoundFrame)
+        # (monotonic time, RoundFrame) of the last RATE_WINDOW_S seconds (at least RECENT_ROUNDS):
+        # bounded by the round rate, however long the observer runs
+        self.rounds: collections.deque = collections.deque()
         self.rounds_seen = 0
         self.rounds_rejected = 0
         self._alive_prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
@@ -57,8 +62,11 @@ class MeshObserver:
                 with self._lock:
                     self.rounds_rejected += 1
                 return
+            now = time.monotonic()
             with self._lock:
-                self.rounds.append((time.monotonic(), frame))
+                self.rounds.append((now, frame))
+                while len(self.rounds) > RECENT_ROUNDS and now - self.rounds[0][0] > RATE_WINDOW_S:
+                    self.rounds.popleft()
                 self.rounds_seen += 1
                 self._lock.notify_all()
 
@@ -81,6 +89,8 @@ class MeshObserver:
         knows), by role: node ids, emulator, weights service. Raises :class:`NoReply` when the
         query got no answer within ``timeout_s`` (Zenoh's timeout, not an empty answer)."""
         alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
+        if not self.linked():  # a session without a link answers at once, from nothing: not "nobody"
+            raise NoReply("liveliness query of alive/**: no reply (this session has no link to the mesh)")
         answered = True
         for reply in self.session.liveliness().get(self._alive_prefix + "/**", timeout=timeout_s):
             if reply.ok is None:  # Zenoh's "Timeout": the router never closed the query
@@ -91,7 +101,14 @@ class MeshObserver:
                 alive[parts[0]].add(int(parts[1]) if parts[1].isdigit() else parts[1])
         if not answered:
             raise NoReply(f"liveliness query of alive/**: no reply in {timeout_s:g} s")
+        if not self.linked():  # the link went during the query: what came is not the mesh's answer
+            raise NoReply("liveliness query of alive/**: no reply (the link to the mesh went during the query)")
         return alive
+
+    def linked(self) -> bool:
+        """Whether this session has a link to a router (or a peer) now: a query can reach the mesh."""
+        info = self.session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
 
     def snapshot(self, timeout_s: float = 3.0) -> dict:
         """The mesh now: liveliness, every process's counters, the recent rounds. Waits at most
@@ -113,6 +130,8 @@ class MeshObserver:
         weights = next((r for r in replies if r.get("role") == "weights"), None)
         if not stats_complete:
             no_reply.append(f"stats query of stats/**: no complete reply in {timeout_s:g} s ({len(replies)} answered)")
+        elif not replies and alive is None:
+            no_reply.append("stats query of stats/**: no reply (this session has no link to the mesh)")
         versions = collections.Counter(int(r.get("weights_version") or 0) for r in nodes.values())
         window = min(RATE_WINDOW_S, now - self._started)
         recent = [f for t, f in rounds if now - t <= RATE_WINDOW_S]
