@@ -32,8 +32,8 @@ from collections import OrderedDict
 
 from ...wire import TxFrame
 
-CLOSED_ROUNDS = 4096  # closed rounds remembered with the senders heard in them
-BEGUN_INFERENCES = 1024  # inferences whose inputs are remembered (which nodes got one)
+CLOSED_ROUNDS = 1024  # closed rounds remembered with the senders heard in them (100 inferences of 10 rounds)
+BEGUN_INFERENCES = 256  # inferences whose inputs are remembered (which nodes got one)
 MAX_HELD = 4096  # frames held for their input at most
 
 ADMIT, HELD, LATE, REPLAYED, FUTURE = "admit", "held", "late", "replayed", "future"
