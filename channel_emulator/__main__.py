@@ -18,6 +18,7 @@ from airgnn_mesh.mesh.core.partition import partition
 from airgnn_mesh.mesh.core.sharding import ShardCore
 from airgnn_mesh.mesh.transport import runinfo, zenoh_config
 from airgnn_mesh.mesh.transport.entry import process_parser, stop_on_signals
+from airgnn_mesh.mesh.transport.linger import LingerOff
 from airgnn_mesh.round_channel import blocks_of
 
 
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         from .service import run_emulator
 
         conf = zenoh_config.from_args(args, "router")
-        with zenoh.open(conf) as session:
+        # linger off on the router's links: a cut peer's close must not block Zenoh's RX threads
+        with zenoh.open(conf) as session, LingerOff():
             return run_emulator(session, args.mesh, core, stop, args.parent_pid)
 
 

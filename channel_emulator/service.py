@@ -1,13 +1,14 @@
 """The emulator's Zenoh loop (docs/mesh.md, "The channel emulator") around :class:`EmulatorCore`.
 
-Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
-joined earlier count) -- a node's DELETE removes it from the expected senders at once;
-subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
-acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
-queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
+Declares: subscriber ``tx/*``; subscriber ``in/*`` (the driver's inputs: which node may
+transmit in which inference, :mod:`airgnn_mesh.mesh.core.admission`); liveliness subscriber
+``alive/node/*`` (history, so nodes that joined earlier count) -- a node's DELETE removes it
+from the expected senders at once; subscriber + queryable ``topology`` (a query with a
+TopologyFrame payload is a put with an acknowledgement); publishers ``rx/<i>`` and ``rounds``
+(a RoundFrame per closed round); queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
 
 A shard (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`, ``--shard S --shards E``)
-subscribes to ``tx/<i>`` of the nodes it owns only (one subscriber per node) and to
+subscribes to ``tx/<i>`` and ``in/<i>`` of the nodes it owns only (one subscriber per node) and to
 ``shard/<t>`` of every peer t (their bundles), publishes its own bundles on ``shard/<S>``, watches
 ``alive/emulator/*`` (a peer's DELETE: its bundles are not waited for), and answers as
 ``stats/emulator/<S>`` with ``alive/emulator/<S>``.
@@ -56,10 +57,13 @@ class EmulatorService:
         if self.sharded:  # one subscriber per owned node, its callback on the network thread (node_agent.agent)
             on_tx = zenoh.handlers.Callback(self._on_tx, indirect=False)
             tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", i), on_tx) for i in sorted(core.owned)]
+            in_subs = [session.declare_subscriber(wire.key(mesh, "in", i), self._on_input) for i in sorted(core.owned)]
         else:
             tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx)]
+            in_subs = [session.declare_subscriber(wire.key(mesh, "in", "*"), self._on_input)]
         self._declared = [  # referenced until close: a dropped declaration stops delivering
             *tx_subs,
+            *in_subs,  # the driver's inputs: who may transmit when
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
@@ -85,6 +89,9 @@ class EmulatorService:
     def _on_tx(self, sample: Any) -> None:
         self.q.put(("tx", str(sample.key_expr), sample.payload.to_bytes()))
 
+    def _on_input(self, sample: Any) -> None:
+        self.q.put(("in", str(sample.key_expr), sample.payload.to_bytes()))
+
     def _on_topology(self, sample: Any) -> None:
         self.q.put(("topology", None, sample.payload.to_bytes()))
 
@@ -106,6 +113,7 @@ class EmulatorService:
             "role": "emulator",
             **c,
             **(core.draws.counters if core.draws else {}),
+            **core.admission.counters,  # replayed, future, held (docs/faults.md, "Replayed frames")
             "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
             "frames_in": self.counters["frames_in"],  # tx (and peer bundles) handled
             "frames_out": self.counters["frames_out"],  # rx (and own bundles) published
@@ -170,6 +178,14 @@ class EmulatorService:
                 self.counters["decode_rejected"] += 1
             else:
                 self.publish(self.core.on_tx(frame, now))
+        elif kind == "in":  # the driver's input to a node: that node may now transmit in its inference
+            try:
+                frame = wire.decode(item, expect="in")
+                if frame.node != wire.node_of_key(key):
+                    return
+            except wire.FrameError:
+                return  # the node it is for counts it; the emulator only watches inputs
+            self.publish(self.core.on_input(frame.inference, frame.node, now))
         elif kind == "alive":
             try:
                 node = int(key[len(self._alive_prefix) :])

@@ -61,8 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         n = ckpt.graph.n_nodes
         victims = sorted(random.Random(args.seed).sample(range(n), args.kill))
         x, y = load_test_set(ckpt, args.samples)
-        with open_client(state["endpoint"], state.get("zenoh_config")) as session:
-            observer = MeshObserver(session, state["mesh"], n)
+        # the observer on a session of its own: the driver's holds a liveliness subscriber, and a
+        # liveliness query on such a session can lose tokens (docs/zenoh.md)
+        with (
+            open_client(state["endpoint"], state.get("zenoh_config")) as session,
+            open_client(state["endpoint"], state.get("zenoh_config")) as observer_session,
+        ):
+            observer = MeshObserver(observer_session, state["mesh"], n)
             before = observer.snapshot(args.timeout)
             driver = ZenohDriver(session, state["mesh"], n, ckpt.weights.n_outputs)
             driver.wait_ready(n, args.timeout)

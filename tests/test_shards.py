@@ -32,6 +32,7 @@ from airgnn_mesh.mesh.core.judge import PerReceiver, ShardedRound, judge
 from airgnn_mesh.mesh.core.partition import block_sizes, cut_edges, partition, rcm_blocks, shard_of
 from airgnn_mesh.mesh.core.sharding import ShardCore
 from airgnn_mesh.mesh.transport.driver import InferenceResult
+from airgnn_mesh.mesh.transport.session import open_client
 from airgnn_mesh.mesh.transport.status import MeshObserver
 
 SEED = 7
@@ -198,7 +199,10 @@ def test_shard_processes_equal_one_emulator_bitwise(zenoh_meshes, tmp_path):
     for e, k in ((2, 1), (3, 2)):
         zm = zenoh_meshes(f"shards{e}", run_dir=run, emulators=e, nodes_per_process=k)
         assert sorted(n for n in zm.procs.procs if n.startswith("emulator")) == [f"emulator-{s}" for s in range(e)]
-        observer = MeshObserver(zm.session, f"shards{e}", 12, e)
+        # its own session, as `mesh status` has (a liveliness query on the driver's, which holds a
+        # liveliness subscriber, can lose tokens)
+        observer_session = open_client(zm.procs.spec.endpoint)
+        observer = MeshObserver(observer_session, f"shards{e}", 12, e)
         got = _infer_all(zm, 4)
         for (out, miss), (out1, miss1) in zip(got, want):
             assert miss == miss1 == set() and np.array_equal(out, out1), e
@@ -222,6 +226,7 @@ def test_shard_processes_equal_one_emulator_bitwise(zenoh_meshes, tmp_path):
             out, _ = zm.driver.infer(40, x, timeout_s=20)
             ref = CentralizedReference(zm.ckpt.weights, other, CHANNELS["csi"], SEED).outputs(40, x)
             assert np.max(np.abs(out - ref)) < 1e-9
+        observer_session.close()
         zm.close()
 
 

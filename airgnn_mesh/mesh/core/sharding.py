@@ -116,7 +116,7 @@ class ShardCore(EmulatorCore):
         self.peer_suspect.discard(peer)
         rnd = self.rounds.get(rid)
         if rnd is None:
-            if rid in self.closed:
+            if self.admission.is_closed(rid):
                 self.counters["bundles_late"] += 1
                 return []
             rnd = self._open(rid, tuple(frame.values.shape[1:]), now)
