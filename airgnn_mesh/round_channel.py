@@ -247,7 +247,12 @@ def keyed_realization(
     order = sorted(draws)
     gains = np.concatenate([draws[b].gains for b in order], axis=1)
     noise = None if draws[0].noise is None else np.concatenate([draws[b].noise for b in order], axis=1)
-    return ch.Realization(edge_gain=gains, noise=noise, noise_scale=ch.noise_scale(graph, cfg).astype(np.float64))
+    return ch.Realization(
+        edge_gain=gains,
+        noise=noise,
+        noise_scale=ch.noise_scale(graph, cfg).astype(np.float64),
+        noise_reference=cfg.noise_reference,
+    )
 
 
 # ---- applying a round by block ---------------------------------------------------------------
@@ -272,7 +277,9 @@ def shift_rows(
         key: (channel seed, inference, layer, shift).
         receivers: sorted distinct node ids (default: every node).
         rms: (B, 1, F) rms(x) over all N nodes (:func:`rms_of` of every block's partial);
-            default: from x itself, which must then hold every sender.
+            default: from x itself, which must then hold every sender. Unused with the
+            channel's ``noise_reference = "budget"`` (values clipped to +-1 and noise relative
+            to the power budget, as :func:`airgnn_mesh.channel.apply`).
         per_sample: D = B (the mesh) or one draw for the batch.
         max_values: the ceiling of per-edge values drawn and applied at once (module doc).
         drawn: block -> :class:`BlockDraw` drawn beforehand for the blocks of ``receivers``
@@ -285,7 +292,9 @@ def shift_rows(
     n_draws = b if per_sample else 1
     fg = f if cfg.fading_block == "feature" else 1
     dense = n <= ch.DENSE_MAX_NODES and n_draws * fg == 1  # channel.apply's choice for the whole round
-    if rms is None:
+    if cfg.noise_reference == "budget":  # channel.apply's budget convention: clipped values, noise std not x's
+        x, rms = ch.transmitted(x), np.ones((b, 1, f))
+    elif rms is None:
         rms = rms_of(power_partials(x), n)
     scale_n = ch.noise_scale(graph, cfg)
     noisy = bool(np.any(scale_n > 0))

@@ -1,10 +1,17 @@
-"""The emulator's Zenoh loop (DESIGN.md "The mesh runtime") around :class:`EmulatorCore`.
+"""The emulator's Zenoh loop (docs/mesh.md, "The channel emulator") around :class:`EmulatorCore`.
 
-Declares: subscriber ``tx/*``; liveliness subscriber ``alive/node/*`` (history, so nodes that
-joined earlier count) -- a node's DELETE removes it from the expected senders at once;
-subscriber + queryable ``topology`` (a query with a TopologyFrame payload is a put with an
-acknowledgement); publishers ``rx/<i>`` and ``rounds`` (a RoundFrame per closed round);
-queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
+Declares: subscriber ``tx/*``; subscriber ``in/*`` (the driver's inputs: which node may
+transmit in which inference, :mod:`airgnn_mesh.mesh.core.admission`); liveliness subscriber
+``alive/node/*`` (history, so nodes that joined earlier count) -- a node's DELETE removes it
+from the expected senders at once; subscriber + queryable ``topology`` (a query with a
+TopologyFrame payload is a put with an acknowledgement); publishers ``rx/<i>`` and ``rounds``
+(a RoundFrame per closed round); queryable ``stats/emulator/0``; liveliness ``alive/emulator/0``.
+
+A shard (:class:`airgnn_mesh.mesh.core.sharding.ShardCore`, ``--shard S --shards E``)
+subscribes to ``tx/<i>`` and ``in/<i>`` of the nodes it owns only (one subscriber per node) and to
+``shard/<t>`` of every peer t (their bundles), publishes its own bundles on ``shard/<S>``, watches
+``alive/emulator/*`` (a peer's DELETE: its bundles are not waited for), and answers as
+``stats/emulator/<S>`` with ``alive/emulator/<S>``.
 
 The shape every mesh service has: named callbacks that only enqueue ``(kind, key, item)``
 events, and one :meth:`EmulatorService.run` loop that owns the core (decodes, steps it with
@@ -27,6 +34,7 @@ import zenoh
 
 from airgnn_mesh import wire
 from airgnn_mesh.mesh.core.emulation import EmulatorCore
+from airgnn_mesh.mesh.core.sharding import ShardCore
 
 MAX_BURST = 100_000  # events handled before the deadlines are looked at again
 
@@ -38,31 +46,63 @@ class EmulatorService:
         if not core.report_rounds:
             raise ValueError("the emulator service publishes round reports: make the core with report_rounds=True")
         self.session, self.mesh, self.core = session, mesh, core
+        self.sharded = isinstance(core, ShardCore)
+        self.ident = core.shard
         self.q: queue.SimpleQueue = queue.SimpleQueue()
-        self.counters = {"decode_rejected": 0, "topology_rejected": 0}
+        self.counters = {"decode_rejected": 0, "topology_rejected": 0, "frames_in": 0, "frames_out": 0}
         self.tx_keys: dict[int, str] = {}  # node -> its tx key, as the subscriber reports it
         self.rx_pubs: dict[int, Any] = {}
         self._alive_prefix = wire.alive_key(mesh, "node", "")
+        self._peer_prefix = wire.alive_key(mesh, "emulator", "")
+        if self.sharded:  # one subscriber per owned node, its callback on the network thread (node_agent.agent)
+            on_tx = zenoh.handlers.Callback(self._on_tx, indirect=False)
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", i), on_tx) for i in sorted(core.owned)]
+            in_subs = [session.declare_subscriber(wire.key(mesh, "in", i), self._on_input) for i in sorted(core.owned)]
+        else:
+            tx_subs = [session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx)]
+            in_subs = [session.declare_subscriber(wire.key(mesh, "in", "*"), self._on_input)]
         self._declared = [  # referenced until close: a dropped declaration stops delivering
-            session.declare_subscriber(wire.key(mesh, "tx", "*"), self._on_tx),
+            *tx_subs,
+            *in_subs,  # the driver's inputs: who may transmit when
             session.declare_subscriber(wire.key(mesh, "topology"), self._on_topology),
             session.liveliness().declare_subscriber(wire.alive_key(mesh, "node", "*"), self._on_alive, history=True),
             session.declare_queryable(wire.key(mesh, "topology"), self._on_topology_query, complete=True),
-            session.declare_queryable(wire.key(mesh, "stats/emulator", 0), self._on_stats, complete=True),
+            session.declare_queryable(wire.key(mesh, "stats/emulator", self.ident), self._on_stats, complete=True),
         ]
         self.rounds_pub = session.declare_publisher(
             wire.key(mesh, "rounds"), congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self.bundle_pub = None
+        if self.sharded:
+            peers = [t for t in range(core.n_shards) if t != self.ident]  # not our own bundles back
+            self._declared += [
+                *(session.declare_subscriber(wire.key(mesh, "shard", t), self._on_bundle) for t in peers),
+                session.liveliness().declare_subscriber(
+                    wire.alive_key(mesh, "emulator", "*"), self._on_peer, history=True
+                ),
+            ]
+            self.bundle_pub = session.declare_publisher(
+                wire.key(mesh, "shard", self.ident), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
 
     # ---- callbacks: enqueue only (stats replies from a snapshot of the counters) ------------
     def _on_tx(self, sample: Any) -> None:
         self.q.put(("tx", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_input(self, sample: Any) -> None:
+        self.q.put(("in", str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_topology(self, sample: Any) -> None:
         self.q.put(("topology", None, sample.payload.to_bytes()))
 
     def _on_alive(self, sample: Any) -> None:
         self.q.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _on_bundle(self, sample: Any) -> None:
+        self.q.put(("shard", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_peer(self, sample: Any) -> None:
+        self.q.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def _on_topology_query(self, query: Any) -> None:
         self.q.put(("topology-query", None, query))
@@ -73,18 +113,34 @@ class EmulatorService:
             "role": "emulator",
             **c,
             **(core.draws.counters if core.draws else {}),
+            **core.admission.counters,  # replayed, future, held (docs/faults.md, "Replayed frames")
             "rejected": c["rejected"] + self.counters["decode_rejected"] + self.counters["topology_rejected"],
+            "frames_in": self.counters["frames_in"],  # tx (and peer bundles) handled
+            "frames_out": self.counters["frames_out"],  # rx (and own bundles) published
             "topology_version": core.topology.version,
             "alive": len(core.alive),
             "open_rounds": len(core.rounds),
             "suspect": sorted(core.suspect),
+            "shard": self.ident,
+            "shards": core.n_shards if self.sharded else 1,
         }
+        if self.sharded:
+            stats.update(owned=sorted(core.owned), peers_alive=sorted(core.peers_alive))
+            stats["peer_suspect"] = sorted(core.peer_suspect)
         with query:
-            query.reply(wire.key(self.mesh, "stats/emulator", 0), msgpack.packb(stats))
+            query.reply(wire.key(self.mesh, "stats/emulator", self.ident), msgpack.packb(stats))
 
     # ---- the loop's work ------------------------------------------------------------------------
     def publish(self, frames: list) -> None:
-        """Each rx frame to its node, then the round reports (the nodes wait for the rx)."""
+        """A shard's bundles first (its peers wait for them), each rx frame to its node, then the
+        round reports (the nodes wait for the rx)."""
+        outbox = getattr(self.core, "outbox", None)
+        if outbox:
+            for b in outbox:
+                self.bundle_pub.put(wire.encode(b))
+            self.counters["frames_out"] += len(outbox)
+            outbox.clear()
+        self.counters["frames_out"] += len(frames)
         for f in frames:
             pub = self.rx_pubs.get(f.node)
             if pub is None:
@@ -108,6 +164,8 @@ class EmulatorService:
             return str(exc)
 
     def handle(self, kind: str, key: Any, item: Any, now: float) -> None:
+        if kind in ("tx", "shard"):
+            self.counters["frames_in"] += 1
         if kind == "tx":
             try:
                 frame = wire.decode(item, expect="tx")
@@ -120,12 +178,33 @@ class EmulatorService:
                 self.counters["decode_rejected"] += 1
             else:
                 self.publish(self.core.on_tx(frame, now))
+        elif kind == "in":  # the driver's input to a node: that node may now transmit in its inference
+            try:
+                frame = wire.decode(item, expect="in")
+                if frame.node != wire.node_of_key(key):
+                    return
+            except wire.FrameError:
+                return  # the node it is for counts it; the emulator only watches inputs
+            self.publish(self.core.on_input(frame.inference, frame.node, now))
         elif kind == "alive":
             try:
                 node = int(key[len(self._alive_prefix) :])
             except ValueError:
                 return
             self.publish(self.core.on_alive(node, item, now))
+        elif kind == "shard":
+            try:
+                frame = wire.decode(item, expect="shard")
+                if frame.shard != wire.node_of_key(key):
+                    raise wire.FrameError("shard frame's shard differs from its key")
+            except wire.FrameError:
+                self.counters["decode_rejected"] += 1
+            else:
+                self.publish(self.core.on_bundle(frame, now))
+        elif kind == "peer":
+            tail = key[len(self._peer_prefix) :]
+            if tail.isdigit():
+                self.publish(self.core.on_peer(int(tail), item, now))
         elif kind == "topology":
             self.set_topology(item)
         elif kind == "topology-query":
@@ -140,7 +219,7 @@ class EmulatorService:
     def run(self, stop: threading.Event, parent_pid: int | None = None) -> int:
         """Serve until ``stop`` is set or the ``parent_pid`` process is gone. Returns 0."""
         gc.freeze()
-        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", 0))
+        token = self.session.liveliness().declare_token(wire.alive_key(self.mesh, "emulator", self.ident))
         try:
             while not stop.is_set():
                 if parent_pid is not None and os.getppid() != parent_pid:

@@ -60,8 +60,26 @@ class Unit:
         return unit_key(self.kind, self.spec)
 
 
+# Config fields added after unit caches were first written: a training's key hashes them only when
+# they differ from these defaults, so a unit computed before the field existed (and hence with the
+# default behaviour) keeps its key and its cache stays valid.
+KEY_NEUTRAL_DEFAULTS = {"model": {"bias": True}, "channel": {"noise_reference": "signal"}}
+
+
 def unit_key(kind: str, spec: dict) -> str:
-    """First 16 hex digits of SHA-256 over the canonical JSON of (kind, spec)."""
+    """First 16 hex digits of SHA-256 over the canonical JSON of (kind, spec) (a training's config
+    without the fields of :data:`KEY_NEUTRAL_DEFAULTS` that hold their default)."""
+    config = spec.get("config") if kind == "train" else None
+    if isinstance(config, dict):
+        config = {
+            section: (
+                {k: v for k, v in values.items() if KEY_NEUTRAL_DEFAULTS[section].get(k, object()) != v}
+                if section in KEY_NEUTRAL_DEFAULTS and isinstance(values, dict)
+                else values
+            )
+            for section, values in config.items()
+        }
+        spec = {**spec, "config": config}
     text = json.dumps({"kind": kind, "spec": spec}, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -195,10 +213,16 @@ def _compute_synthetic(root: Path, d: Path, spec: dict) -> dict:
     """Tests only: the constant ``spec["value"]`` after ``spec["sleep_s"]`` seconds; raises while
     ``spec["fail_if_exists"]`` exists;
     the first run with ``spec["sigkill_once"]`` (a flag path) creates the flag and SIGKILLs its own
-    process (a worker that dies mid-unit)."""
+    process (a worker that dies mid-unit); the first run with ``spec["kill_raylet_once"]`` (a flag
+    path) in a Ray worker creates the flag and SIGKILLs the worker's raylet (``RAY_RAYLET_PID``: the
+    local Ray node dies mid-unit), then works ``sleep_s``."""
     flag = spec.get("fail_if_exists")
     if flag and Path(flag).exists():
         raise RuntimeError(f"synthetic failure ({flag} exists)")
+    raylet_flag = spec.get("kill_raylet_once")
+    if raylet_flag and not Path(raylet_flag).exists() and os.environ.get("RAY_RAYLET_PID"):
+        Path(raylet_flag).write_text(os.environ["RAY_RAYLET_PID"])
+        os.kill(int(os.environ["RAY_RAYLET_PID"]), signal.SIGKILL)
     if spec.get("sleep_s"):  # a unit that takes time (tests of interruption)
         time.sleep(float(spec["sleep_s"]))
     kill_flag = spec.get("sigkill_once")

@@ -5,7 +5,10 @@ The trainer's AirGNN (eq. 7) with every shift computed by the emulator's own row
 with key (seed, i, l, k) per sample and receiver block, exactly what the emulator draws, and
 applied block by block in bounded chunks, with the mesh's missing senders silenced. Memory:
 O(N B F (K + 1)) for one layer's taps plus the channel's chunk ceiling, never a realization
-of the whole inference (the trainer's path holds L x K realizations of O(|E| B F) each).
+of the whole inference (the trainer's path holds L x K realizations of O(|E| B F) each). A
+round whose silenced senders differ by receiver (emulator shards that disagreed,
+:class:`airgnn_mesh.mesh.core.judge.PerReceiver`) gives each group of receivers its rows under
+its own group's silenced senders.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import numpy as np
 from ... import channel as ch
 from ...graph import Graph
 from ...local import ModelWeights
+from ..core.judge import PerReceiver
 
 
 def model_config_of(weights: ModelWeights, dtype: str = "float64"):
@@ -62,16 +66,17 @@ class CentralizedReference:
         """Outputs (B, N, C) of inference ``inference`` on inputs x (B, N, F0).
 
         ``silenced``: senders silenced in every round, or a mapping ``(layer, shift) -> senders``
-        (0-based; rounds not in it silence nobody), as the emulator's RoundFrames report them."""
+        (0-based; rounds not in it silence nobody), as the emulator's RoundFrames report them;
+        a round's senders may be a :class:`PerReceiver` (emulator shards that disagreed)."""
         torch = self._torch
         n, n_layers = self.graph.n_nodes, len(self.cfg.feature_sizes())
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 3 or x.shape[1] != n or x.shape[2] != self.cfg.in_features:
             raise ValueError(f"inputs must have shape (B, {n}, {self.cfg.in_features}), got {x.shape}")
 
-        def silent(layer: int, shift: int) -> list[int]:
+        def silent(layer: int, shift: int) -> list[int] | PerReceiver:
             nodes = silenced.get((layer, shift), ()) if isinstance(silenced, Mapping) else silenced
-            return sorted(set(nodes))
+            return nodes if isinstance(nodes, PerReceiver) else sorted(set(nodes))
 
         shifts = [
             [self._shift(inference, layer, k, silent(layer, k)) for k in range(self.cfg.n_shifts)]
@@ -81,18 +86,31 @@ class CentralizedReference:
             y = self.model.forward_shifts(torch.as_tensor(x), shifts)
         return y.numpy()
 
-    def _shift(self, inference: int, layer: int, shift: int, silent: list[int]):
+    def _shift(self, inference: int, layer: int, shift: int, silent: list[int] | PerReceiver):
         """Shift k of layer l of the inference as a function (B, N, F) -> (B, N, F) (torch, float64)."""
         from ...round_channel import shift_rows
 
         torch = self._torch
+        key = (self.seed, inference, layer, shift)
+        groups = silent.groups if isinstance(silent, PerReceiver) else None
+
+        def silenced(frames: np.ndarray, nodes) -> np.ndarray:
+            nodes = sorted(nodes)
+            if not nodes:
+                return frames
+            frames = frames.copy()
+            frames[:, nodes, :] = 0.0  # a missing sender sends nothing (also nothing to rms(x))
+            return frames
 
         def apply(h):
             frames = h.detach().numpy()
-            if silent:
-                frames = frames.copy()
-                frames[:, silent, :] = 0.0  # a missing sender sends nothing (also nothing to rms(x))
-            rows = shift_rows(frames, self.graph, self.channel, (self.seed, inference, layer, shift))  # (N, B, F)
+            if groups is None:
+                rows = shift_rows(silenced(frames, silent), self.graph, self.channel, key)  # (N, B, F)
+            else:  # each receiver group: its rows with its own silenced senders
+                rows = np.zeros((self.graph.n_nodes, *frames.shape[::2]))  # nodes of no group: not answering
+                for receivers, nodes in groups:
+                    ids = sorted(receivers)
+                    rows[ids] = shift_rows(silenced(frames, nodes), self.graph, self.channel, key, ids)
             return torch.from_numpy(np.ascontiguousarray(rows.transpose(1, 0, 2)))
 
         return apply

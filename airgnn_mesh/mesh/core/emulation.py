@@ -14,7 +14,7 @@ goes on instead of stalling for a round that is over. The round's
 realization is keyed by (seed, inference, layer, shift) and the receiver block, drawn per
 sample and applied block by block in bounded chunks by :func:`airgnn_mesh.round_channel.shift_rows`
 -- the very function the centralized reference shifts with -- so there is no second copy of
-the channel math (paper eq. 2-5; DESIGN.md "The channel, defined once").
+the channel math (paper eq. 2-5; docs/design.md, "The channel, defined once").
 
 Shapes: each TxFrame carries (B, F); the emulator stacks them into x (B, N, F), computes the
 rows y_i = [S_air x]_i + n_i, (N, B, F), and sends receiver i its row. :func:`apply_round`
@@ -41,6 +41,7 @@ from ... import channel as ch
 from ... import round_channel as rc
 from ...graph import Graph
 from ...wire import MAX_NODES, RoundFrame, RxFrame, TopologyFrame, TxFrame
+from .admission import ADMIT, LATE, TxAdmission
 
 MAX_OPEN_ROUNDS = 4096
 PREFETCH_MIN_VALUES = 32768  # B x N x F below this: draw at close (a thread hand-off costs more)
@@ -48,7 +49,6 @@ PREFETCH_MAX_BYTES = (
     128 * 2**20
 )  # realizations drawn ahead and not yet used, at most (a larger round: at close, in chunks)
 LAYOUT_MAX = 1024  # (layer, shift) -> shape entries RoundDraws remembers (bogus round ids cannot grow it)
-CLOSED_MEMORY = 65536
 UNHEARD_ROUNDS = 64  # closed rounds whose rx rows are kept for nodes they were not sent to
 UNHEARD_MAX_BYTES = 64 * 2**20  # and at most this many bytes of those rows
 WARM_ROUNDS = 3  # rounds not counted in the timing counters
@@ -106,7 +106,7 @@ class EmulatorCore:
         self.report_rounds = report_rounds
         self.reports: list[RoundFrame] = []  # with report_rounds: one per closed round, drained by the caller
         self.rounds: dict[tuple, Round] = {}
-        self.closed: OrderedDict = OrderedDict()
+        self.admission = TxAdmission(hold_s=deadline_s)  # replays and frames ahead of their time: dropped
         # round id -> (topology version, rows (N, B, F), missing, nodes not sent to): see the module doc
         self.unheard: OrderedDict = OrderedDict()
         self._unheard_bytes = 0
@@ -120,6 +120,7 @@ class EmulatorCore:
             "apply_s": 0.0,
         }
         self.draws = draws  # set: large rounds are drawn ahead, while they collect
+        self.shard = 0  # the shard id in the round reports (a ShardCore's own; 0 with one emulator)
 
     def warm_up(self) -> None:
         """Apply the channel once on zeros (imports, caches), so the first real round is not slow."""
@@ -154,30 +155,37 @@ class EmulatorCore:
             rnd.pending.discard(node)
         return self._close_complete()
 
+    def on_input(self, inference: int, node: int, now: float) -> list[RxFrame]:
+        """The driver sent ``node`` its input of ``inference`` (seen on ``in/<node>``); frames
+        of that node held for it (:mod:`airgnn_mesh.mesh.core.admission`) are taken now."""
+        if not 0 <= node < self.topology.graph.n_nodes:
+            return []
+        out: list[RxFrame] = []
+        for frame in self.admission.on_input(inference, node):
+            out.extend(self.on_tx(frame, now))
+        return out
+
     def on_tx(self, frame: TxFrame, now: float) -> list[RxFrame]:
         """One node's transmission. Returns the rx frames of the rounds it completed."""
         rid = frame.round_id
+        if frame.node >= self.topology.graph.n_nodes:
+            self.counters["rejected"] += 1
+            return []
+        verdict = self.admission.check(frame, self.rounds, now)
+        if verdict == LATE:
+            self.suspect.discard(frame.node)  # it is back
+            self.counters["late"] += 1
+            return self._rx_of_closed(rid, frame.node)
+        if verdict != ADMIT:
+            return []  # held for its input, or dropped (replayed, ahead of its time): counted there
         self.suspect.discard(frame.node)  # it transmits again: wait for it in rounds opened from now
         rnd = self.rounds.get(rid)
         if rnd is None:
-            if rid in self.closed:
-                self.counters["late"] += 1
-                return self._rx_of_closed(rid, frame.node)
-            if len(self.rounds) >= MAX_OPEN_ROUNDS:
-                self.counters["rejected"] += 1
+            for later in self.admission.superseded(rid, self.rounds):  # opened by frames ahead of their time
+                self.admission.drop(len(self.rounds.pop(later).values))
+            rnd = self._open(rid, tuple(frame.values.shape), now)
+            if rnd is None:
                 return []
-            n = self.topology.graph.n_nodes
-            rnd = Round(
-                rid,
-                now + self.deadline_s,
-                tuple(frame.values.shape),
-                topology=self.topology,
-                pending={i for i in self.alive if i < n} - self.suspect,
-                opened=now,
-            )
-            self.rounds[rid] = rnd
-            if self.draws is not None:
-                self.draws.opened(rnd.topology, rid, rnd.shape)
         if (
             frame.node >= rnd.topology.graph.n_nodes
             or frame.node in rnd.values
@@ -195,8 +203,28 @@ class EmulatorCore:
             return self._close(rnd)
         return []
 
+    def _open(self, rid: tuple[int, int, int], shape: tuple[int, int], now: float) -> Round | None:
+        """Open round ``rid`` for frames of ``shape`` (None, counted rejected, past MAX_OPEN_ROUNDS)."""
+        if len(self.rounds) >= MAX_OPEN_ROUNDS:
+            self.counters["rejected"] += 1
+            return None
+        n = self.topology.graph.n_nodes
+        rnd = Round(
+            rid,
+            now + self.deadline_s,
+            shape,
+            topology=self.topology,
+            pending={i for i in self.alive if i < n} - self.suspect,
+            opened=now,
+        )
+        self.rounds[rid] = rnd
+        if self.draws is not None:
+            self.draws.opened(rnd.topology, rid, rnd.shape)
+        return rnd
+
     def expire(self, now: float) -> list[RxFrame]:
         """Close every round past its deadline (late senders count as missing)."""
+        self.admission.expire(now)
         out: list[RxFrame] = []
         for rnd in [r for r in self.rounds.values() if r.deadline <= now]:
             self.suspect |= rnd.pending  # alive (the dead leave pending) but silent past the deadline
@@ -219,52 +247,70 @@ class EmulatorCore:
 
     def _close(self, rnd: Round) -> list[RxFrame]:
         del self.rounds[rnd.round_id]
-        self.closed[rnd.round_id] = True
-        while len(self.closed) > CLOSED_MEMORY:
-            self.closed.popitem(last=False)
+        self.admission.closed_round(rnd.round_id, rnd.values)
         t0 = time.perf_counter()
         drawn = None if self.draws is None else self.draws.take(rnd.topology, rnd.round_id, rnd.shape)
-        rows, missing = apply_round(rnd.topology, rnd.round_id, rnd.values, rnd.shape, drawn)  # (N, B, F)
+        values = self._signal(rnd)
+        rows, missing = self._rows(rnd, values, drawn)  # rows[i]: node i's rx (B, F)
         self.counters["rounds"] += 1
         self.counters["missing"] += len(missing)
-        receivers = sorted((self.alive | set(rnd.values)) & set(range(rnd.topology.graph.n_nodes)))
+        receivers = sorted((self.alive | set(values)) & self._receivers(rnd))
         inf, layer, shift = rnd.round_id
         if self.counters["rounds"] >= WARM_ROUNDS:  # timing figures skip the first rounds
             self.counters["apply_s"] += time.perf_counter() - t0  # draw + channel.apply
         if self.report_rounds:
             self.reports.append(
-                RoundFrame(inf, layer, shift, rnd.topology.version, missing, tuple(sorted(rnd.weights_versions)))
+                RoundFrame(
+                    inf, layer, shift, rnd.topology.version, missing, tuple(sorted(rnd.weights_versions)), self.shard
+                )
             )
-        if len(receivers) < rnd.topology.graph.n_nodes:
-            self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers))
+        if len(receivers) < len(self._receivers(rnd)):
+            self._keep_unheard(rnd.round_id, rnd.topology.version, rows, missing, set(receivers), self._receivers(rnd))
         return [RxFrame(inf, layer, shift, i, rnd.topology.version, rows[i], missing) for i in receivers]
 
-    def _keep_unheard(self, rid: tuple, version: int, rows: np.ndarray, missing: tuple, receivers: set) -> None:
-        if rows.nbytes > UNHEARD_MAX_BYTES:
+    def _rows(self, rnd: Round, values: dict, drawn: Any) -> tuple[Any, tuple[int, ...]]:
+        """(rows, missing senders): ``rows[i]`` is receiver i's rx (B, F) -- here an (N, B, F)
+        array of every receiver (a shard computes its own receivers' rows only)."""
+        return apply_round(rnd.topology, rnd.round_id, values, rnd.shape, drawn)
+
+    def _signal(self, rnd: Round) -> dict:
+        """The round's transmitted frames, node -> (B, F): what it received (a shard adds the
+        frames its peers relayed)."""
+        return rnd.values
+
+    def _receivers(self, rnd: Round) -> set:
+        """The nodes this core sends rx to (every node of the round's topology; a shard: its own)."""
+        return set(range(rnd.topology.graph.n_nodes))
+
+    def _keep_unheard(self, rid: tuple, version: int, rows: Any, missing: tuple, receivers: set, owned: set) -> None:
+        n_bytes = rows.nbytes if isinstance(rows, np.ndarray) else sum(r.nbytes for r in rows.values())
+        if n_bytes > UNHEARD_MAX_BYTES:
             return
-        left_out = set(range(rows.shape[0])) - receivers
-        self.unheard[rid] = (version, rows, missing, left_out)
-        self._unheard_bytes += rows.nbytes
+        left_out = owned - receivers
+        self.unheard[rid] = (version, rows, missing, left_out, n_bytes)
+        self._unheard_bytes += n_bytes
         while len(self.unheard) > UNHEARD_ROUNDS or self._unheard_bytes > UNHEARD_MAX_BYTES:
-            self._unheard_bytes -= self.unheard.popitem(last=False)[1][1].nbytes
+            self._unheard_bytes -= self.unheard.popitem(last=False)[1][4]
 
     def _rx_of_closed(self, rid: tuple, node: int) -> list[RxFrame]:
         """The rx of closed round ``rid`` for ``node``, if it was not sent one (else [])."""
         kept = self.unheard.get(rid)
         if kept is None or node not in kept[3]:
             return []
-        version, rows, missing, left_out = kept
+        version, rows, missing, left_out, _ = kept
         left_out.discard(node)
         return [RxFrame(*rid, node, version, rows[node], missing)]
 
 
-def draw_round(topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int]) -> dict[int, rc.BlockDraw]:
+def draw_round(
+    topo: Topology, round_id: tuple[int, int, int], shape: tuple[int, int], blocks: Any = None
+) -> dict[int, rc.BlockDraw]:
     """Round ``round_id``'s whole realization, block by block (:func:`airgnn_mesh.round_channel.draw_blocks`
-    with key (seed, *round_id)), per sample, for frames of ``shape`` (B, F). It depends on the
-    key and shape only, never on the transmitted values, so it can be drawn before the
-    round's frames arrive."""
+    with key (seed, *round_id)), per sample, for frames of ``shape`` (B, F); ``blocks``: only
+    these receiver blocks (an emulator shard's). It depends on the key and shape only, never on
+    the transmitted values, so it can be drawn before the round's frames arrive."""
     b, f = shape
-    return rc.draw_blocks(topo.graph, topo.channel, (topo.seed, *round_id), b, f, per_sample=True)
+    return rc.draw_blocks(topo.graph, topo.channel, (topo.seed, *round_id), b, f, per_sample=True, blocks=blocks)
 
 
 def round_bytes(topo: Topology, shape: tuple[int, int]) -> int:
@@ -305,8 +351,11 @@ class RoundDraws:
         min_values: int = PREFETCH_MIN_VALUES,
         max_bytes: int = PREFETCH_MAX_BYTES,
         stale_after: int = 64,
+        blocks: Any = None,
     ) -> None:
+        """``blocks``: draw only these receiver blocks (an emulator shard's; None: every block)."""
         self.executor = executor
+        self.blocks = None if blocks is None else sorted(int(b) for b in blocks)
         self.min_values = int(min_values)
         self.max_bytes = int(max_bytes)
         self.stale_after = int(stale_after)
@@ -327,7 +376,7 @@ class RoundDraws:
             return
         while self.pending and sum(p[1] for p in self.pending.values()) + n_bytes > self.max_bytes:
             self._drop(next(iter(self.pending)))  # the oldest: likely a guess gone stale
-        self.pending[key] = (self.executor.submit(draw_round, topo, round_id, shape), n_bytes, self.closed)
+        self.pending[key] = (self.executor.submit(draw_round, topo, round_id, shape, self.blocks), n_bytes, self.closed)
 
     def _drop(self, key: tuple) -> None:
         self.pending.pop(key)[0].cancel()

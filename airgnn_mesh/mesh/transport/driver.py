@@ -28,14 +28,27 @@ from .weights_client import fetch_weights
 def query_stats(session: Any, mesh: str, timeout_s: float = 3.0) -> list[dict]:
     """The counters every process of ``mesh`` answers on ``stats/**`` within ``timeout_s``
     (a reply that does not decode is left out: stats are not worth failing over)."""
-    out = []
-    for reply in session.get(wire.key(mesh, "stats/**"), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
-        if reply.ok is not None:
-            try:
-                out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
-            except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
-                pass
-    return out
+    return stats_replies(session, mesh, timeout_s)[0]
+
+
+def stats_replies(
+    session: Any, mesh: str, timeout_s: float = 3.0, selector: str = "stats/**"
+) -> tuple[list[dict], bool]:
+    """(the counters answered on ``selector`` within ``timeout_s``, whether the query completed).
+
+    Complete: every queryable that matched answered and the router closed the query; False
+    when Zenoh ended it with its timeout error (some process did not answer in time: the list
+    then holds only those that did)."""
+    out, complete = [], True
+    for reply in session.get(wire.key(mesh, selector), target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+        if reply.ok is None:
+            complete = False  # Zenoh's "Timeout" error reply: the query was cut off, not finished
+            continue
+        try:
+            out.append(msgpack.unpackb(reply.ok.payload.to_bytes()))
+        except Exception:  # noqa: BLE001 - a bad stats reply is not fatal
+            pass
+    return out, complete
 
 
 class MeshTimeoutError(TimeoutError):
@@ -70,6 +83,7 @@ class ZenohDriver:
         self.alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
         self.decode_rejected = 0
         self.duplicates = 0
+        self.stale_outputs = 0  # outputs of an inference not in flight, dropped
         prefix = wire.alive_key(mesh, "", "")[:-2]  # airgnn/<m>/alive
         self._pubs = {
             i: session.declare_publisher(
@@ -107,18 +121,25 @@ class ZenohDriver:
         return None if got is None else got[1]
 
     # ---- readiness ------------------------------------------------------------------------
-    def wait_ready(self, n_nodes: int, timeout_s: float = 30.0) -> float:
-        """Wait until ``n_nodes`` nodes (holding weights), the emulator and the weights service
-        are alive and every input publisher matches its node. Returns seconds waited."""
+    def wait_ready(self, n_nodes: int, timeout_s: float = 30.0, n_emulators: int = 1) -> float:
+        """Wait until ``n_nodes`` nodes (holding weights), the emulator (its ``n_emulators``
+        shards) and the weights service are alive and every input publisher matches its node.
+        Returns seconds waited."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         with self._cv:
-            while not (len(self.alive["node"]) >= n_nodes and self.alive["emulator"] and self.alive["weights"]):
+            while not (
+                len(self.alive["node"]) >= n_nodes
+                and len(self.alive["emulator"]) >= n_emulators
+                and self.alive["weights"]
+            ):
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    emu = len(self.alive["emulator"])
+                    emu_text = ("up" if emu else "missing") if n_emulators == 1 else f"{emu}/{n_emulators} shards up"
                     raise MeshTimeoutError(
                         f"mesh not ready after {timeout_s:g} s: {len(self.alive['node'])}/{n_nodes} nodes, "
-                        f"emulator {'up' if self.alive['emulator'] else 'missing'}, "
+                        f"emulator {emu_text}, "
                         f"weights service {'up' if self.alive['weights'] else 'missing'}"
                     )
                 self._cv.wait(left)
@@ -129,11 +150,14 @@ class ZenohDriver:
         return time.monotonic() - t0
 
     def _emulator_answers(self, timeout_s: float) -> bool:
-        """Whether the emulator's liveliness token answers a query now (a round trip to the router)."""
-        for reply in self.session.liveliness().get(wire.alive_key(self.mesh, "emulator", "*"), timeout=timeout_s):
-            if reply.ok is not None:
-                return True
-        return False
+        """Whether the emulator answers a query of its counters now (a round trip to it).
+
+        Not a liveliness query: this session holds a liveliness subscriber on the same keys, and
+        Zenoh 1.10.2 then answers such a query partly from the session's own copy of the tokens,
+        on the caller's thread, while the router's end of the query arrives on another; when the
+        end comes first the query closes with some or none of the tokens (docs/mesh.md, "Zenoh
+        practice"). A stats query is answered by the emulator itself, through the router."""
+        return bool(stats_replies(self.session, self.mesh, timeout_s, selector="stats/emulator/*")[0])
 
     def wait_nodes(self, count: int, timeout_s: float) -> bool:
         """Wait until at least ``count`` nodes are alive (holding weights); False on timeout."""
@@ -162,6 +186,11 @@ class ZenohDriver:
         """The node ids whose liveliness token is up now (they hold weights)."""
         with self._cv:
             return set(self.alive["node"])
+
+    def alive_roles(self) -> dict[str, set]:
+        """A copy of who is alive now, by role: node ids, emulator, weights service."""
+        with self._cv:
+            return {role: set(ids) for role, ids in self.alive.items()}
 
     # ---- inference ------------------------------------------------------------------------
     def submit(self, inference: int, x: np.ndarray) -> set:
@@ -214,6 +243,7 @@ class ZenohDriver:
                 continue
             if left <= 0:
                 why = "the channel emulator is gone" if not emulator_up else "the emulator is alive"
+                self._buffer.pop(inference, None)  # outputs that come later are dropped, not kept
                 raise MeshTimeoutError(
                     f"inference {inference} timed out after {timeout_s:g} s: "
                     f"{len(waiting)} of {len(targets)} nodes gave no output ({why})"
@@ -239,6 +269,8 @@ class ZenohDriver:
                     self._buffer[f.inference][f.node] = f
                     if f.inference == inference:
                         dropped.update(f.missing)
+            else:  # of an inference not in flight: finished, given up, never submitted (a replay, a forgery)
+                self.stale_outputs += 1
         del self._buffer[inference]
         out = np.full((batch, self.n_nodes, self.n_outputs), np.nan)
         missing: set = set()
@@ -303,15 +335,33 @@ class ZenohDriver:
             yield inf, x, res, err, time.perf_counter() - t0
 
     # ---- topology and stats ---------------------------------------------------------------
-    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0) -> None:
-        """Send a topology to the emulator and wait for its acknowledgement."""
-        for reply in self.session.get(wire.key(self.mesh, "topology"), payload=wire.encode(frame), timeout=timeout_s):
+    def set_topology(self, frame: wire.TopologyFrame, timeout_s: float = 5.0, n_emulators: int | None = None) -> None:
+        """Send a topology to the emulator and wait for the acknowledgements of ``n_emulators``
+        of its shards (default: every shard whose liveliness token is up, at least one)."""
+        if n_emulators is None:
+            with self._cv:
+                n_emulators = max(1, len(self.alive["emulator"]))
+        acks = 0
+        replies = self.session.get(
+            wire.key(self.mesh, "topology"),
+            payload=wire.encode(frame),
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,  # every shard answers on the same key: keep each
+            timeout=timeout_s,
+        )
+        for reply in replies:
             if reply.ok is not None:
                 ack = msgpack.unpackb(reply.ok.payload.to_bytes())
                 if not ack.get("ok"):
                     raise ValueError(f"emulator rejected topology {frame.version}: {ack.get('error')}")
-                return
-        raise MeshTimeoutError(f"no acknowledgement of topology {frame.version} within {timeout_s:g} s")
+                acks += 1
+                if acks >= n_emulators:
+                    return
+        raise MeshTimeoutError(
+            f"{acks} of {n_emulators} acknowledgements of topology {frame.version} within {timeout_s:g} s"
+            if n_emulators > 1
+            else f"no acknowledgement of topology {frame.version} within {timeout_s:g} s"
+        )
 
     def stats(self, timeout_s: float = 3.0) -> list[dict]:
         """Counters of every process answering on ``stats/**``."""
@@ -329,6 +379,16 @@ class ZenohDriver:
             if s.get("role") in ("emulator", "node")
         ]
         return max(seen, default=-1) + 1
+
+    def emulator_shards(self, timeout_s: float = 3.0) -> dict[int, tuple[int, ...]] | None:
+        """The emulator shards answering now, shard -> the nodes it owns (their stats); None for
+        a mesh with one emulator (or when fewer than two shards answer)."""
+        shards = {
+            int(s["shard"]): tuple(int(i) for i in s.get("owned", ()))
+            for s in self.stats(timeout_s)
+            if s.get("role") == "emulator" and int(s.get("shards", 1)) > 1
+        }
+        return shards if len(shards) > 1 else None
 
     def frames_rejected(self, timeout_s: float = 3.0) -> int:
         return self.decode_rejected + sum(int(s.get("rejected", 0)) for s in self.stats(timeout_s))
