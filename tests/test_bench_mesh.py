@@ -82,3 +82,32 @@ def test_growth_exponents_and_plot(tmp_path):
     assert abs(exps["peak RSS, driver, MB"]) < 1e-12
     png = plot_growth(result, str(tmp_path / "growth.png"))
     assert (tmp_path / "growth.png").stat().st_size > 10_000 and png.endswith("growth.png")
+
+
+def test_the_bench_judges_rounds_by_shard_when_the_emulator_is_sharded(tmp_path):
+    """With emulator shards every shard reports every round: the bench's judge waits for all
+    of them (a round's reports keyed by shard), never one shard's report for the whole round."""
+    from airgnn_mesh.checkpoint import load_checkpoint
+    from airgnn_mesh.mesh.apps import bench
+
+    class Session:
+        def declare_subscriber(self, key, callback):
+            return object()
+
+    class Driver:
+        session, mesh, weights_version = Session(), "m", None
+
+        def __init__(self, shards):
+            self.shards = shards
+
+        def emulator_shards(self):
+            return self.shards
+
+        def pin_weights(self):
+            return None
+
+    ckpt = load_checkpoint(make_run_dir(tmp_path / "run", "nocsi"))
+    n = ckpt.graph.n_nodes
+    shards = {0: tuple(range(n // 2)), 1: tuple(range(n // 2, n))}
+    assert bench._Judge(Driver(shards), ckpt).rounds.shards is not None
+    assert bench._Judge(Driver(None), ckpt).rounds.shards is None

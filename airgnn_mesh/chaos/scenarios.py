@@ -124,7 +124,7 @@ class ChaosMesh:
         try:
             lm = self._running.enter_context(launch(self.spec, ready_timeout_s=120))
             self.procs, self.session, self.driver, self.ready_s = lm.procs, lm.session, lm.driver, lm.ready_s
-            self.rounds = RoundLog(self.session, self.mesh)
+            self.rounds = RoundLog(self.session, self.mesh, self.driver.emulator_shards())
             self.driver.pin_weights()
         except BaseException:
             self.__exit__()

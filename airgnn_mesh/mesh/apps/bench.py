@@ -362,7 +362,9 @@ class _Judge:
 
     def __init__(self, drv: Any, ckpt: Any) -> None:
         self.drv = drv
-        self.rounds = RoundLog(drv.session, drv.mesh)  # subscribed before the first timed round
+        # subscribed before the first timed round; with emulator shards a round counts once every
+        # shard reported it, each receiver judged by its own shard's missing senders
+        self.rounds = RoundLog(drv.session, drv.mesh, drv.emulator_shards())
         served = drv.pin_weights()
         weights = ckpt.weights if served is None else served
         self.version = int(drv.weights_version or weights.version)
