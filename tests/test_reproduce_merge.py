@@ -140,3 +140,14 @@ def test_a_figure_json_of_another_shape_is_refused_naming_the_file(tmp_path: Pat
     (bad / f"{SLUG}.json").write_text(text)
     with pytest.raises(ConfigError, match=f"{SLUG}.json is not a figure JSON"):
         merge_dirs([a, bad], tmp_path / "out")
+
+
+def test_a_call_that_ended_without_its_record_says_so_in_the_report(tmp_path: Path) -> None:
+    """A call killed with its machine leaves its record "running"; the report's calls table says
+    it ended without a record instead of claiming it still runs."""
+    a = _write(tmp_path / "a", [0, 1])
+    call = {"command": "airgnn-mesh reproduce 6", "started": "2026-01-09", "status": "running"}
+    (a / "calls.json").write_text(json.dumps([call]))
+    merge_dirs([a], tmp_path / "out")
+    report = (tmp_path / "out" / "REPORT.md").read_text()
+    assert "| ended without a record (killed) |" in report and "| running |" not in report

@@ -172,9 +172,16 @@ def _calls_section(out: Path) -> list[str]:
         lines.append(
             f"| {c.get('started', '?')} | `{command}` | {c.get('revision', '?')} "
             f"| {c.get('units_computed', '-')} | {'-' if wall is None else f'{wall / 60:.1f} min'} "
-            f"| {c.get('status', '?')} |"
+            f"| {_call_status(c.get('status', '?'))} |"
         )
     return lines + [""]
+
+
+def _call_status(status: str) -> str:
+    """A call's status as the table shows it: a record still "running" when the report is written
+    is one whose process ended without writing its end (killed, or its machine gone): the units it
+    finished are cached and count; a later call resumed from them."""
+    return "ended without a record (killed)" if status == "running" else status
 
 
 def _figures_section(metas: dict[str, dict]) -> list[str]:
