@@ -265,3 +265,20 @@ def test_killed_shard_fails_cleanly_and_the_other_shards_stay_correct(zenoh_mesh
     assert after["verdicts"]["wrong"] == 0 and after["verdicts"]["correct"] >= 3, after
     assert set(after["missing_senders"]) == owned[1] and after["nodes"] == len(owned[0])
     assert after["max_abs_diff"] < 1e-9
+
+
+def test_a_round_a_peer_shard_reached_is_not_dropped_as_ahead_of_its_time():
+    """A shard whose own nodes are late may open round (0, 0, 0) after a peer's bundle opened
+    (0, 0, 1): that later round is legitimate (the peer's nodes reached it), not a forged one."""
+    g = tiny_graph()
+    blocks = partition(g, 2)
+    topo = Topology(1, g, CHANNELS["nocsi"], SEED)
+    core, peer = (ShardCore(topo, s, blocks, deadline_s=1.0) for s in (0, 1))
+    x = np.ones((1, 1))
+    for i in blocks[1].tolist():
+        peer.on_tx(wire.TxFrame(0, 0, 1, i, 1, x), 0.0)
+    (bundle,) = peer.outbox
+    core.on_bundle(bundle, 0.0)
+    core.on_tx(wire.TxFrame(0, 0, 0, int(blocks[0][0]), 1, x), 0.1)
+    assert (0, 0, 1) in core.rounds and (0, 0, 0) in core.rounds
+    assert core.admission.counters["future"] == 0

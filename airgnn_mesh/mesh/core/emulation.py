@@ -182,6 +182,8 @@ class EmulatorCore:
         rnd = self.rounds.get(rid)
         if rnd is None:
             for later in self.admission.superseded(rid, self.rounds):  # opened by frames ahead of their time
+                if getattr(self.rounds[later], "bundles", None):
+                    continue  # a peer shard's bundle is in it: that shard's nodes reached it (a shard late here)
                 self.admission.drop(len(self.rounds.pop(later).values))
             rnd = self._open(rid, tuple(frame.values.shape), now)
             if rnd is None:
