@@ -11,17 +11,20 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
 
+import psutil
 import pytest
 
 from airgnn_mesh.chaos.soak import LatencyHistogram, ResourceSampler, rss_slope_mb_per_h
 from airgnn_mesh.chaos.soak_faults import KINDS, FaultRecord, FaultRunner, _stop_and_continue
 from airgnn_mesh.chaos.soak_report import targets
+from airgnn_mesh.mesh.transport.waiting import wait_until
 
 
 def test_latency_histogram_quantiles_within_a_bucket():
@@ -81,6 +84,23 @@ def _report(**over) -> dict:
             d = d[k] if not k.isdigit() else d[int(k)]
         d[last] = value
     return rep
+
+
+def test_a_killed_process_not_yet_reaped_is_not_sampled():
+    """A process killed with -9 and not yet waited for is a zombie: its memory and descriptors
+    read as 0. The sampler skips it instead of recording a row of zeros."""
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        r = ResourceSampler()
+        r.sample(0.0, {"child": child.pid})
+        assert [row[1] > 0 and row[2] > 0 for row in r.series["child"][child.pid]] == [True]
+        os.kill(child.pid, signal.SIGKILL)
+        wait_until(lambda: psutil.Process(child.pid).status() == psutil.STATUS_ZOMBIE, 10.0, "the child to die")
+        r.sample(1.0, {"child": child.pid})
+        assert len(r.series["child"][child.pid]) == 1
+    finally:
+        child.kill()
+        child.wait(timeout=10)
 
 
 @pytest.mark.parametrize(

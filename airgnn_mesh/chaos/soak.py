@@ -89,9 +89,13 @@ class ResourceSampler:
             try:
                 p = psutil.Process(pid)
                 with p.oneshot():
+                    if p.status() == psutil.STATUS_ZOMBIE:
+                        continue  # killed, not yet reaped: its memory and descriptors read as 0
                     row = (round(t, 1), round(p.memory_info().rss / 2**20, 2), p.num_fds(), p.num_threads())
             except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                 continue
+            if row[1] <= 0 or row[2] <= 0:
+                continue  # exiting between the reads: nothing of it is left to sample
             self.series.setdefault(name, {}).setdefault(pid, []).append(row)
 
     def slopes(self, warmup_s: float) -> dict[str, dict]:
