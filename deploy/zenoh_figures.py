@@ -74,7 +74,7 @@ def _rss_mb() -> float:
 
 def _wait_token(session, key: str) -> None:
     """Block until the liveliness token ``key`` of the other process is seen (its declarations
-    before the token have then reached this session: handshake before the first put)."""
+    before the token have then reached the caller's Zenoh session: handshake before the first put)."""
     import zenoh
 
     seen = threading.Event()

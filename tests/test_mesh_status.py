@@ -83,8 +83,8 @@ def test_status_says_no_reply_when_its_queries_time_out(zenoh_meshes):
         s = obs.snapshot(timeout_s=0.5)
         assert s["alive_nodes"] is None and s["emulator_alive"] is None, s
         assert s["no_reply"] == [
-            "liveliness query of alive/**: no reply (this session has no link to the mesh)",
-            "stats query of stats/**: no reply (this session has no link to the mesh)",
+            "liveliness query of alive/**: no reply (the observer's Zenoh session has no link to the mesh)",
+            "stats query of stats/**: no reply (the observer's Zenoh session has no link to the mesh)",
         ], s
     finally:
         session.close()

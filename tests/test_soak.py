@@ -232,7 +232,7 @@ def test_short_soak_on_12_nodes_every_fault_kind_no_wrong_no_hung(tmp_path):
         (["--minutes", "1", "--fault-every", "-1"], "--fault-every out of range"),
         (["--minutes", "1", "--faults", "kill9-node,nope"], "--faults: unknown nope"),
         (["--minutes", "1", "--nodes", "1"], "--nodes must be in 2..1000, got 1"),
-        (["--minutes", "1", "--out", "/nonexistent-dir/x.json"], "--out /nonexistent-dir/x.json: no such directory"),
+        (["--minutes", "1", "--out", "no-such-dir/x.json"], "--out no-such-dir/x.json: no such directory"),
     ],
 )
 def test_soak_bad_flags_exit_2_with_one_line(argv, what):

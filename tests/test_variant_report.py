@@ -22,7 +22,8 @@ def test_portable_command_makes_paths_relative_to_the_repository_or_names_them(t
     (root / "docs").mkdir(parents=True)
     cmd = f"airgnn-mesh reproduce 2 --scale tiny --out {root}/docs/reproduce --ray-address auto"
     assert portable_command(cmd, root) == "airgnn-mesh reproduce 2 --scale tiny --out docs/reproduce --ray-address auto"
-    assert portable_command("airgnn-mesh reproduce 2 --out /elsewhere/std-s5", root).endswith("--out std-s5")
+    elsewhere = tmp_path / "elsewhere" / "std-s5"  # an absolute path outside the repository: its name only
+    assert portable_command(f"airgnn-mesh reproduce 2 --out {elsewhere}", root).endswith("--out std-s5")
     assert portable_command("airgnn-mesh reproduce 2 --out runs/a", root).endswith("--out runs/a")  # as given
 
 

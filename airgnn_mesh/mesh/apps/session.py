@@ -136,8 +136,8 @@ class Mesh:
         the driver's Zenoh config; ``connect`` / ``mesh`` / ``zenoh_config`` or a
         :class:`MeshAddress` override it) and wait until ``nodes`` node agents (default the
         mesh's), the emulator and the weights service are ready. ``seed``: the channel seed
-        (default the mesh's). ``timeout_s`` bounds every wait. On exit only this session is
-        closed. ValueError when no mesh is known or nothing answers; MeshTimeoutError when it
+        (default the mesh's). ``timeout_s`` bounds every wait. On exit only the Zenoh
+        session it opened is closed. ValueError when no mesh is known or nothing answers; MeshTimeoutError when it
         is not ready in time."""
         from ..transport.driver import ZenohDriver
         from ..transport.round_log import RoundLog

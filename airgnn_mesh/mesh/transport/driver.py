@@ -152,7 +152,7 @@ class ZenohDriver:
     def _emulator_answers(self, timeout_s: float) -> bool:
         """Whether the emulator answers a query of its counters now (a round trip to it).
 
-        Not a liveliness query: this session holds a liveliness subscriber on the same keys, and
+        Not a liveliness query: the driver's Zenoh session holds a liveliness subscriber on the same keys, and
         Zenoh 1.10.2 then answers such a query partly from the session's own copy of the tokens,
         on the caller's thread, while the router's end of the query arrives on another; when the
         end comes first the query closes with some or none of the tokens (docs/mesh.md, "Zenoh

@@ -92,7 +92,9 @@ class MeshObserver:
         query got no answer within ``timeout_s`` (Zenoh's timeout, not an empty answer)."""
         alive: dict[str, set] = {"node": set(), "emulator": set(), "weights": set()}
         if not self.linked():  # a session without a link answers at once, from nothing: not "nobody"
-            raise NoReply("liveliness query of alive/**: no reply (this session has no link to the mesh)")
+            raise NoReply(
+                "liveliness query of alive/**: no reply (the observer's Zenoh session has no link to the mesh)"
+            )
         answered = True
         for reply in self.session.liveliness().get(self._alive_prefix + "/**", timeout=timeout_s):
             if reply.ok is None:  # Zenoh's "Timeout": the router never closed the query
@@ -108,7 +110,7 @@ class MeshObserver:
         return alive
 
     def linked(self) -> bool:
-        """Whether this session has a link to a router (or a peer) now: a query can reach the mesh."""
+        """Whether the observer's Zenoh session has a link to a router (or a peer) now: a query can reach the mesh."""
         info = self.session.info
         return bool(list(info.routers_zid()) or list(info.peers_zid()))
 
@@ -135,7 +137,7 @@ class MeshObserver:
         if not stats_complete:
             no_reply.append(f"stats query of stats/**: no complete reply in {timeout_s:g} s ({len(replies)} answered)")
         elif not replies and alive is None:
-            no_reply.append("stats query of stats/**: no reply (this session has no link to the mesh)")
+            no_reply.append("stats query of stats/**: no reply (the observer's Zenoh session has no link to the mesh)")
         versions = collections.Counter(int(r.get("weights_version") or 0) for r in nodes.values())
         window = min(RATE_WINDOW_S, now - self._started)
         rounds = _closed_rounds(reports, n_shards)  # (time the last shard reported it, round id, shard -> frame)
