@@ -313,6 +313,17 @@ def _clean(ev: dict) -> bool:
     return _correct(ev) and r["nodes"] == 12 and not r["missing_senders"] and not ev["rounds_missing"]
 
 
+def _clean_stream(argv: list) -> tuple:
+    """The driver ``argv`` running inferences back to back (its own process group), once it is
+    ready and three clean inferences came: (the process, its :class:`Events`)."""
+    stream = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, process_group=0)
+    ev = Events(stream)
+    ev.wait(lambda e: e["event"] == "ready", 60, "ready driver")
+    for _ in range(3):
+        ev.wait(lambda e: e["event"] == "inference" and _clean(e), 30, "clean inference before the cut")
+    return stream, ev
+
+
 def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
 
     pytest.importorskip("cryptography")
@@ -381,17 +392,9 @@ def test_mesh_over_namespaces_survives_a_link_cut(lab, tmp_path, capsys):
         assert status["emulator_alive"] and status["weights_service_alive"]
 
         # inferences back to back while nodes-b's cable is pulled and plugged back
-        stream = subprocess.Popen(
-            lab.argv("router", [sys.executable, str(HERE / "netns_driver.py"), *driver, "--lease-ms", str(LEASE_MS)]),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            process_group=0,
+        stream, ev = _clean_stream(
+            lab.argv("router", [sys.executable, str(HERE / "netns_driver.py"), *driver, "--lease-ms", str(LEASE_MS)])
         )
-        ev = Events(stream)
-        ev.wait(lambda e: e["event"] == "ready", 60, "ready driver")
-        for _ in range(3):
-            ev.wait(lambda e: e["event"] == "inference" and _clean(e), 30, "clean inference before the cut")
         emulator = json.loads((tmp_path / "router" / "run" / "mesh" / "state.json").read_text())["pids"]["emulator"]
         closes = CloseWatch(emulator).start()  # the router's threads in close(2), sampled through the cut
         t_cut = time.monotonic()
@@ -572,17 +575,9 @@ def test_two_emulator_shards_on_two_hosts_survive_a_link_cut(shard_lab, tmp_path
         status = cli("mesh", "status", *driver, "--sample", "0.5", "--json")
         assert status["alive_nodes"] == 12 and status["emulators_alive"] == [0, 1], status
 
-        stream = subprocess.Popen(
-            shard_lab.argv("a", [sys.executable, str(HERE / "netns_driver.py"), *driver, "--emulators", "2"]),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            process_group=0,
+        stream, ev = _clean_stream(
+            shard_lab.argv("a", [sys.executable, str(HERE / "netns_driver.py"), *driver, "--emulators", "2"])
         )
-        ev = Events(stream)
-        ev.wait(lambda e: e["event"] == "ready", 60, "ready driver")
-        for _ in range(3):
-            ev.wait(lambda e: e["event"] == "inference" and _clean(e), 30, "clean inference before the cut")
         t_cut = time.monotonic()
         shard_lab.set_link(up=False)
         ev.until(lambda: not ev.alive & cut, 40, "liveliness DELETE of shard 1's nodes")
